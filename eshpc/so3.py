@@ -1,0 +1,90 @@
+"""Rotation helpers for CasADi expressions (and plain numbers).
+
+Quaternions are Hamilton, w first, and rotate body vectors into the world:
+v^W = R(q) v^Q (the paper's "quaternion-to-rotation operator").
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+__all__ = ["hat", "vee", "quat_to_rot", "quat_mul", "hamilton_plus", "quat_from_axis_angle",
+           "rot_to_quat", "quat_conj"]
+
+
+def hat(v):
+    """Skew-symmetric matrix with hat(a) b = a x b."""
+    return ca.vertcat(
+        ca.horzcat(0, -v[2], v[1]),
+        ca.horzcat(v[2], 0, -v[0]),
+        ca.horzcat(-v[1], v[0], 0),
+    )
+
+
+def vee(M):
+    """Inverse of :func:`hat` (the paper's ``[.]^vee``)."""
+    return ca.vertcat(M[2, 1], M[0, 2], M[1, 0])
+
+
+def quat_to_rot(q):
+    """R(q) for a quaternion (w, x, y, z); the quaternion is normalised first so that
+    a slightly non-unit q (integration drift inside an MPC horizon) still maps to SO(3)."""
+    q = q / ca.sqrt(ca.dot(q, q))
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    return ca.vertcat(
+        ca.horzcat(1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
+        ca.horzcat(2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
+        ca.horzcat(2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)),
+    )
+
+
+def hamilton_plus(q):
+    """Lambda^+(q): the 4x4 matrix with Lambda^+(q) p = q (x) p (Hamilton product)."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    return ca.vertcat(
+        ca.horzcat(w, -x, -y, -z),
+        ca.horzcat(x, w, -z, y),
+        ca.horzcat(y, z, w, -x),
+        ca.horzcat(z, -y, x, w),
+    )
+
+
+def quat_mul(p, q):
+    """Hamilton product p (x) q."""
+    return ca.mtimes(hamilton_plus(p), q)
+
+
+def quat_conj(q):
+    return ca.vertcat(q[0], -q[1], -q[2], -q[3])
+
+
+def quat_from_axis_angle(axis, angle: float) -> np.ndarray:
+    """Unit quaternion (numpy) of a rotation by ``angle`` [rad] about ``axis``."""
+    a = np.asarray(axis, dtype=float)
+    n = np.linalg.norm(a)
+    if n == 0.0:
+        raise ValueError("rotation axis must be non-zero")
+    a = a / n
+    return np.concatenate([[np.cos(angle / 2)], np.sin(angle / 2) * a])
+
+
+def rot_to_quat(R: np.ndarray) -> np.ndarray:
+    """Unit quaternion (w >= 0) of a numpy rotation matrix (Shepperd's method)."""
+    R = np.asarray(R, dtype=float)
+    tr = np.trace(R)
+    if tr > 0:
+        S = np.sqrt(tr + 1.0) * 2
+        q = [0.25 * S, (R[2, 1] - R[1, 2]) / S, (R[0, 2] - R[2, 0]) / S, (R[1, 0] - R[0, 1]) / S]
+    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
+        S = np.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2]) * 2
+        q = [(R[2, 1] - R[1, 2]) / S, 0.25 * S, (R[0, 1] + R[1, 0]) / S, (R[0, 2] + R[2, 0]) / S]
+    elif R[1, 1] > R[2, 2]:
+        S = np.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2]) * 2
+        q = [(R[0, 2] - R[2, 0]) / S, (R[0, 1] + R[1, 0]) / S, 0.25 * S, (R[1, 2] + R[2, 1]) / S]
+    else:
+        S = np.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1]) * 2
+        q = [(R[1, 0] - R[0, 1]) / S, (R[0, 2] + R[2, 0]) / S, (R[1, 2] + R[2, 1]) / S, 0.25 * S]
+    q = np.array(q)
+    q /= np.linalg.norm(q)
+    return q if q[0] >= 0 else -q
