@@ -44,8 +44,8 @@ def constrained_accelerations(params: SystemParams, x_L, v_L, x_Q, v_Q, thrust_v
     with a = (a_L, a_Q), M = diag(m_L I, m_Q I), G = d phi/d(x_L, x_Q) = (d^T, -d^T),
     d = x_L - x_Q and F the applied forces (gravity, thrust f R e3, disturbances).
 
-    Returns (a_L, a_Q, tension) where the constraint force on the payload is
-    lambda d = -tension xi, i.e. tension = -lambda |d|.
+    so that M a = F - G^T lambda. Returns (a_L, a_Q, tension): the constraint force on
+    the payload is -lambda d = -tension xi, i.e. tension = lambda |d|.
     """
     p = params
     d = np.asarray(x_L, float) - np.asarray(x_Q, float)
@@ -58,7 +58,7 @@ def constrained_accelerations(params: SystemParams, x_L, v_L, x_Q, v_Q, thrust_v
     rhs = np.concatenate([F, [-(v @ v)]])
     sol = np.linalg.solve(K, rhs)
     lam = sol[6]
-    return sol[0:3], sol[3:6], -lam * np.linalg.norm(d)
+    return sol[0:3], sol[3:6], lam * np.linalg.norm(d)
 
 
 def energy(params: SystemParams, x_L, v_L, x_Q, v_Q, omega) -> float:

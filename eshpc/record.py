@@ -101,6 +101,8 @@ class Record:
         path = Path(path)
         if not path.is_file():
             raise RecordFormatError(f"{path}: no such file")
+        if not zipfile.is_zipfile(path):
+            raise RecordFormatError(f"{path}: not a readable .npz file (not a zip archive)")
         try:
             with np.load(path, allow_pickle=False) as z:
                 files = set(z.files)
