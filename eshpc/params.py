@@ -102,6 +102,14 @@ class SystemParams:
             )
         object.__setattr__(self, "camera_quaternion", q)
 
+    def __repr__(self) -> str:
+        J = self.J
+        Js = f"{J[0, 0]:g} I3" if np.allclose(J, J[0, 0] * np.eye(3)) else repr(J.tolist())
+        cp = ", ".join(f"{v:g}" for v in self.camera_position)
+        cq = ", ".join(f"{v:.4g}" for v in self.camera_quaternion)
+        return (f"SystemParams(m_Q={self.m_Q:g} kg, m_L={self.m_L:g} kg, l={self.l:g} m, J={Js} kg m^2, "
+                f"g={self.g:g} m/s^2, camera_position=({cp}) m, camera_quaternion=({cq}))")
+
     # -- derived quantities -------------------------------------------------
     @property
     def total_mass(self) -> float:

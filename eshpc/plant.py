@@ -32,7 +32,7 @@ from .model import (NW, held_payload_dynamics, held_payload_tension, payload_in_
 from .params import SystemParams
 from .state import NX, NU, X, check_input, check_state
 
-__all__ = ["Plant", "SimulationDiverged", "ImpactEvent", "cable_tension_with_disturbance"]
+__all__ = ["Plant", "SimulationDiverged", "ImpactEvent", "inelastic_impact", "cable_tension_with_disturbance"]
 
 
 class SimulationDiverged(RuntimeError):
@@ -60,6 +60,35 @@ def cable_tension_with_disturbance(params: SystemParams) -> ca.Function:
     u = ca.SX.sym("u", NU)
     w = ca.SX.sym("w", NW)
     return ca.Function("tension_w", [x, u, w], [tension_expr(params, x, u, w[0:3], w[3:6])])
+
+
+def inelastic_impact(params: SystemParams, x, t: float = 0.0, *, held: bool = False
+                     ) -> tuple[np.ndarray, ImpactEvent]:
+    """Perfectly inelastic slack -> taut impulse along xi (the RotorTM collision model).
+
+    With v_n = xi . (v_L - v_Q) > 0 the closing speed, the impulse P = mu v_n (mu the
+    reduced mass) acts as -P xi on the payload and +P xi on the quadrotor: linear momentum
+    is conserved, the relative velocity along xi vanishes, and the kinetic energy drops by
+    mu v_n^2 / 2 >= 0. With ``held=True`` the payload is held by a gripper (infinite mass):
+    only the quadrotor's velocity changes. A state that is not separating is returned as is.
+    """
+    x = check_state(x).copy()
+    d = x[X.xL] - x[X.xQ]
+    xi = d / np.linalg.norm(d)
+    v_n = float(xi @ (x[X.vL] - x[X.vQ]))
+    if v_n <= 0.0:
+        return x, ImpactEvent(t, v_n, 0.0, 0.0)
+    if held:
+        impulse = params.m_Q * v_n
+        x[X.vQ] += v_n * xi
+        loss = 0.5 * params.m_Q * v_n**2
+    else:
+        mu = params.reduced_mass
+        impulse = mu * v_n
+        x[X.vL] -= impulse / params.m_L * xi
+        x[X.vQ] += impulse / params.m_Q * xi
+        loss = 0.5 * mu * v_n**2
+    return x, ImpactEvent(t, v_n, impulse, loss)
 
 
 def _np(dm) -> np.ndarray:
@@ -264,25 +293,7 @@ class Plant:
         return hi
 
     def _impact(self, x, t, held) -> tuple[np.ndarray, ImpactEvent]:
-        """Perfectly inelastic slack -> taut impulse along xi (momentum conserved)."""
-        p = self.params
-        x = x.copy()
-        d = x[X.xL] - x[X.xQ]
-        xi = d / np.linalg.norm(d)
-        v_n = float(xi @ (x[X.vL] - x[X.vQ]))  # closing speed along the cable (> 0 separating)
-        if v_n <= 0.0:
-            return x, ImpactEvent(t, v_n, 0.0, 0.0)
-        if held:  # the gripper is immovable: the quadrotor alone loses its radial velocity
-            impulse = p.m_Q * v_n
-            x[X.vQ] += v_n * xi
-            loss = 0.5 * p.m_Q * v_n**2
-        else:
-            mu = p.reduced_mass
-            impulse = mu * v_n
-            x[X.vL] -= impulse / p.m_L * xi
-            x[X.vQ] += impulse / p.m_Q * xi
-            loss = 0.5 * mu * v_n**2
-        return x, ImpactEvent(t, v_n, impulse, loss)
+        return inelastic_impact(self.params, x, t, held=held)
 
     def _finish(self, x, s, held) -> np.ndarray:
         """Renormalise q, project onto the taut constraint, re-derive x_L^C, and impose

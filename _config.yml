@@ -1,0 +1,63 @@
+# Jupyter Book 1.x configuration (pinned jupyter-book>=1.0.4,<2; 2.x ignores this file)
+title: "ES-HPC-MPC from first principles"
+author: "The eshpc authors"
+copyright: "2026"
+logo: ""
+only_build_toc_files: true
+exclude_patterns: [".pytest_cache/*", ".hypothesis/*", ".ci/*", ".venv/*", "_build/*", "tests/*", "figures/*", "README.md", "**/.ipynb_checkpoints", "tools/*"]
+
+execute:
+  execute_notebooks: force
+  timeout: 1800            # the full-size pages run long sweeps; FAST pages take seconds
+  raise_on_error: true     # a failing cell fails the build
+  allow_errors: false
+  stderr_output: remove-warn
+
+parse:
+  myst_enable_extensions:
+    - dollarmath
+    - amsmath
+    - colon_fence
+    - deflist
+    - substitution
+
+bibtex_bibfiles:
+  - references.bib
+
+html:
+  use_repository_button: false
+  use_issues_button: false
+  home_page_in_navbar: true
+
+latex:
+  latex_documents:
+    targetname: eshpc.tex
+
+sphinx:
+  extra_extensions:
+    - sphinx-mathjax-offline   # MathJax served from _static: the book renders math with no network
+  config:
+    html_static_path: ["book/_static"]
+    nb_render_markdown_format: myst
+    nb_execution_show_tb: true
+    bibtex_reference_style: author_year
+    suppress_warnings: ["mystnb.unknown_mime_type"]
+    mathjax3_config:
+      tex:
+        macros:
+          R: "\\mathbb{R}"
+          vxi: "\\boldsymbol{\\xi}"
+          dvxi: "\\dot{\\boldsymbol{\\xi}}"
+          ddvxi: "\\ddot{\\boldsymbol{\\xi}}"
+          xL: "\\mathbf{x}_L"
+          vL: "\\dot{\\mathbf{x}}_L"
+          aL: "\\ddot{\\mathbf{x}}_L"
+          xQ: "\\mathbf{x}_Q"
+          vQ: "\\dot{\\mathbf{x}}_Q"
+          aQ: "\\ddot{\\mathbf{x}}_Q"
+          xLC: "\\mathbf{x}^{\\mathcal{C}}_L"
+          ez: "\\mathbf{e}_3"
+          Rq: "\\mathbf{R}(\\mathbf{q})"
+          J: "\\mathbf{J}"
+          om: "\\boldsymbol{\\omega}"
+          tauv: "\\boldsymbol{\\tau}"

@@ -1,0 +1,11 @@
+# Parts grow with the project; each lists only chapters that exist.
+format: jb-book
+root: book/intro
+parts:
+  - caption: The model
+    chapters:
+      - file: book/hybrid_dynamics
+  - caption: Appendix
+    chapters:
+      - file: book/notation
+      - file: book/references

@@ -1,0 +1,154 @@
+"""meshcat animations of a flight, saved as one self-contained offline HTML page.
+
+The scene: the quadrotor (body, arms, rotors) with its downward camera's viewing
+frustum, the cable (green taut, orange slack), the payload, and optionally the
+reference path and the payload's flown path. One ``set_animation`` per scene;
+the page plays with no server (``Visualizer.static_html()``).
+
+Slack cables are drawn straight between the two attachment points: a massless
+cable's shape when slack is not part of the model.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+from pathlib import Path
+
+import numpy as np
+
+from .camera import CameraIntrinsics
+from .lagrangian import rotation_matrix
+from .params import SystemParams
+from .record import Record
+from .state import X
+
+__all__ = ["animate_record"]
+
+_TAUT, _SLACK = 0x2ca02c, 0xff7f0e
+
+
+def _transform(R=np.eye(3), p=np.zeros(3)) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = p
+    return T
+
+
+def _align_y(d: np.ndarray) -> np.ndarray:
+    """Rotation taking the y axis (meshcat's cylinder axis) onto direction d."""
+    y = np.array([0.0, 1.0, 0.0])
+    n = d / np.linalg.norm(d)
+    v = np.cross(y, n)
+    c = float(y @ n)
+    if np.linalg.norm(v) < 1e-12:
+        return np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
+    K = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+    return np.eye(3) + K + K @ K / (1 + c)
+
+
+def _build_scene(vis, params: SystemParams, intrinsics: CameraIntrinsics, frustum_depth: float):
+    import meshcat.geometry as g
+
+    dark = g.MeshLambertMaterial(color=0x303040)
+    quad = vis["quad"]
+    quad["body"].set_object(g.Box([0.10, 0.10, 0.03]), dark)
+    arm = 0.12
+    for i, ang in enumerate(np.deg2rad([45, 135, 225, 315])):
+        c, s = np.cos(ang), np.sin(ang)
+        Rz = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+        quad[f"arm{i}"].set_object(g.Box([2 * arm, 0.012, 0.008]), dark)
+        quad[f"arm{i}"].set_transform(_transform(Rz))
+        Rx = np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0]])  # cylinder axis y -> z
+        quad[f"rotor{i}"].set_object(
+            g.Cylinder(0.004, 0.06), g.MeshLambertMaterial(color=0x4a90d9, opacity=0.6, transparent=True))
+        quad[f"rotor{i}"].set_transform(_transform(Rx, [arm * c, arm * s, 0.02]))
+    # camera frustum in the camera frame: apex at the optical centre, base at frustum_depth
+    w, h = intrinsics.width, intrinsics.height
+    corners = [((u - intrinsics.cx) / intrinsics.fx, (v - intrinsics.cy) / intrinsics.fy)
+               for u, v in ((0, 0), (w, 0), (w, h), (0, h))]
+    verts = np.array([[0.0, 0.0, 0.0]] + [[a * frustum_depth, b * frustum_depth, frustum_depth] for a, b in corners])
+    faces = np.array([[0, 1, 2], [0, 2, 3], [0, 3, 4], [0, 4, 1]])
+    R_QC = rotation_matrix(params.camera_quaternion)
+    cam = quad["camera"]
+    cam.set_transform(_transform(R_QC, params.camera_position))
+    cam["frustum"].set_object(g.TriangularMeshGeometry(verts, faces),
+                              g.MeshBasicMaterial(color=0x9467bd, opacity=0.18, transparent=True))
+    # the image's long (x) axis, so a reader sees which way the camera is widest
+    cam["long_axis"].set_object(g.Box([2 * abs(corners[0][0]) * frustum_depth, 0.004, 0.004]),
+                                g.MeshBasicMaterial(color=0x9467bd))
+    cam["long_axis"].set_transform(_transform(p=[0, 0, frustum_depth]))
+    vis["payload"].set_object(g.Sphere(0.03), g.MeshLambertMaterial(color=0xd62728))
+    for name, color in (("cable_taut", _TAUT), ("cable_slack", _SLACK)):
+        vis[name].set_object(g.Cylinder(1.0, 0.004), g.MeshBasicMaterial(color=color))
+
+
+def _line(vis, name, points, color):
+    import meshcat.geometry as g
+
+    pts = np.asarray(points, dtype=np.float32).T
+    vis[name].set_object(g.Line(g.PointsGeometry(pts), g.LineBasicMaterial(color=color, linewidth=2)))
+
+
+def animate_record(record: Record, path, params: SystemParams | None = None, *, fps: int = 30,
+                   reference: np.ndarray | None = None, show_trace: bool = True,
+                   intrinsics: CameraIntrinsics = CameraIntrinsics(), frustum_depth: float = 0.55,
+                   speed: float = 1.0) -> Path:
+    """Write the flight in ``record`` as a standalone meshcat HTML page at ``path``.
+
+    reference : optional (K, 3) array of payload reference positions to draw.
+    speed : playback speed (1 = real time).
+    Returns the written path. Starts (and stops) a local meshcat server for the
+    duration of the call; nothing is fetched from the network.
+    """
+    import meshcat
+    from meshcat.animation import Animation
+
+    if not isinstance(record, Record):
+        raise ValueError(f"record must be an eshpc Record, got {type(record).__name__}")
+    if len(record) < 2:
+        raise ValueError("record has fewer than two samples: nothing to animate")
+    if not (isinstance(fps, int) and 1 <= fps <= 120):
+        raise ValueError(f"fps must be a whole number in [1, 120], got {fps!r}")
+    if params is None:
+        params = SystemParams.from_dict(record.metadata["plant_params"]) if "plant_params" in record.metadata \
+            else SystemParams()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with contextlib.redirect_stdout(io.StringIO()):  # meshcat prints its URL
+        vis = meshcat.Visualizer()
+    try:
+        _build_scene(vis, params, intrinsics, frustum_depth)
+        if reference is not None:
+            _line(vis, "reference", reference, 0x1f77b4)
+        if show_trace:
+            _line(vis, "payload_trace", record.x[:, X.xL], 0xaaaaaa)
+        # orbit target: the middle of the flight; the offset is in meshcat's y-up camera frame
+        camera_target = 0.5 * (record.x[:, X.xQ].min(axis=0) + record.x[:, X.xQ].max(axis=0)) - [0, 0, 0.25]
+        vis["/Cameras/default"].set_transform(_transform(p=camera_target))
+        vis["/Cameras/default/rotated/<object>"].set_property("position", [1.3, 0.9, 1.3])
+        anim = Animation(default_framerate=fps)
+        t_frames = np.arange(record.t[0], record.t[-1] + 1e-9, speed / fps)
+        idx = np.clip(np.searchsorted(record.t, t_frames), 0, len(record) - 1)
+        for frame, k in enumerate(idx):
+            x = record.x[k]
+            with anim.at_frame(vis, frame) as f:
+                f["quad"].set_transform(_transform(rotation_matrix(x[X.q]), x[X.xQ]))
+                f["payload"].set_transform(_transform(p=x[X.xL]))
+                d = x[X.xL] - x[X.xQ]
+                length = max(float(np.linalg.norm(d)), 1e-6)
+                T = _transform(_align_y(d), 0.5 * (x[X.xL] + x[X.xQ]))
+                taut = bool(record.s[k])
+                for name, visible in (("cable_taut", taut), ("cable_slack", not taut)):
+                    f[name].set_transform(T)
+                    f[name].set_property("scale", "vector3", [1.0, length, 1.0])
+                    f[name].set_property("visible", "boolean", visible)
+        vis.set_animation(anim, play=True, repetitions=0)
+        html = vis.static_html()
+    finally:
+        proc = getattr(vis.window, "server_proc", None)
+        if proc is not None:
+            proc.kill()
+            proc.wait()
+    path.write_text(html, encoding="utf-8")
+    return path
