@@ -1,7 +1,7 @@
 # Two commands do everything on a fresh machine with Python 3.11, make and gcc:
 #   make book   - create .venv, install, execute and build the book (_build/html)
 #   make test   - create .venv, install, run the whole test suite
-PYTHON ?= python3.11
+PYTHON ?= $(shell command -v python3.11 >/dev/null 2>&1 && echo python3.11 || echo python3)
 VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
