@@ -37,7 +37,8 @@ sphinx:
   extra_extensions:
     - sphinx-mathjax-offline   # MathJax served from _static: the book renders math with no network
   config:
-    html_static_path: ["book/_static"]
+    html_static_path: ["book/_static"]   # animations are written to book/_static/anim by the pages
+    html_css_files: ["eshpc.css"]
     nb_render_markdown_format: myst
     nb_execution_show_tb: true
     bibtex_reference_style: author_year

@@ -1,0 +1,106 @@
+"""Command line: ``python -m eshpc --help``.
+
+Usage errors exit with code 2 and a one-line message; results are saved with their
+parameters and provenance.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+__all__ = ["main"]
+
+SCENARIOS = ("hover", "swing", "drop")
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit 2, no traceback
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def _positive(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (v > 0 and v < float("inf")):
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return v
+
+
+def _cmd_info(args) -> int:
+    from . import SystemParams
+    from .provenance import environment_info
+
+    out = {"params": SystemParams().to_dict(), "environment": environment_info()}
+    print(json.dumps(out, indent=2))
+    return 0
+
+
+def _cmd_show(args) -> int:
+    import numpy as np
+
+    from .record import Record, RecordFormatError
+    from .state import X
+
+    try:
+        rec = Record.load(args.file)
+    except RecordFormatError as exc:
+        print(f"eshpc show: error: {exc}", file=sys.stderr)
+        return 2
+    d = np.linalg.norm(rec.x[:, X.xL] - rec.x[:, X.xQ], axis=1)
+    l = float(rec.metadata.get("plant_params", {}).get("l", float("nan")))
+    summary = {
+        "file": str(args.file), "samples": len(rec), "duration_s": float(rec.t[-1] - rec.t[0]),
+        "controller": rec.metadata.get("controller"), "seed": rec.metadata.get("seed"),
+        "slack_share": float(np.mean(rec.s == 0)), "impacts": len(rec.impacts()),
+        "max_tension_N": float(rec.tension.max()),
+        "max_taut_length_error_m": float(np.abs(d[rec.s == 1] - l).max()) if (rec.s == 1).any() else 0.0,
+        "controller_failures": rec.metadata.get("controller_failures"), "diverged": rec.metadata.get("diverged"),
+    }
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
+def _cmd_simulate(args) -> int:
+    from . import (QuadrotorSE3Controller, SystemParams, drop_state, hover_state, simulate, swing_state)
+
+    params = SystemParams()
+    x0 = {"hover": hover_state, "swing": swing_state, "drop": drop_state}[args.scenario](params)
+    rec = simulate(QuadrotorSE3Controller(params), x0, args.duration, seed=args.seed, progress=not args.json,
+                   metadata={"scenario": args.scenario, "command": " ".join(sys.argv)})
+    path = rec.save(args.out) if args.out else None
+    summary = {"scenario": args.scenario, "duration_s": args.duration, "samples": len(rec),
+               "impacts": len(rec.impacts()), "slack_share": float((rec.s == 0).mean()),
+               "saved": str(path) if path else None}
+    print(json.dumps(summary) if args.json else "\n".join(f"{k}: {v}" for k, v in summary.items()))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="eshpc", description="ES-HPC-MPC from first principles: model, simulator and tools.")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    s = sub.add_parser("info", help="parameters and package versions as JSON")
+    s.set_defaults(func=_cmd_info)
+    s = sub.add_parser("show", help="summarise a saved flight record (.npz)")
+    s.add_argument("file", help="a record written by eshpc (Record.save / --out)")
+    s.set_defaults(func=_cmd_show)
+    s = sub.add_parser("simulate", help="fly one of the first chapter's scenarios with the SE(3) controller")
+    s.add_argument("--scenario", choices=SCENARIOS, default="drop", help="initial condition (default: drop)")
+    s.add_argument("--duration", type=_positive, default=5.0, help="seconds to simulate (default: 5)")
+    s.add_argument("--seed", type=int, default=0, help="recorded with the result (the flight is deterministic)")
+    s.add_argument("--out", help="save the record to this .npz file")
+    s.add_argument("--json", action="store_true", help="print a one-line JSON summary, no progress bar")
+    s.set_defaults(func=_cmd_simulate)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
