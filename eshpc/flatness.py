@@ -1,0 +1,119 @@
+"""Differential flatness of the quadrotor with a taut cable (Sreenath, Lee and Kumar,
+CDC 2013): the payload position x_L(t) and the yaw psi(t) determine everything else.
+
+    a        = x_L'' + g e3
+    xi       = -a / |a|,               tension T = m_L |a|
+    x_Q      = x_L - l xi              (and its derivatives v_Q, a_Q)
+    f R e3   = m_Q (a_Q + g e3) + m_L a       (quadrotor Newton, with T xi = -m_L a)
+    b3 = f R e3 / f,  b2 = b3 x b1c / |b3 x b1c|,  b1 = b2 x b3,  b1c = (cos psi, sin psi, 0)
+    omega_d  = (R_d^T R_d')^vee,  tau_d = J omega_d' + omega_d x J omega_d
+
+All time derivatives come from CasADi's automatic differentiation of the
+trajectory's expression, so they are exact (x_L is needed up to its 6th derivative).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import casadi as ca
+import numpy as np
+
+from .params import SystemParams
+from .so3 import rot_to_quat, vee
+from .state import NX, X
+from .trajectories import Trajectory
+
+__all__ = ["FlatReference", "flat_reference"]
+
+_E3 = ca.DM([0.0, 0.0, 1.0])
+
+
+def _d(expr, t):
+    return ca.jacobian(expr, t)
+
+
+class FlatReference:
+    """The full taut-mode reference of a payload trajectory.
+
+    ``at(t)`` returns a dict of numpy arrays: x_L, v_L, a_L, x_Q, v_Q, a_Q, xi, xi_dot,
+    tension, f, R_d (3x3), q_d, omega_d, omega_dot_d, tau_d, psi; ``state(t)`` the
+    22-dimensional reference state (x_L^C filled from the geometry), and ``rate(t)`` the
+    time derivative of its first 19 entries, which the ES-CLF's V-dot needs."""
+
+    def __init__(self, params: SystemParams, trajectory: Trajectory):
+        if not isinstance(trajectory, Trajectory):
+            raise ValueError(f"trajectory must be an eshpc Trajectory, got {type(trajectory).__name__}")
+        self.params = params
+        self.trajectory = trajectory
+        self._fn = _reference_function(params, trajectory)
+        self._last_q = None
+
+    def at(self, t: float) -> dict:
+        out = self._fn(t=float(t))
+        r = {k: np.asarray(v).reshape(-1) for k, v in out.items()}
+        r["R_d"] = np.asarray(out["R_d"]).reshape(3, 3, order="F")  # CasADi is column-major
+        r["tension"] = float(r["tension"][0])
+        r["f"] = float(r["f"][0])
+        r["psi"] = float(r["psi"][0])
+        q = rot_to_quat(r["R_d"])
+        if self._last_q is not None and q @ self._last_q < 0:  # keep the quaternion continuous
+            q = -q
+        self._last_q = q
+        r["q_d"] = q
+        r["u"] = np.concatenate([[r["f"]], r["tau_d"]])
+        return r
+
+    def state(self, t: float, r: dict | None = None) -> np.ndarray:
+        from .model import payload_in_camera
+
+        r = self.at(t) if r is None else r
+        x = np.zeros(NX)
+        x[X.xL], x[X.vL], x[X.xQ], x[X.vQ] = r["x_L"], r["v_L"], r["x_Q"], r["v_Q"]
+        x[X.q], x[X.omega] = r["q_d"], r["omega_d"]
+        x[X.xLC] = np.asarray(payload_in_camera(self.params)(x)).ravel()
+        return x
+
+    def rate(self, t: float, r: dict | None = None) -> np.ndarray:
+        """d/dt of the reference state's first 19 entries (x_L^C excluded)."""
+        r = self.at(t) if r is None else r
+        q, w = r["q_d"], r["omega_d"]
+        qw, qv = q[0], q[1:]
+        q_dot = 0.5 * np.concatenate([[-qv @ w], qw * w + np.cross(qv, w)])
+        return np.concatenate([r["v_L"], r["a_L"], r["v_Q"], r["a_Q"], q_dot, r["omega_dot_d"]])
+
+
+@functools.lru_cache(maxsize=64)
+def _reference_function(params: SystemParams, trajectory: Trajectory) -> ca.Function:
+    t = ca.SX.sym("t")
+    xL, psi = trajectory.expr(t)
+    vL = _d(xL, t)
+    aL = _d(vL, t)
+    a = aL + params.g * _E3
+    na = ca.norm_2(a)
+    xi = -a / na
+    xQ = xL - params.l * xi
+    vQ = _d(xQ, t)
+    aQ = _d(vQ, t)
+    F = params.m_Q * (aQ + params.g * _E3) + params.m_L * a
+    f = ca.norm_2(F)
+    b3 = F / f
+    b1c = ca.vertcat(ca.cos(psi), ca.sin(psi), 0)
+    b2 = ca.cross(b3, b1c)
+    b2 = b2 / ca.norm_2(b2)
+    b1 = ca.cross(b2, b3)
+    Rd = ca.horzcat(b1, b2, b3)
+    Rd_dot = ca.horzcat(*[_d(Rd[:, i], t) for i in range(3)])
+    omega = vee(ca.mtimes(Rd.T, Rd_dot))
+    omega_dot = _d(omega, t)
+    J = ca.DM(params.J)
+    tau = ca.mtimes(J, omega_dot) + ca.cross(omega, ca.mtimes(J, omega))
+    outs = {"x_L": xL, "v_L": vL, "a_L": aL, "x_Q": xQ, "v_Q": vQ, "a_Q": aQ, "xi": xi,
+            "xi_dot": _d(xi, t), "tension": params.m_L * na, "f": f, "R_d": ca.reshape(Rd, 9, 1),
+            "omega_d": omega, "omega_dot_d": omega_dot, "tau_d": tau, "psi": psi}
+    return ca.Function("flat_reference", {"t": t, **outs}, ["t"], list(outs))
+
+
+def flat_reference(params: SystemParams, trajectory: Trajectory) -> FlatReference:
+    """The :class:`FlatReference` of ``trajectory`` for the system ``params``."""
+    return FlatReference(params, trajectory)

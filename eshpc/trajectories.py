@@ -1,0 +1,243 @@
+"""Payload reference trajectories as CasADi expressions of time.
+
+Each trajectory gives the payload position x_L(t) and the yaw psi(t) (the flat
+outputs of the quadrotor-payload system, Sreenath et al. 2013) as smooth symbolic
+expressions, so every time derivative that differential flatness needs (up to the
+6th, for the angular acceleration) is exact, by automatic differentiation.
+
+* :class:`Lissajous` - x = c_x + A sin(w t), y = c_y + A sin(2 w t), z = c_z, the
+  simulation study's family, parameterised by its peak speed A w sqrt(5), with an
+  optional smooth ramp-in so the flight starts from rest.
+* :class:`StraightLine` - accelerate, cruise at ``max_speed``, decelerate.
+* :class:`PointToPoint` - a rest-to-rest move (the paper's 1.5 m in 1.5 s).
+* :class:`Hover` - a fixed point.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+__all__ = ["Trajectory", "Lissajous", "StraightLine", "PointToPoint", "Hover", "smoothstep",
+           "trajectory_from_name", "TRAJECTORIES"]
+
+#: smoothness order: the blend's derivatives 1..K vanish at both ends (K = 6 -> degree 13)
+_K = 6
+
+
+def _smoothstep_coeffs(k: int = _K) -> np.ndarray:
+    """Coefficients (highest first) of the polynomial S on [0, 1] with S(0) = 0, S(1) = 1
+    and derivatives 1..k zero at both ends (degree 2k + 1)."""
+    n = 2 * k + 2
+    A, b = [], []
+    for end in (0.0, 1.0):
+        for d in range(k + 1):
+            row = [0.0] * n
+            for p in range(d, n):  # coefficient index p (lowest first): d/dx^d x^p
+                row[p] = math.perm(p, d) * end ** (p - d)
+            A.append(row)
+            b.append(1.0 if (end == 1.0 and d == 0) else 0.0)
+    low_first = np.linalg.solve(np.array(A), np.array(b))
+    return low_first[::-1]
+
+
+_S = _smoothstep_coeffs()
+_S_INT = np.polyint(_S)  # antiderivative, zero at 0
+
+
+def _polyval(c, x):
+    out = 0
+    for a in c:
+        out = out * x + float(a)
+    return out
+
+
+def smoothstep(tau):
+    """S(tau): 0 for tau <= 0, 1 for tau >= 1, a degree-13 polynomial in between whose first
+    six derivatives vanish at both ends (a CasADi expression or a number)."""
+    inside = _polyval(_S, tau)
+    return ca.if_else(tau <= 0, 0, ca.if_else(tau >= 1, 1, inside))
+
+
+def _smoothstep_integral(tau):
+    """int_0^tau S (continuous, linear beyond 1)."""
+    inside = _polyval(_S_INT, tau)
+    end = float(np.polyval(_S_INT, 1.0))
+    return ca.if_else(tau <= 0, 0, ca.if_else(tau >= 1, end + (tau - 1), inside))
+
+
+def _vec3(name, v):
+    a = np.asarray(v, dtype=float).reshape(-1)
+    if a.shape != (3,) or not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} must be a finite 3-vector, got {v!r}")
+    return a
+
+
+def _pos(name, v):
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number, got {v!r}") from None
+    if not (math.isfinite(f) and f > 0):
+        raise ValueError(f"{name} must be a positive number, got {v!r}")
+    return f
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """Base: subclasses define :meth:`expr` (payload position and yaw as SX of t)."""
+
+    duration: float = field(default=10.0)
+
+    def expr(self, t):  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def config(self) -> dict:
+        d = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in self.__dict__.items()}
+        return {"kind": type(self).__name__, **d}
+
+    def function(self) -> ca.Function:
+        """``t -> (x_L, psi)``."""
+        t = ca.SX.sym("t")
+        p, psi = self.expr(t)
+        return ca.Function(type(self).__name__, [t], [p, psi], ["t"], ["x_L", "psi"])
+
+    def sample(self, times) -> np.ndarray:
+        """Payload positions (K, 3) at ``times``."""
+        f = self.function()
+        return np.array([np.asarray(f(t)[0]).ravel() for t in np.asarray(times, float)])
+
+
+@dataclass(frozen=True)
+class Lissajous(Trajectory):
+    """x = c_x + A sin(w t'), y = c_y + A sin(2 w t'), z = c_z, with w = v_peak / (A sqrt 5)
+    (the peak speed A w sqrt 5 is reached where both sines cross zero). ``ramp`` seconds of
+    smooth time-warp t'(t) start the flight from rest; 0 gives the plain curve."""
+
+    peak_speed: float = 2.4
+    amplitude: float = 1.0
+    center: tuple = (0.0, 0.0, 1.0)
+    ramp: float = 2.0
+    duration: float = 20.0
+    yaw: float = 0.0
+
+    def __post_init__(self):
+        object.__setattr__(self, "peak_speed", _pos("Lissajous.peak_speed", self.peak_speed))
+        object.__setattr__(self, "amplitude", _pos("Lissajous.amplitude", self.amplitude))
+        object.__setattr__(self, "center", tuple(_vec3("Lissajous.center", self.center)))
+        object.__setattr__(self, "duration", _pos("Lissajous.duration", self.duration))
+        if not (math.isfinite(self.ramp) and self.ramp >= 0):
+            raise ValueError(f"Lissajous.ramp must be >= 0 s, got {self.ramp!r}")
+
+    @property
+    def omega(self) -> float:
+        return self.peak_speed / (self.amplitude * math.sqrt(5.0))
+
+    def warped_time(self, t):
+        if self.ramp == 0:
+            return t
+        # t' = int_0^t S(s / ramp) ds: t'' rises smoothly from 0 to 1 over the ramp
+        return self.ramp * _smoothstep_integral(t / self.ramp)
+
+    def expr(self, t):
+        tw = self.warped_time(t)
+        w, A = self.omega, self.amplitude
+        c = self.center
+        p = ca.vertcat(c[0] + A * ca.sin(w * tw), c[1] + A * ca.sin(2 * w * tw), c[2] + 0 * t)
+        return p, self.yaw + 0 * t
+
+
+@dataclass(frozen=True)
+class StraightLine(Trajectory):
+    """Along ``direction`` from ``start``: accelerate over ``accel_time`` to ``max_speed``,
+    cruise, decelerate over ``accel_time`` to rest at ``length`` metres."""
+
+    length: float = 6.0
+    max_speed: float = 2.0
+    accel_time: float = 1.5
+    start: tuple = (-3.0, 0.0, 1.0)
+    direction: tuple = (1.0, 0.0, 0.0)
+    duration: float = 6.5
+    yaw: float = 0.0
+
+    def __post_init__(self):
+        for k in ("length", "max_speed", "accel_time", "duration"):
+            object.__setattr__(self, k, _pos(f"StraightLine.{k}", getattr(self, k)))
+        object.__setattr__(self, "start", tuple(_vec3("StraightLine.start", self.start)))
+        d = _vec3("StraightLine.direction", self.direction)
+        if np.linalg.norm(d) == 0:
+            raise ValueError("StraightLine.direction must be non-zero")
+        object.__setattr__(self, "direction", tuple(d / np.linalg.norm(d)))
+        accel_dist = self.max_speed * self.accel_time * float(np.polyval(_S_INT, 1.0))
+        if 2 * accel_dist > self.length:
+            raise ValueError(
+                f"StraightLine: reaching {self.max_speed} m/s and stopping needs {2 * accel_dist:.2f} m, "
+                f"more than length = {self.length} m; lower max_speed or raise length")
+
+    @property
+    def cruise_time(self) -> float:
+        accel_dist = self.max_speed * self.accel_time * float(np.polyval(_S_INT, 1.0))
+        return (self.length - 2 * accel_dist) / self.max_speed
+
+    def expr(self, t):
+        Ta, Tc, v = self.accel_time, self.cruise_time, self.max_speed
+        # speed v (S(t/Ta) - S((t - Ta - Tc)/Ta)); distance is its integral
+        s = v * Ta * (_smoothstep_integral(t / Ta) - _smoothstep_integral((t - Ta - Tc) / Ta))
+        p = ca.DM(self.start) + ca.DM(self.direction) * s
+        return p, self.yaw + 0 * t
+
+
+@dataclass(frozen=True)
+class PointToPoint(Trajectory):
+    """Rest-to-rest move of ``distance`` metres along ``direction`` in ``move_time`` seconds,
+    starting at ``t0`` (the paper's dynamically infeasible step: 1.5 m in 1.5 s)."""
+
+    distance: float = 1.5
+    move_time: float = 1.5
+    t0: float = 1.0
+    start: tuple = (0.0, 0.0, 1.0)
+    direction: tuple = (1.0, 0.0, 0.0)
+    duration: float = 5.0
+    yaw: float = 0.0
+
+    def __post_init__(self):
+        for k in ("distance", "move_time", "duration"):
+            object.__setattr__(self, k, _pos(f"PointToPoint.{k}", getattr(self, k)))
+        object.__setattr__(self, "start", tuple(_vec3("PointToPoint.start", self.start)))
+        d = _vec3("PointToPoint.direction", self.direction)
+        if np.linalg.norm(d) == 0:
+            raise ValueError("PointToPoint.direction must be non-zero")
+        object.__setattr__(self, "direction", tuple(d / np.linalg.norm(d)))
+
+    def expr(self, t):
+        s = self.distance * smoothstep((t - self.t0) / self.move_time)
+        return ca.DM(self.start) + ca.DM(self.direction) * s, self.yaw + 0 * t
+
+
+@dataclass(frozen=True)
+class Hover(Trajectory):
+    """The payload held at ``position``."""
+
+    position: tuple = (0.0, 0.0, 1.0)
+    duration: float = 10.0
+    yaw: float = 0.0
+
+    def __post_init__(self):
+        object.__setattr__(self, "position", tuple(_vec3("Hover.position", self.position)))
+        object.__setattr__(self, "duration", _pos("Hover.duration", self.duration))
+
+    def expr(self, t):
+        return ca.DM(self.position) + 0 * t, self.yaw + 0 * t
+
+
+TRAJECTORIES = {"lissajous": Lissajous, "line": StraightLine, "step": PointToPoint, "hover": Hover}
+
+
+def trajectory_from_name(name: str, **kwargs) -> Trajectory:
+    """Build a trajectory by its CLI name; unknown names list the valid ones."""
+    if name not in TRAJECTORIES:
+        raise ValueError(f"unknown trajectory {name!r}; valid: {', '.join(TRAJECTORIES)}")
+    return TRAJECTORIES[name](**kwargs)

@@ -1,0 +1,80 @@
+"""Differential flatness: the reference must be a solution of the model."""
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from eshpc import SystemParams, X, hybrid_dynamics
+from eshpc.flatness import flat_reference
+from eshpc.lagrangian import rotation_matrix
+from eshpc.trajectories import Hover, Lissajous, PointToPoint, StraightLine, smoothstep, trajectory_from_name
+
+TRAJS = [Lissajous(), Lissajous(peak_speed=3.5, yaw=0.7, ramp=0.0), StraightLine(), PointToPoint(), Hover()]
+
+
+@pytest.mark.parametrize("traj", TRAJS, ids=lambda t: type(t).__name__)
+def test_reference_satisfies_the_model(params, traj):
+    """f(x_ref(t), u_ref(t), s=1) equals d/dt x_ref(t) at every sampled time."""
+    ref = flat_reference(params, traj)
+    f = hybrid_dynamics(params)
+    for t in np.linspace(0, traj.duration, 97):
+        r = ref.at(t)
+        x = ref.state(t, r)
+        xdot = np.asarray(f(x, r["u"], 1)).ravel()[:19]
+        np.testing.assert_allclose(xdot, ref.rate(t, r), atol=1e-9)
+        assert r["tension"] > 0
+        np.testing.assert_allclose(np.linalg.norm(x[X.xL] - x[X.xQ]), params.l, rtol=1e-12)
+        np.testing.assert_allclose(rotation_matrix(r["q_d"]), r["R_d"], atol=1e-12)
+
+
+def test_derivatives_match_finite_differences(params):
+    traj = Lissajous(peak_speed=3.0)
+    ref = flat_reference(params, traj)
+    h = 1e-5
+    for t in (0.5, 2.3, 7.1):
+        a, b = ref.at(t - h), ref.at(t + h)
+        r = ref.at(t)
+        np.testing.assert_allclose((b["x_L"] - a["x_L"]) / (2 * h), r["v_L"], atol=1e-7)
+        np.testing.assert_allclose((b["a_Q"] - a["a_Q"]) / (2 * h), ((ref.at(t + 2 * h)["v_Q"] - 2 * r["v_Q"] + ref.at(t - 2 * h)["v_Q"]) / (4 * h * h)), atol=1e-2)
+        np.testing.assert_allclose((b["omega_d"] - a["omega_d"]) / (2 * h), r["omega_dot_d"], atol=1e-5)
+
+
+def test_open_loop_flat_inputs_recover_the_trajectory(params):
+    """Feeding the flat inputs into the model from the reference's initial state
+    retraces the trajectory (for a short while: the open loop is unstable)."""
+    traj = Lissajous(peak_speed=1.5)
+    ref = flat_reference(params, traj)
+    f = hybrid_dynamics(params)
+    x0 = ref.state(0.0)
+    sol = solve_ivp(lambda t, x: np.asarray(f(x, ref.at(t)["u"], 1)).ravel(), (0, 1.5), x0,
+                    rtol=1e-10, atol=1e-10, dense_output=True)
+    for t in np.linspace(0, 1.5, 7):
+        np.testing.assert_allclose(sol.sol(t)[X.xL], ref.at(t)["x_L"], atol=1e-5)
+
+
+def test_lissajous_peak_speed_and_ramp():
+    tr = Lissajous(peak_speed=2.4, ramp=0.0)
+    ref = flat_reference(SystemParams(), tr)
+    assert np.linalg.norm(ref.at(0.0)["v_L"]) == pytest.approx(2.4, rel=1e-12)
+    speeds = [np.linalg.norm(ref.at(t)["v_L"]) for t in np.linspace(0, 10, 2001)]
+    assert max(speeds) == pytest.approx(2.4, rel=1e-4)
+    ramped = flat_reference(SystemParams(), Lissajous(peak_speed=2.4, ramp=2.0))
+    assert np.linalg.norm(ramped.at(0.0)["v_L"]) == 0.0
+
+
+def test_point_to_point_is_rest_to_rest(params):
+    tr = PointToPoint(distance=1.5, move_time=1.5, t0=1.0)
+    ref = flat_reference(params, tr)
+    assert np.allclose(ref.at(0.5)["v_L"], 0) and np.allclose(ref.at(3.0)["v_L"], 0)
+    np.testing.assert_allclose(ref.at(3.0)["x_L"] - ref.at(0.0)["x_L"], [1.5, 0, 0], atol=1e-12)
+    s = [float(smoothstep(x)) for x in (-1, 0, 0.5, 1, 2)]
+    assert s == [0, 0, pytest.approx(0.5), 1, 1]
+
+
+def test_bad_trajectories():
+    with pytest.raises(ValueError, match="peak_speed"):
+        Lissajous(peak_speed=-1)
+    with pytest.raises(ValueError, match="lower max_speed"):
+        StraightLine(length=1.0, max_speed=3.0)
+    with pytest.raises(ValueError, match="valid: lissajous"):
+        trajectory_from_name("circle")
