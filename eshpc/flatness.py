@@ -109,7 +109,7 @@ def _reference_function(params: SystemParams, trajectory: Trajectory) -> ca.Func
     J = ca.DM(params.J)
     tau = ca.mtimes(J, omega_dot) + ca.cross(omega, ca.mtimes(J, omega))
     outs = {"x_L": xL, "v_L": vL, "a_L": aL, "x_Q": xQ, "v_Q": vQ, "a_Q": aQ, "xi": xi,
-            "xi_dot": _d(xi, t), "tension": params.m_L * na, "f": f, "R_d": ca.reshape(Rd, 9, 1),
+            "xi_dot": _d(xi, t), "xi_ddot": _d(_d(xi, t), t), "tension": params.m_L * na, "f": f, "R_d": ca.reshape(Rd, 9, 1),
             "omega_d": omega, "omega_dot_d": omega_dot, "tau_d": tau, "psi": psi}
     return ca.Function("flat_reference", {"t": t, **outs}, ["t"], list(outs))
 
