@@ -5,6 +5,9 @@ parts:
   - caption: The model
     chapters:
       - file: book/hybrid_dynamics
+  - caption: Stability and perception
+    chapters:
+      - file: book/stability
   - caption: Appendix
     chapters:
       - file: book/notation

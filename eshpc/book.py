@@ -9,7 +9,7 @@ from pathlib import Path
 
 from .config import fast_mode
 
-__all__ = ["mode_banner", "animation_path", "show_animation"]
+__all__ = ["mode_banner", "animation_path", "show_animation", "markdown_table"]
 
 
 def mode_banner():
@@ -54,3 +54,17 @@ def show_animation(path, height: int = 480, title: str = "meshcat animation"):
     with warnings.catch_warnings():  # IPython suggests IFrame, which cannot inline a page
         warnings.simplefilter("ignore")
         display(HTML(tag))
+
+
+def markdown_table(rows, columns=None):
+    """Display a list of dicts as a Markdown table (rendered by the book, readable in Jupyter)."""
+    from IPython.display import Markdown, display
+
+    rows = list(rows)
+    if not rows:
+        raise ValueError("markdown_table needs at least one row")
+    columns = columns or list(rows[0])
+    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+    for r in rows:
+        lines.append("| " + " | ".join(str(r.get(c, "")).replace("|", "\\|") for c in columns) + " |")
+    display(Markdown("\n".join(lines)))

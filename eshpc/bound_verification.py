@@ -37,10 +37,12 @@ class BoundReport:
     worst_excess: float  # max lhs - rhs
     worst_sample: dict = field(default_factory=dict)
     domain: str = ""
+    worst_relative_excess: float = 0.0  # max (lhs - rhs) / |rhs|: <= 0 where it holds
 
     def row(self) -> dict:
         return {"check": self.name, "statement": self.statement, "samples": self.n,
                 "holds": "yes" if self.holds else "NO", "worst lhs/rhs": f"{self.worst_ratio:.4g}",
+                "worst (lhs-rhs)/|rhs|": f"{self.worst_relative_excess:.3g}",
                 "worst lhs-rhs": f"{self.worst_excess:.3g}", "domain": self.domain}
 
 
@@ -56,7 +58,10 @@ def check_inequality(name: str, statement: str, lhs, rhs, samples: dict | None =
         ratio = np.where(np.abs(rhs) > 0, lhs / np.abs(rhs), np.where(lhs > 0, np.inf, 0.0))
     k = int(np.argmax(excess / np.maximum(np.abs(rhs), 1e-300))) if not holds else int(np.argmax(ratio))
     sample = {key: np.asarray(v)[k] for key, v in (samples or {}).items()}
-    return BoundReport(name, statement, lhs.size, holds, float(np.max(ratio)), float(np.max(excess)), sample, domain)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rel = np.where(np.abs(rhs) > 0, excess / np.abs(rhs), np.where(excess > tol, np.inf, 0.0))
+    return BoundReport(name, statement, lhs.size, holds, float(np.max(ratio)), float(np.max(excess)), sample, domain,
+                       float(np.max(rel)))
 
 
 # -- samplers -------------------------------------------------------------------

@@ -28,7 +28,7 @@ from .flatness import FlatReference
 from .params import SystemParams
 from .state import NU, U, X
 
-__all__ = ["GeometricGains", "GeometricPayloadController"]
+__all__ = ["GeometricGains", "GeometricPayloadController", "clf_gains_for"]
 
 _E3 = np.array([0.0, 0.0, 1.0])
 
@@ -67,6 +67,20 @@ class GeometricGains:
         for k, v in asdict(self).items():
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
                 raise ValueError(f"GeometricGains.{k} must be a positive number, got {v!r}")
+
+
+def clf_gains_for(gains: GeometricGains, params: SystemParams, fraction: float = 0.5):
+    """ES-CLF gains matching this controller's ideal loops: the slack-mode quadrotor loop
+    (k_q = m_Q w_quad^2, ...), the attitude loop (k_R = lambda w_att^2, ...) and the payload
+    loop as the payload sees it (k_l = m_L w_load^2, ...)."""
+    from .lyapunov import matched_gains
+
+    lam = params.inertia_eigenvalues[0]
+    return matched_gains(
+        k_q=params.m_Q * gains.w_quad**2, k_vq=2 * params.m_Q * gains.z_quad * gains.w_quad,
+        k_R=lam * gains.w_att**2, k_omega=2 * lam * gains.z_att * gains.w_att,
+        k_l=params.m_L * gains.w_load**2, k_vl=2 * params.m_L * gains.z_load * gains.w_load,
+        params=params, fraction=fraction)
 
 
 class GeometricPayloadController:

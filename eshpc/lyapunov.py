@@ -32,7 +32,7 @@ from .params import SystemParams
 from .so3 import quat_to_rot, vee
 from .state import NU, NX, X
 
-__all__ = ["ClfGains", "derive_gains", "bound_matrices", "paper_bound_matrices", "check_gains",
+__all__ = ["ClfGains", "derive_gains", "matched_gains", "bound_matrices", "paper_bound_matrices", "check_gains",
            "clf_expressions", "clf_functions", "NR", "PSI_MAX"]
 
 NR = 19  #: size of the reference vector r
@@ -95,6 +95,24 @@ def derive_gains(params: SystemParams = SystemParams(), c_1: float = 1.0, c_2: f
     k_w = c_2 + 0.35
     k_R = margin * max(c_2 * c_2 / lm, c_2 * lM * k_w * k_w / (4 * lm * lm * (k_w - c_2)))
     return ClfGains(k_q=k_q, c_1=c_1, k_R=k_R, c_2=c_2, k_l=k_l, c_3=c_3, k_vq=k_vq, k_omega=k_w, k_vl=k_vl)
+
+
+def matched_gains(k_q: float, k_vq: float, k_R: float, k_omega: float, k_l: float, k_vl: float,
+                  params: SystemParams = SystemParams(), fraction: float = 0.5) -> ClfGains:
+    """ES-CLF gains whose (k, k_v) pairs are those of a given controller's ideal loops
+    (m e'' = -k e - k_v e', J e_w' = -k_R e_R - k_w e_w), with each cross gain c set to
+    ``fraction`` of the largest value that keeps the lower bound and decay matrix positive
+    definite. Use it to evaluate the ES-CLF along a controller with other gains."""
+    if not 0 < fraction < 1:
+        raise ValueError(f"fraction must lie in (0, 1), got {fraction!r}")
+    lm, lM = params.inertia_eigenvalues
+
+    def cross(k, kv, m):
+        return fraction * min(4 * m * k * kv / (kv * kv + 4 * m * k), math.sqrt(k * m), kv)
+
+    c2_max = min(4 * k_R * k_omega * lm * lm / (lM * k_omega**2 + 4 * k_R * lm * lm), math.sqrt(k_R * lm), k_omega)
+    return ClfGains(k_q=k_q, c_1=cross(k_q, k_vq, params.m_Q), k_R=k_R, c_2=fraction * c2_max, k_l=k_l,
+                    c_3=cross(k_l, k_vl, params.m_L), k_vq=k_vq, k_omega=k_omega, k_vl=k_vl)
 
 
 def paper_bound_matrices(gains: ClfGains = ClfGains(), params: SystemParams = SystemParams()) -> dict:
@@ -215,6 +233,8 @@ def clf_functions(params: SystemParams = SystemParams(), gains: ClfGains = ClfGa
     * ``V(x, r, s)``, ``blocks(x, r) -> (V_xQ, V_q, V_xL, Psi)``, ``z(x, r)``,
       ``zWz(x, r, s)`` = |z|^2_W,
     * ``Vdot(x, u, r, r_dot, s)``: the Lie derivative through the hybrid model,
+    * ``blocks_dot(x, u, r, r_dot, s)``: each block's Lie derivative and its decay bound
+      -z_b^T W_b z_b,
     * ``errors(x, r) -> (e_xQ, e_vQ, e_R, e_w, e_xL, e_vL)``.
     """
     x = ca.SX.sym("x", NX)
@@ -225,7 +245,19 @@ def clf_functions(params: SystemParams = SystemParams(), gains: ClfGains = ClfGa
     ex = clf_expressions(params, gains, x, r, s, eps)
     xdot = dynamics_expr(params, x, u, s)
     V = ex["V"]
-    Vdot = ca.mtimes(ca.jacobian(V, x), xdot) + ca.mtimes(ca.jacobian(V, r), rdot)
+
+    def lie(expr):
+        return ca.mtimes(ca.jacobian(expr, x), xdot) + ca.mtimes(ca.jacobian(expr, r), rdot)
+
+    Vdot = lie(V)
+    W = bound_matrices(gains, params)
+    z = ex["z"]
+
+    def zWz(M, a, b):
+        return M[0, 0] * a * a + 2 * M[0, 1] * a * b + M[1, 1] * b * b
+
+    block_dots = [lie(ex["V_xQ"]), lie(ex["V_q"]), lie(ex["V_xL"])]
+    block_bounds = [-zWz(W["W1"], z[0], z[1]), -zWz(W["W2"], z[2], z[3]), -zWz(W["W3"], z[4], z[5])]
     return {
         "V": ca.Function("V", [x, r, s], [V], ["x", "r", "s"], ["V"]),
         "blocks": ca.Function("V_blocks", [x, r], [ex["V_xQ"], ex["V_q"], ex["V_xL"], ex["Psi"]],
@@ -233,6 +265,9 @@ def clf_functions(params: SystemParams = SystemParams(), gains: ClfGains = ClfGa
         "z": ca.Function("z", [x, r], [ex["z"]], ["x", "r"], ["z"]),
         "zWz": ca.Function("zWz", [x, r, s], [ex["zWz"]], ["x", "r", "s"], ["zWz"]),
         "Vdot": ca.Function("Vdot", [x, u, r, rdot, s], [Vdot], ["x", "u", "r", "r_dot", "s"], ["Vdot"]),
+        "blocks_dot": ca.Function("V_blocks_dot", [x, u, r, rdot, s], block_dots + block_bounds,
+                                  ["x", "u", "r", "r_dot", "s"],
+                                  ["V_xQ_dot", "V_q_dot", "V_xL_dot", "W1_bound", "W2_bound", "W3_bound"]),
         "errors": ca.Function("errors", [x, r], [ex[k] for k in ("e_xQ", "e_vQ", "e_R", "e_w", "e_xL", "e_vL")],
                               ["x", "r"], ["e_xQ", "e_vQ", "e_R", "e_w", "e_xL", "e_vL"]),
     }
