@@ -8,6 +8,7 @@ parts:
   - caption: Stability and perception
     chapters:
       - file: book/stability
+      - file: book/perception
   - caption: Appendix
     chapters:
       - file: book/notation

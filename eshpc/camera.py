@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["CameraIntrinsics", "project"]
+__all__ = ["CameraIntrinsics", "project", "render_payload_image"]
 
 
 @dataclass(frozen=True)
@@ -60,3 +60,25 @@ def project(intrinsics: CameraIntrinsics, p_c) -> tuple[np.ndarray, bool]:
     uv = np.array([intrinsics.fx * p[0] / p[2] + intrinsics.cx, intrinsics.fy * p[1] / p[2] + intrinsics.cy])
     inside = bool(0 <= uv[0] < intrinsics.width and 0 <= uv[1] < intrinsics.height)
     return uv, inside
+
+
+def render_payload_image(intrinsics: CameraIntrinsics, p_c, radius: float = 0.03, scale: int = 4) -> np.ndarray:
+    """A synthetic grey-level image (height/scale x width/scale) of the payload, a sphere of
+    ``radius`` [m] at camera-frame position ``p_c``, seen by the downward camera: floor
+    texture at mid grey, the payload a dark shaded disk of its projected size. Returns
+    values in [0, 1]; an empty floor if the payload is behind the camera."""
+    if not (isinstance(scale, int) and scale >= 1):
+        raise ValueError(f"scale must be a whole number >= 1, got {scale!r}")
+    h, w = intrinsics.height // scale, intrinsics.width // scale
+    vv, uu = np.mgrid[0:h, 0:w]
+    img = 0.75 + 0.05 * ((uu // 20 + vv // 20) % 2)  # a checker floor, so motion is visible
+    p = np.asarray(p_c, dtype=float).reshape(3)
+    if p[2] <= radius:
+        return img
+    (u, v), _ = project(intrinsics, p)
+    rpix = intrinsics.fx * radius / p[2] / scale
+    d2 = (uu - u / scale) ** 2 + (vv - v / scale) ** 2
+    disk = d2 <= rpix**2
+    shade = 0.15 + 0.25 * np.sqrt(np.clip(d2 / max(rpix**2, 1e-12), 0, 1))
+    img[disk] = shade[disk]
+    return img
