@@ -14,6 +14,13 @@ Public API (stable):
 * :class:`QuadrotorSE3Controller` - a geometric quadrotor position controller.
 * :func:`hover_state`, :func:`swing_state`, :func:`drop_state`, :func:`make_state`.
 * :func:`fast_mode` - whether ESHPC_FAST=1 shortens runs.
+* References: :class:`Lissajous`, :class:`StraightLine`, :class:`PointToPoint`,
+  :class:`Hover` (payload trajectories) and :func:`flat_reference` (differential flatness).
+* Stability: :class:`ClfGains`, :func:`bound_matrices`, :func:`clf_functions` (paper
+  Section IV-B to IV-E, with the verified corrections).
+* Perception: :class:`CameraIntrinsics`, :class:`PerceptionBarrier`, :func:`default_barrier`,
+  :func:`barrier_functions` (Section IV-F).
+* :class:`GeometricPayloadController` - geometric tracking in both cable modes.
 """
 
 from .config import fast_mode
@@ -26,6 +33,12 @@ from .runner import simulate
 from .scenarios import drop_state, hover_state, make_state, swing_state
 from .se3_control import QuadrotorSE3Controller, SE3Gains
 from .state import NU, NX, U, X
+from .trajectories import Hover, Lissajous, PointToPoint, StraightLine
+from .flatness import FlatReference, flat_reference
+from .lyapunov import ClfGains, bound_matrices, clf_functions
+from .camera import CameraIntrinsics
+from .perception import PerceptionBarrier, barrier_functions, default_barrier
+from .geometric import GeometricGains, GeometricPayloadController
 
 __version__ = "0.1.0"
 
@@ -36,4 +49,8 @@ __all__ = [
     "simulate", "Record", "RecordFormatError",
     "QuadrotorSE3Controller", "SE3Gains",
     "hover_state", "swing_state", "drop_state", "make_state", "fast_mode",
+    "Lissajous", "StraightLine", "PointToPoint", "Hover", "FlatReference", "flat_reference",
+    "ClfGains", "bound_matrices", "clf_functions",
+    "CameraIntrinsics", "PerceptionBarrier", "default_barrier", "barrier_functions",
+    "GeometricGains", "GeometricPayloadController",
 ]
