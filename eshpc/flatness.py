@@ -64,6 +64,33 @@ class FlatReference:
         r["u"] = np.concatenate([[r["f"]], r["tau_d"]])
         return r
 
+    def table(self, times) -> dict:
+        """The reference at many times in one vectorised call: arrays r (K, 19) laid out like
+        the state's first 19 entries, r_dot (K, 19), u (K, 4) and x_LC (K, 3)."""
+        from .model import payload_in_camera
+
+        times = np.asarray(times, dtype=float).reshape(-1)
+        K = len(times)
+        out = self._fn.map(K, "serial")(times[None, :])
+        names = self._fn.name_out()
+        o = {n: np.asarray(v) for n, v in zip(names, out)}
+        Rd = o["R_d"].T.reshape(K, 3, 3).transpose(0, 2, 1)  # column-major 9-vectors
+        q = np.array([rot_to_quat(M) for M in Rd])
+        for k in range(1, K):  # continuous sign
+            if q[k] @ q[k - 1] < 0:
+                q[k] = -q[k]
+        w = o["omega_d"].T
+        qv, qw = q[:, 1:], q[:, 0]
+        q_dot = 0.5 * np.column_stack([-(qv * w).sum(1), qw[:, None] * w + np.cross(qv, w)])
+        r = np.column_stack([o["x_L"].T, o["v_L"].T, o["x_Q"].T, o["v_Q"].T, q, w])
+        r_dot = np.column_stack([o["v_L"].T, o["a_L"].T, o["v_Q"].T, o["a_Q"].T, q_dot, o["omega_dot_d"].T])
+        u = np.column_stack([o["f"].T, o["tau_d"].T])
+        cam = payload_in_camera(self.params).map(K, "serial")
+        x22 = np.zeros((K, NX))
+        x22[:, :19] = r
+        xlc = np.asarray(cam(x22.T)).T
+        return {"t": times, "r": r, "r_dot": r_dot, "u": u, "x_LC": xlc}
+
     def state(self, t: float, r: dict | None = None) -> np.ndarray:
         from .model import payload_in_camera
 

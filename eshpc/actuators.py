@@ -1,0 +1,58 @@
+"""Rotor limits, as the MPC's input constraints.
+
+The paper gives no input bounds. We use four rotors, each producing 0.2 to 5.5 N (the
+limits of the same group's acados payload MPC, see REFERENCE), in an X configuration
+with arm length 0.12 m and a drag-to-thrust ratio of 0.013 m for the yaw torque. Those two
+geometric numbers are assumptions typical of a 0.7 kg quadrotor (the paper's vehicle is
+not specified further); the bounds act on u = [f, tau] through the mixer.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["RotorLimits"]
+
+
+@dataclass(frozen=True)
+class RotorLimits:
+    """Per-rotor thrust bounds [N] and mixer geometry."""
+
+    thrust_min: float = 0.2
+    thrust_max: float = 5.5
+    arm_length: float = 0.12
+    torque_coefficient: float = 0.013
+
+    def __post_init__(self):
+        for k in ("thrust_max", "arm_length", "torque_coefficient"):
+            v = getattr(self, k)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"RotorLimits.{k} must be a positive number, got {v!r}")
+        if not (0 <= self.thrust_min < self.thrust_max):
+            raise ValueError(f"RotorLimits needs 0 <= thrust_min < thrust_max, got {self.thrust_min}, {self.thrust_max}")
+
+    @property
+    def mixer(self) -> np.ndarray:
+        """M with u = M T for rotor thrusts T (rotors at 45, 135, 225, 315 deg; spins +,-,+,-)."""
+        d = self.arm_length / math.sqrt(2.0)
+        c = self.torque_coefficient
+        return np.array([[1.0, 1.0, 1.0, 1.0],
+                         [d, d, -d, -d],
+                         [-d, d, d, -d],
+                         [c, -c, c, -c]])
+
+    @property
+    def allocation(self) -> np.ndarray:
+        """M^-1: rotor thrusts from u."""
+        return np.linalg.inv(self.mixer)
+
+    def feasible(self, u) -> bool:
+        T = self.allocation @ np.asarray(u, float)
+        return bool(np.all(T >= self.thrust_min - 1e-9) and np.all(T <= self.thrust_max + 1e-9))
+
+    def to_dict(self) -> dict:
+        return {"thrust_min": self.thrust_min, "thrust_max": self.thrust_max,
+                "arm_length": self.arm_length, "torque_coefficient": self.torque_coefficient}
