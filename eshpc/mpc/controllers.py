@@ -52,6 +52,7 @@ class MpcController:
     def reset(self) -> None:
         self.solver.reset()
         self._t_prev = None
+        self._s_prev = None
         self._fails = 0
         self.failures = 0
         self.hover_fallbacks = 0
@@ -77,8 +78,12 @@ class MpcController:
         start = time.perf_counter()
         idx = self._nodes(t)
         R, RD, UREF = self._table["r"][idx], self._table["r_dot"][idx], self._table["u"][idx[:-1]]
-        if self.solver.X is None:
+        if self.solver.X is None or s != self._s_prev:
+            # first call, or the cable changed mode: the old plan was predicted with the
+            # other model (a slack-mode plan lets the payload fall through the cable length),
+            # so restart from the reference
             self.solver.initialize(*self._initial_plan(x, idx))
+            self._s_prev = s
         elif self._t_prev is not None:
             self.solver.shift((t - self._t_prev) / self.cfg.dt)
         self._t_prev = t

@@ -69,16 +69,25 @@ class MpcConfig:
     input_weight : diagonal weight on u - u_ref (thrust [1/N^2], torques [1/(N m)^2]),
         u_ref the flat reference's input.
     clf_slack, cbf_slack : (linear, quadratic) penalties on the slack variables.
+    gains : the ES-CLF's gains. Default: matched to the geometric controller's loops
+        (:func:`eshpc.geometric.clf_gains_for`), whose decay rates a vehicle can deliver.
+        The development code's set (``ClfGains()``) asks the payload to converge at 62 rad/s;
+        with it the CLF constraint is violated at every node after any disturbance, the
+        slack gradient drives the inputs bang-bang and the RTI loop diverges (shown in the
+        chapter *ES-HPC-MPC*).
     """
 
     N: int = 20
     dt: float = 0.02
-    gains: ClfGains = field(default_factory=ClfGains)
+    gains: ClfGains = field(default_factory=lambda: _default_mpc_gains())
     barrier: PerceptionBarrier | None = None
     input_weight: tuple = (0.2, 200.0, 200.0, 200.0)
-    clf_slack: tuple = (10.0, 100.0)
-    cbf_slack: tuple = (1e3, 1e5)
+    clf_slack: tuple = (0.01, 1e-4)
+    cbf_slack: tuple = (1.0, 1.0)
     terminal_weight: float = 1.0
+    step_damping: float = 0.0  # Levenberg-Marquardt weight on each RTI step du (per stage, like input_weight)
+    clf_nodes: int | None = None  # CLF rows at nodes 0..clf_nodes-1 (None: all N)
+    cbf_nodes: int | None = None  # CBF rows at nodes 1..cbf_nodes (None: all N)
     eps_norm: float = 1e-3
     limits: RotorLimits = field(default_factory=RotorLimits)
     baseline: BaselineWeights = field(default_factory=BaselineWeights)
@@ -100,6 +109,12 @@ class MpcConfig:
         d["limits"] = self.limits.to_dict()
         d["barrier"] = self.barrier.to_dict() if self.barrier else None
         return d
+
+
+def _default_mpc_gains() -> ClfGains:
+    from ..geometric import GeometricGains, clf_gains_for
+
+    return clf_gains_for(GeometricGains(), SystemParams())
 
 
 def _rk4(params, x, u, s, dt):

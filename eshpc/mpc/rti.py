@@ -38,8 +38,10 @@ class RtiSolver:
     """
 
     def __init__(self, params: SystemParams, cfg: MpcConfig, kind: str, *, constrain_clf: bool | None = None,
-                 constrain_cbf: bool | None = None, verbose: bool = True):
+                 constrain_cbf: bool | None = None, verbose: bool = True, warm_start: bool = False):
         self.params, self.cfg, self.kind = params, cfg, kind
+        self.warm_start = warm_start
+        self.keep_qp = False  # keep the last QP's data (for checking it with another solver)
         self.constrain_clf = (kind == "es-hpc-mpc") if constrain_clf is None else constrain_clf
         self.constrain_cbf = (kind == "es-hpc-mpc") if constrain_cbf is None else constrain_cbf
         start = time.perf_counter()
@@ -133,7 +135,7 @@ class RtiSolver:
         w[N] = cfg.terminal_weight
         HS = np.matmul(H, Su).reshape(n1 * NX, nu)
         Suw = (Su * w[:, None, None]).reshape(n1 * NX, nu)
-        Q = Suw.T @ HS + self.Rw
+        Q = Suw.T @ HS + self.Rw * (1.0 + cfg.step_damping)
         grad_x = (np.matmul(H, m[:, :, None])[:, :, 0] + g).reshape(-1)
         q = Suw.T @ grad_x + self.Rw @ (self.U - UREF).ravel()
         # -- full QP in w = [du, d_clf, d_cbf] -----------------------------------------
@@ -155,32 +157,44 @@ class RtiSolver:
         upper.append((cfg.limits.thrust_max - T_now).ravel())
         lower.append((cfg.limits.thrust_min - T_now).ravel())
         if self.constrain_clf:  # clf_k + clf_x (Su du + m) + clf_u du_k - d_k <= 0
-            Ac = np.matmul(clf_x[:N, None, :], Su[:N])[:, 0, :]
-            for k in range(N):
+            nc = N if cfg.clf_nodes is None else min(cfg.clf_nodes, N)
+            Ac = np.matmul(clf_x[:nc, None, :], Su[:nc])[:, 0, :]
+            for k in range(nc):
                 Ac[k, NU * k:NU * (k + 1)] += clf_u[k]
-            Ac = np.hstack([Ac, -np.eye(N), np.zeros((N, N))])
+            Ac = np.hstack([Ac, -np.eye(N)[:nc], np.zeros((nc, N))])
             rows.append(Ac)
-            upper.append(-(clf[:N] + (clf_x[:N] * m[:N]).sum(1)))
-            lower.append(np.full(N, -_INF))
+            upper.append(-(clf[:nc] + (clf_x[:nc] * m[:nc]).sum(1)))
+            lower.append(np.full(nc, -_INF))
         if self.constrain_cbf:  # cbf_k + cbf_x (Su du + m) + d_k >= 0, nodes 1..N
-            Ab = np.matmul(cbf_x[1:, None, :], Su[1:])[:, 0, :]
-            Ab = np.hstack([Ab, np.zeros((N, N)), np.eye(N)])
+            nb = N if cfg.cbf_nodes is None else min(cfg.cbf_nodes, N)
+            Ab = np.matmul(cbf_x[1:nb + 1, None, :], Su[1:nb + 1])[:, 0, :]
+            Ab = np.hstack([Ab, np.zeros((nb, N)), np.eye(N)[:nb]])
             rows.append(Ab)
-            upper.append(np.full(N, _INF))
-            lower.append(-(cbf[1:] + (cbf_x[1:] * m[1:]).sum(1)))
+            upper.append(np.full(nb, _INF))
+            lower.append(-(cbf[1:nb + 1] + (cbf_x[1:nb + 1] * m[1:nb + 1]).sum(1)))
         Aq = np.vstack(rows)
-        bu = np.concatenate([np.full(nu, _INF), np.full(2 * N, _INF), *upper])
-        bl = np.concatenate([np.full(nu, -_INF), np.zeros(2 * N), *lower])
+        bu_g = np.concatenate(upper)
+        bl_g = np.concatenate(lower)
+        # scale each row to unit norm: same feasible set, far better conditioned for the
+        # dual active-set solver (CLF rows are in watts, CBF rows in m^2/s, rotor rows in N)
+        scale = 1.0 / np.maximum(np.linalg.norm(Aq, axis=1), 1e-12)
+        Aq = Aq * scale[:, None]
+        bu_g = np.where(bu_g >= _INF, _INF, bu_g * scale)
+        bl_g = np.where(bl_g <= -_INF, -_INF, bl_g * scale)
+        bu = np.concatenate([np.full(nu, _INF), np.full(2 * N, _INF), bu_g])
+        bl = np.concatenate([np.full(nu, -_INF), np.zeros(2 * N), bl_g])
         t2 = time.perf_counter()
         if not (np.all(np.isfinite(Hq)) and np.all(np.isfinite(fq)) and np.all(np.isfinite(Aq))):
             raise QpFailure("non-finite QP data (the linearisation produced NaN or inf)")
+        if self.keep_qp:
+            self.last_qp = (Hq.copy(), fq.copy(), Aq.copy(), bu.copy(), bl.copy())
         sense = np.zeros(len(bu), dtype=np.int32) if self._sense is None or len(self._sense) != len(bu) else self._sense
         sol, fval, flag, info = daqp.solve(Hq, fq, Aq, bu, bl, sense, iter_limit=2000)
         t3 = time.perf_counter()
         if flag < 1 or not np.all(np.isfinite(sol)):
             self._sense = None
             raise QpFailure(f"DAQP exit flag {flag}")
-        self._sense = np.where(np.asarray(info.get("lam", np.zeros(len(bu)))) != 0, 1, 0).astype(np.int32) \
+        self._sense = None if not self.warm_start else np.where(np.asarray(info.get("lam", np.zeros(len(bu)))) != 0, 1, 0).astype(np.int32) \
             if "lam" in info else None
         du = sol[:nu].reshape(N, NU)
         self.U = self.U + du
