@@ -79,6 +79,47 @@ def _cmd_simulate(args) -> int:
     return 0
 
 
+def _nonneg(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (v >= 0 and v < float("inf")):
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
+    return v
+
+
+def _cmd_fly(args) -> int:
+    from .flights import fly, summarize
+
+    rec, ref = fly(args.controller, args.trajectory, speed=args.speed, disturbance=args.disturbance,
+                   magnitude=args.magnitude, disturbance_duration=args.disturbance_duration,
+                   disturbance_start=args.disturbance_start, mass_factor=args.mass_factor,
+                   duration=args.duration, seed=args.seed, progress=not args.json)
+    summary = summarize(rec, ref)
+    if args.out:
+        rec.metadata["summary"] = summary
+        summary["saved"] = str(rec.save(args.out))
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        for k, v in summary.items():
+            print(f"{k:22s} {v}")
+    return 0
+
+
+def _cmd_bench(args) -> int:
+    from .bench import run_bench
+
+    result = run_bench(quick=args.quick, progress=not args.json)
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        from .bench import format_bench
+        print(format_bench(result))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="eshpc", description="ES-HPC-MPC from first principles: model, simulator and tools.")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -94,6 +135,27 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", help="save the record to this .npz file")
     s.add_argument("--json", action="store_true", help="print a one-line JSON summary, no progress bar")
     s.set_defaults(func=_cmd_simulate)
+    from .flights import CONTROLLERS, DISTURBANCES, TRAJECTORY_NAMES
+    s = sub.add_parser("fly", help="a closed-loop flight: controller, trajectory, disturbance, mismatch",
+                       description="Fly a controller on the hybrid plant. force = 0.6 N on the payload along +x "
+                                   "from 4.0 s for 0.5 s; moment = 0.04 N m about body x, same window.")
+    s.add_argument("--controller", choices=CONTROLLERS, default="es-hpc-mpc")
+    s.add_argument("--trajectory", choices=TRAJECTORY_NAMES, default="lissajous")
+    s.add_argument("--speed", type=_positive, help="peak speed [m/s] (lissajous 2.4, line 2.0 by default)")
+    s.add_argument("--disturbance", choices=DISTURBANCES, default="none")
+    s.add_argument("--magnitude", type=_nonneg, help="disturbance magnitude (N or N m)")
+    s.add_argument("--disturbance-duration", type=_positive, default=0.5, help="seconds (default 0.5)")
+    s.add_argument("--disturbance-start", type=_nonneg, default=4.0, help="seconds (default 4.0)")
+    s.add_argument("--mass-factor", type=_positive, default=1.0, help="plant payload mass / model mass (1.5 = +50 %%)")
+    s.add_argument("--duration", type=_positive, help="flight length [s] (default: the trajectory's)")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--out", help="save the record (.npz)")
+    s.add_argument("--json", action="store_true", help="print the summary as JSON")
+    s.set_defaults(func=_cmd_fly)
+    s = sub.add_parser("bench", help="solver timing: median, p95, p99, max per step; N sweep; build and start times")
+    s.add_argument("--json", action="store_true", help="machine-readable output")
+    s.add_argument("--quick", action="store_true", help="shorter flights (for smoke tests)")
+    s.set_defaults(func=_cmd_bench)
     return p
 
 

@@ -1,0 +1,102 @@
+"""``python -m eshpc bench``: how fast the controllers are, measured on this machine.
+
+A benchmark, not a test: it reports numbers (median, p95, p99, max per control step,
+where the time goes, an N sweep, first-build and cached-start times) and never fails on
+them. The 150 Hz real-time budget is 6.67 ms per step.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+from .provenance import environment_info
+
+__all__ = ["run_bench", "format_bench"]
+
+BUDGET_MS = 1000.0 / 150.0
+
+
+def _stats(ms) -> dict:
+    a = np.asarray(ms, float)
+    a = a[np.isfinite(a)]
+    return {"median_ms": float(np.median(a)), "p95_ms": float(np.percentile(a, 95)),
+            "p99_ms": float(np.percentile(a, 99)), "max_ms": float(a.max()), "steps": int(a.size)}
+
+
+def _flight_timing(controller: str, N: int, duration: float) -> dict:
+    from .flights import fly
+    from .mpc import MpcConfig
+
+    rec, _ = fly(controller, "lissajous", disturbance="force", duration=duration,
+                 controller_options={"cfg": MpcConfig(N=N), "verbose": False})
+    c = rec.controller
+    out = _stats(np.asarray(c["solve_ms"])[1:])
+    for part in ("t_linearize_ms", "t_condense_ms", "t_qp_ms"):
+        out[part.replace("t_", "").replace("_ms", "") + "_median_ms"] = float(np.nanmedian(c[part]))
+    out["qp_iterations_median"] = float(np.nanmedian(c["qp_iterations"]))
+    out["failures"] = int(np.nansum(np.asarray(c["fallback"]) > 0))
+    return out
+
+
+_STARTUP = """
+import time; t0 = time.perf_counter()
+import eshpc
+from eshpc.flatness import flat_reference
+from eshpc.mpc import EsHpcMpc
+p = eshpc.SystemParams()
+EsHpcMpc(p, flat_reference(p, eshpc.Lissajous(duration=2.0)), verbose=False)
+print(time.perf_counter() - t0)
+"""
+
+
+def _startup(cache: str) -> float:
+    env = dict(os.environ, ESHPC_CACHE=cache)
+    out = subprocess.run([sys.executable, "-c", _STARTUP], env=env, capture_output=True, text=True, timeout=600)
+    if out.returncode != 0:
+        raise RuntimeError(f"start-up benchmark failed:\n{out.stderr[-2000:]}")
+    return float(out.stdout.strip().splitlines()[-1])
+
+
+def run_bench(quick: bool = False, progress: bool = True) -> dict:
+    """Run every measurement; returns a JSON-serialisable dict."""
+    duration = 3.0 if quick else 10.0
+    log = (lambda m: print(m, file=sys.stderr, flush=True)) if progress else (lambda m: None)
+    result = {"budget_ms": BUDGET_MS, "machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
+                                                  "processor": platform.processor() or platform.machine()},
+              "environment": environment_info(), "flight": "Lissajous 2.4 m/s, 0.6 N payload push, "
+                                                            f"{duration:.0f} s at 150 Hz"}
+    with tempfile.TemporaryDirectory() as cache:
+        log("bench: first build (empty cache) ...")
+        result["first_build_s"] = _startup(cache)
+        log("bench: cached start ...")
+        result["cached_start_s"] = _startup(cache)
+    result["controllers"] = {}
+    for name in ("es-hpc-mpc", "baseline"):
+        log(f"bench: {name} at N = 20 ...")
+        result["controllers"][name] = _flight_timing(name, 20, duration)
+    result["horizon_sweep"] = {}
+    for N in (10, 20, 40):
+        log(f"bench: es-hpc-mpc at N = {N} ...")
+        result["horizon_sweep"][str(N)] = _flight_timing("es-hpc-mpc", N, min(duration, 4.0))
+    return result
+
+
+def format_bench(r: dict) -> str:
+    lines = [f"machine: {r['machine']['platform']}, {r['machine']['cpus']} CPUs; budget {r['budget_ms']:.2f} ms (150 Hz)",
+             f"flight: {r['flight']}",
+             f"first build (empty cache): {r['first_build_s']:.1f} s; cached start: {r['cached_start_s']:.1f} s", "",
+             f"{'controller':14s} {'median':>8s} {'p95':>8s} {'p99':>8s} {'max':>8s}   linearize condense  QP   [ms]"]
+    for name, s in r["controllers"].items():
+        lines.append(f"{name:14s} {s['median_ms']:8.2f} {s['p95_ms']:8.2f} {s['p99_ms']:8.2f} {s['max_ms']:8.2f}   "
+                     f"{s['linearize_median_ms']:8.2f} {s['condense_median_ms']:8.2f} {s['qp_median_ms']:5.2f}")
+    lines += ["", "ES-HPC-MPC horizon sweep:"]
+    for N, s in r["horizon_sweep"].items():
+        lines.append(f"  N = {N:>3s}: median {s['median_ms']:.2f} ms, p99 {s['p99_ms']:.2f} ms, max {s['max_ms']:.2f} ms")
+    return "\n".join(lines)

@@ -1,0 +1,102 @@
+"""Named flights for the command line and the experiments: controller, trajectory,
+disturbance and mismatch by name, with the paper's defaults.
+
+Disturbances (Section VI): ``force`` is a 0.6 N step on the payload along world +x from
+t = 4.0 s for 0.5 s; ``moment`` a 0.04 N m step on the quadrotor about its body x axis at
+the same time. Magnitude, duration and start can be overridden.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .analysis import cbf_series, payload_rmse
+from .disturbances import StepForce, StepMoment
+from .flatness import flat_reference
+from .geometric import GeometricPayloadController
+from .params import SystemParams
+from .perception import default_barrier
+from .plant import Plant
+from .runner import simulate
+from .trajectories import Hover, Lissajous, PointToPoint, StraightLine
+
+__all__ = ["CONTROLLERS", "TRAJECTORY_NAMES", "DISTURBANCES", "make_trajectory", "make_controller", "fly",
+           "summarize"]
+
+CONTROLLERS = ("es-hpc-mpc", "baseline", "geometric")
+TRAJECTORY_NAMES = ("lissajous", "line", "step", "hover")
+DISTURBANCES = ("none", "force", "moment")
+
+
+def make_trajectory(name: str, speed: float | None = None, duration: float | None = None):
+    if name not in TRAJECTORY_NAMES:
+        raise ValueError(f"unknown trajectory {name!r}; valid: {', '.join(TRAJECTORY_NAMES)}")
+    kw = {} if duration is None else {"duration": duration}
+    if name == "lissajous":
+        return Lissajous(peak_speed=2.4 if speed is None else speed, **kw)
+    if name == "line":
+        v = 2.0 if speed is None else speed
+        return StraightLine(max_speed=v, length=max(6.0, 3.2 * v), duration=kw.get("duration", 6.5))
+    if name == "step":
+        return PointToPoint(**kw)
+    return Hover(**kw)
+
+
+def make_controller(name: str, params: SystemParams, reference, **kw):
+    if name not in CONTROLLERS:
+        raise ValueError(f"unknown controller {name!r}; valid: {', '.join(CONTROLLERS)}")
+    if name == "geometric":
+        return GeometricPayloadController(params, reference)
+    from .mpc import BaselineMpc, EsHpcMpc
+
+    return (EsHpcMpc if name == "es-hpc-mpc" else BaselineMpc)(params, reference, **kw)
+
+
+def disturbances_for(name: str, magnitude: float | None = None, duration: float = 0.5, start: float = 4.0):
+    if name not in DISTURBANCES:
+        raise ValueError(f"unknown disturbance {name!r}; valid: {', '.join(DISTURBANCES)}")
+    if name == "force":
+        return [StepForce(0.6 if magnitude is None else magnitude, (1.0, 0.0, 0.0), start=start, duration=duration)]
+    if name == "moment":
+        return [StepMoment(0.04 if magnitude is None else magnitude, (1.0, 0.0, 0.0), start=start, duration=duration)]
+    return []
+
+
+def fly(controller: str = "es-hpc-mpc", trajectory: str = "lissajous", *, speed: float | None = None,
+        disturbance: str = "none", magnitude: float | None = None, disturbance_duration: float = 0.5,
+        disturbance_start: float = 4.0, mass_factor: float = 1.0, duration: float | None = None,
+        seed: int = 0, params: SystemParams = SystemParams(), progress: bool = False, controller_options=None):
+    """One closed-loop flight; returns (record, reference). The controller's model uses
+    ``params``; the plant's payload mass is ``mass_factor`` times it."""
+    if not (mass_factor > 0 and np.isfinite(mass_factor)):
+        raise ValueError(f"mass_factor must be a positive number, got {mass_factor!r}")
+    traj = make_trajectory(trajectory, speed, duration)
+    ref = flat_reference(params, traj)
+    ctrl = make_controller(controller, params, ref, **(controller_options or {}))
+    plant = Plant(params.replace(m_L=params.m_L * mass_factor),
+                  disturbances=disturbances_for(disturbance, magnitude, disturbance_duration, disturbance_start))
+    meta = {"flight": {"controller": controller, "trajectory": trajectory, "speed": speed, "disturbance": disturbance,
+                       "magnitude": magnitude, "disturbance_duration": disturbance_duration,
+                       "disturbance_start": disturbance_start, "mass_factor": mass_factor},
+            "controller_params": params.to_dict()}
+    rec = simulate(ctrl, ref.state(0.0), traj.duration, plant=plant, seed=seed, progress=progress, metadata=meta)
+    return rec, ref
+
+
+def summarize(record, reference, params: SystemParams = SystemParams()) -> dict:
+    """The numbers a flight is judged by."""
+    cb = cbf_series(record, params, default_barrier(params))
+    steps = np.asarray(record.controller.get("step_ms", [np.nan]))[1:]  # the first call builds the plan
+    fails = record.controller.get("fallback")
+    return {
+        "payload_rmse_m": payload_rmse(record, reference),
+        "min_cbf": cb["min_h"],
+        "cbf_violation": cb["violation"],
+        "max_step_ms": float(np.nanmax(steps)) if steps.size else float("nan"),
+        "median_step_ms": float(np.nanmedian(steps)) if steps.size else float("nan"),
+        "solver_failures": int(np.nansum(np.asarray(fails) > 0)) if fails is not None else 0,
+        "controller_failures": record.metadata.get("controller_failures", 0),
+        "slack_share": float(np.mean(record.s == 0)),
+        "impacts": len(record.impacts()),
+        "diverged": bool(record.metadata.get("diverged")),
+    }
