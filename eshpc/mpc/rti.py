@@ -196,6 +196,7 @@ class RtiSolver:
             raise QpFailure(f"DAQP exit flag {flag}")
         self._sense = None if not self.warm_start else np.where(np.asarray(info.get("lam", np.zeros(len(bu)))) != 0, 1, 0).astype(np.int32) \
             if "lam" in info else None
+        self._last_solution = sol
         du = sol[:nu].reshape(N, NU)
         self.U = self.U + du
         dx = (Su.reshape(n1 * NX, nu) @ sol[:nu]).reshape(n1, NX) + m
