@@ -32,7 +32,8 @@ class MpcController:
     name = "mpc"
 
     def __init__(self, params: SystemParams, reference: FlatReference, cfg: MpcConfig = MpcConfig(), *,
-                 control_rate_hz: int = 150, max_fallbacks: int = 5, verbose: bool = True, **solver_options):
+                 control_rate_hz: int = 150, max_fallbacks: int = 5, verbose: bool = True,
+                 solver: str = "rti", **solver_options):
         if not isinstance(reference, FlatReference):
             raise ValueError(f"reference must be a FlatReference, got {type(reference).__name__}")
         ratio = cfg.dt * control_rate_hz
@@ -43,7 +44,14 @@ class MpcController:
         self.rate = int(control_rate_hz)
         self.n_sub = int(round(ratio))
         self.max_fallbacks = int(max_fallbacks)
-        self.solver = RtiSolver(params, cfg, self.kind, verbose=verbose, **solver_options)
+        if solver not in ("rti", "ipopt"):
+            raise ValueError(f"solver must be 'rti' or 'ipopt' (converged, for validation), got {solver!r}")
+        if solver == "rti":
+            self.solver = RtiSolver(params, cfg, self.kind, verbose=verbose, **solver_options)
+        else:
+            from .converged import IpoptSolver
+            self.solver = IpoptSolver(params, cfg, self.kind, verbose=verbose, **solver_options)
+        self.solver_name = solver
         horizon = reference.trajectory.duration + (cfg.N + 2) * cfg.dt + 1.0
         self._table = reference.table(np.arange(0.0, horizon, 1.0 / self.rate))
         self._hover = np.array([params.total_mass * params.g, 0.0, 0.0, 0.0])
@@ -59,7 +67,7 @@ class MpcController:
         self.diagnostics: dict[str, float] = {}
 
     def config(self) -> dict:
-        return {"kind": self.kind, "mpc": self.cfg.to_dict(), "trajectory": self.reference.trajectory.config(),
+        return {"kind": self.kind, "solver": self.solver_name, "mpc": self.cfg.to_dict(), "trajectory": self.reference.trajectory.config(),
                 "control_rate_hz": self.rate, "build": self.solver.build_info}
 
     def _nodes(self, t: float):

@@ -40,7 +40,7 @@ from ..perception import PerceptionBarrier, default_barrier
 from ..so3 import quat_to_rot, vee
 from ..state import NU, NX, X
 
-__all__ = ["MpcConfig", "BaselineWeights", "stage_function", "STAGE_OUTPUTS"]
+__all__ = ["MpcConfig", "BaselineWeights", "stage_function", "stage_parts", "STAGE_OUTPUTS"]
 
 STAGE_OUTPUTS = ["x_next", "A", "B", "g", "H", "clf", "clf_x", "clf_u", "cbf", "cbf_x", "V", "h"]
 
@@ -163,6 +163,23 @@ def _baseline_residual(params, cfg, x, r, s):
         sq(w.omega) * e_w,
         sq(w.perception) * x[X.xLC][0:2],
     )
+
+
+@functools.lru_cache(maxsize=16)
+def stage_parts(params: SystemParams, cfg: MpcConfig, kind: str) -> ca.Function:
+    """``(x, u, r, r_dot, s) -> (x_next, cost, clf, cbf)`` without derivatives, for the
+    converged (IPOPT) solve of the same OCP: the exact cost V (ES) or the least-squares cost
+    (baseline), the same RK4 step and the same constraint functions."""
+    full = stage_function(params, cfg, kind)
+    x = ca.SX.sym("x", NX)
+    u = ca.SX.sym("u", NU)
+    r = ca.SX.sym("r", 19)
+    rd = ca.SX.sym("r_dot", 19)
+    s = ca.SX.sym("s")
+    out = full(x=x, u=u, r=r, r_dot=rd, s=s)
+    return ca.Function("stage_parts_" + kind.replace("-", "_"), [x, u, r, rd, s],
+                       [out["x_next"], out["V"], out["clf"], out["cbf"]], ["x", "u", "r", "r_dot", "s"],
+                       ["x_next", "cost", "clf", "cbf"])
 
 
 @functools.lru_cache(maxsize=16)
