@@ -9,6 +9,10 @@ parts:
     chapters:
       - file: book/stability
       - file: book/perception
+  - caption: Control
+    chapters:
+      - file: book/mpc
+      - file: book/baseline
   - caption: Appendix
     chapters:
       - file: book/notation
