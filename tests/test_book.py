@@ -110,13 +110,18 @@ def test_hybrid_dynamics_page_renders_in_chromium(built_book, tmp_path):
     assert np.abs(im1 - im2).mean() > 0.05  # the animation plays
 
 
-def test_intro_and_notation_pages_render(built_book):
+def test_every_page_renders_its_figures_and_math(built_book):
     sync_playwright = _browser()
+    pages = check_book.toc_files(ROOT / "_toc.yml")
     with sync_playwright() as p:
         browser = _launch(p)
         page = browser.new_page()
-        for name in ("intro", "notation"):
-            page.goto((built_book / "book" / f"{name}.html").as_uri())
+        for name in pages:
+            page.goto((built_book / f"{name}.html").as_uri())
             page.wait_for_load_state("load")
-            assert page.locator("table").count() >= 1
+            sizes = page.eval_on_selector_all("img", "els => els.map(e => [e.complete, e.naturalWidth])")
+            assert all(ok and w > 50 for ok, w in sizes), (name, sizes)
+            assert page.locator("div.cell_output .traceback, .output.traceback").count() == 0, name
+            if name not in ("book/references",):
+                assert page.locator("main").inner_text().strip(), name
         browser.close()

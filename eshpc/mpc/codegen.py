@@ -21,7 +21,7 @@ import casadi as ca
 
 __all__ = ["cache_dir", "compiled"]
 
-CFLAGS = ["-O2", "-fPIC", "-shared", "-march=native"]
+CFLAGS = ["-O2", "-fPIC", "-shared"]  # no -march=native: a cached library must run on any x86-64
 
 
 def cache_dir() -> Path:
