@@ -141,6 +141,8 @@ class Plant:
         self._tension = cable_tension_with_disturbance(params)
         self._held_tension = held_payload_tension(params)
         self._cam = payload_in_camera(params)
+        self._xdot = None
+        self._xdot_held = None
         self._x = None
         self._s = 1
         self._t = 0.0
@@ -193,6 +195,18 @@ class Plant:
             return 0.0
         u = check_input(u, "u")
         return max(self._tension_now(self._x, u, self.w(self._t), self._t, self._held(self._t)), 0.0)
+
+    def xdot(self, u) -> np.ndarray:
+        """The true state derivative now under input u (what an IMU feels)."""
+        u = check_input(u, "u")
+        w = self.w(self._t)
+        if self._held(self._t):
+            if self._xdot_held is None:
+                self._xdot_held = held_payload_dynamics(self.params)
+            return _np(self._xdot_held(self._x, u, self._s, self._held_w(self._t, w)))
+        if self._xdot is None:
+            self._xdot = plant_dynamics(self.params)
+        return _np(self._xdot(self._x, u, self._s, w))
 
     # -- exogenous inputs ----------------------------------------------------
     def w(self, t: float) -> np.ndarray:

@@ -54,9 +54,13 @@ def _rate(name: str, value: Any) -> int:
 def simulate(controller, x0, duration: float, *, plant: Plant | None = None,
              params: SystemParams = SystemParams(), control_rate_hz: int = 150,
              s0: int | None = None, seed: int | None = None, progress: bool = False,
-             metadata: dict | None = None) -> Record:
+             metadata: dict | None = None, estimator=None) -> Record:
     """Fly ``controller`` on ``plant`` (default: a 500 Hz plant with ``params``) from
     ``x0`` for ``duration`` seconds and return the :class:`~eshpc.record.Record`.
+
+    ``estimator`` (e.g. :class:`eshpc.estimation.StateEstimator`): if given, the controller
+    flies on its estimate ``(x_hat, s_hat)`` instead of the true state and mode; the
+    estimates are recorded in ``record.controller['x_hat']`` and ``['s_hat']``.
 
     Controller exceptions and non-finite commands never end the flight: the previous
     command is held, the failure is counted in ``metadata['controller_failures']`` and
@@ -80,6 +84,9 @@ def simulate(controller, x0, duration: float, *, plant: Plant | None = None,
     plant.reset(x0, 0.0, s0)
     if hasattr(controller, "reset"):
         controller.reset()
+    if estimator is not None:
+        estimator.reset(plant.x, plant.s)
+    x_hat_rows: list = []
 
     rows: dict[str, list] = {k: [] for k in ("t", "x", "u", "s", "tension", "w")}
     diag: dict[str, list] = {"t": [], "step_ms": []}
@@ -105,9 +112,14 @@ def simulate(controller, x0, duration: float, *, plant: Plant | None = None,
     while True:
         t = tick / base
         if tick % ctrl_every == 0 and tick < n_ticks:
+            if estimator is not None:
+                x_in, s_in = estimator.step(t, plant.x, plant.xdot(u), u, plant.s)
+                x_hat_rows.append(x_in)
+            else:
+                x_in, s_in = plant.x, plant.s
             start = time.perf_counter()
             try:
-                cmd = np.asarray(controller(t, plant.x, plant.s), dtype=float).reshape(-1)
+                cmd = np.asarray(controller(t, x_in, s_in), dtype=float).reshape(-1)
                 if cmd.shape != (NU,) or not np.all(np.isfinite(cmd)):
                     raise FloatingPointError(f"controller returned {cmd!r}, not 4 finite numbers")
                 u = cmd
@@ -117,7 +129,10 @@ def simulate(controller, x0, duration: float, *, plant: Plant | None = None,
                     events.append({"kind": "controller_failure", "t": t, "error": f"{type(exc).__name__}: {exc}"})
             diag["step_ms"].append(1e3 * (time.perf_counter() - start))
             diag["t"].append(t)
-            for k, v in (getattr(controller, "diagnostics", None) or {}).items():
+            extra = dict(getattr(controller, "diagnostics", None) or {})
+            if estimator is not None:
+                extra.update({f"est_{k}": v for k, v in (estimator.diagnostics or {}).items()})
+            for k, v in extra.items():
                 diag.setdefault(k, [math.nan] * (len(diag["t"]) - 1)).append(float(v))
             for k in diag:
                 if len(diag[k]) < len(diag["t"]):
@@ -153,6 +168,9 @@ def simulate(controller, x0, duration: float, *, plant: Plant | None = None,
         "disturbances": [d.to_dict() for d in plant.disturbances],
         "payload_motion": plant.payload_motion.to_dict() if plant.payload_motion else None,
         "controller_failures": failures,
+        "estimator": None if estimator is None else {"ideal": bool(getattr(estimator, "ideal", False)),
+                                                     "sensors": getattr(getattr(estimator, "sensors", None), "config", None)
+                                                     and estimator.sensors.config.to_dict()},
         "diverged": diverged,
         "environment": environment_info(),
     }
@@ -160,4 +178,6 @@ def simulate(controller, x0, duration: float, *, plant: Plant | None = None,
     return Record(t=np.asarray(rows["t"]), x=np.asarray(rows["x"]), u=np.asarray(rows["u"]),
                   s=np.asarray(rows["s"]), tension=np.asarray(rows["tension"]),
                   F_L=w[:, 0:3], F_Q=w[:, 3:6], tau_ext=w[:, 6:9],
-                  controller={k: np.asarray(v) for k, v in diag.items()}, events=events, metadata=meta)
+                  controller={**{k: np.asarray(v) for k, v in diag.items()},
+                              **({"x_hat": np.asarray(x_hat_rows)} if estimator is not None else {})},
+                  events=events, metadata=meta)

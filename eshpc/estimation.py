@@ -1,0 +1,324 @@
+"""State estimation and mode detection (paper Section V).
+
+* :class:`PayloadEKF` - filterpy's extended Kalman filter on [xi, xi_dot] with inputs
+  (f, q, omega): the process model is the paper's cable equation (taut) and, when the
+  detector says slack, the relative free flight l xi'' = -f R e3 / m_Q; the measurement
+  model is the paper's [x_L^Q, v_L^Q] = [R^T l xi, l (R^T xi_dot - omega x R^T xi)], with
+  v_L^Q from differences of successive detections. In taut mode xi is projected back on
+  the unit sphere after every update. Between detections the filter only predicts, so its
+  covariance grows honestly through camera gaps.
+* :class:`QuadrotorUKF` - filterpy's unscented Kalman filter on [p, v, phi, b_g, b_a]
+  (phi the attitude as a rotation vector, gyro and accelerometer biases), predicted with
+  the IMU and corrected by VIO.
+* :class:`ModeDetector` - s = 0 if |x_L - x_Q| < l - eps (eps = 0.05 m, eq.
+  slack_taut_condition_2) on the estimated positions, after a first-order low-pass filter,
+  with hysteresis so that it does not chatter at the threshold.
+* :class:`StateEstimator` - the chain, producing the 22-state estimate and the mode the
+  controllers fly on; ``ideal=True`` passes the truth through (to isolate control from
+  estimation).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from filterpy.kalman import ExtendedKalmanFilter, MerweScaledSigmaPoints, UnscentedKalmanFilter
+
+from .bound_verification import expm_so3
+from .camera import CameraIntrinsics
+from .lagrangian import rotation_matrix
+from .params import SystemParams
+from .sensors import CameraSample, Sensors
+from .so3 import rot_to_quat
+from .state import NX, X
+
+__all__ = ["PayloadEKF", "QuadrotorUKF", "ModeDetector", "StateEstimator"]
+
+_E3 = np.array([0.0, 0.0, 1.0])
+
+
+def _hat(v):
+    return np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+
+
+def _log_so3(R) -> np.ndarray:
+    c = np.clip((np.trace(R) - 1) / 2, -1.0, 1.0)
+    th = math.acos(c)
+    if th < 1e-9:
+        return np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]) / 2
+    if th > math.pi - 1e-6:  # near pi: axis from the symmetric part
+        A = (R + np.eye(3)) / 2
+        k = int(np.argmax(np.diag(A)))
+        axis = A[:, k] / math.sqrt(max(A[k, k], 1e-12))
+        return axis * th
+    return th / (2 * math.sin(th)) * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+
+
+class ModeDetector:
+    """Hybrid mode from estimated positions (paper eq. slack_taut_condition_2)."""
+
+    def __init__(self, l: float, eps: float = 0.05, tau: float = 0.02, hysteresis: float = 0.02):
+        if not (0 < eps < l):
+            raise ValueError(f"eps must lie in (0, l = {l}), got {eps!r}")
+        if tau < 0 or hysteresis < 0 or hysteresis >= eps:
+            raise ValueError(f"need tau >= 0 and 0 <= hysteresis < eps, got tau={tau!r}, hysteresis={hysteresis!r}")
+        self.l, self.eps, self.tau, self.hysteresis = l, eps, tau, hysteresis
+        self.reset()
+
+    def reset(self, s: int = 1) -> None:
+        self.d = None
+        self.s = int(s)
+
+    def update(self, distance: float, dt: float) -> int:
+        a = 1.0 if self.tau == 0 or self.d is None else min(1.0, dt / self.tau)
+        self.d = distance if self.d is None else self.d + a * (distance - self.d)
+        if self.s == 1 and self.d < self.l - self.eps:
+            self.s = 0
+        elif self.s == 0 and self.d > self.l - self.eps + self.hysteresis:
+            self.s = 1
+        return self.s
+
+
+class PayloadEKF:
+    """Cable direction and rate (paper Section V-B), with filterpy's EKF."""
+
+    def __init__(self, params: SystemParams, q_accel: float = 4.0, p0: float = 1e-3):
+        self.params = params
+        self.q_accel = q_accel
+        self.ekf = ExtendedKalmanFilter(dim_x=6, dim_z=6)
+        self.p0 = p0
+
+    def reset(self, xi, xi_dot) -> None:
+        self.ekf.x = np.concatenate([xi, xi_dot]).astype(float)
+        self.ekf.P = np.eye(6) * self.p0
+        self._last_meas = None
+
+    @property
+    def xi(self):
+        return self.ekf.x[0:3]
+
+    @property
+    def xi_dot(self):
+        return self.ekf.x[3:6]
+
+    def _accel(self, x, f, R, s):
+        xi, xd = x[0:3], x[3:6]
+        p = self.params
+        b3 = R @ _E3
+        if s == 1:  # the paper's cable equation
+            return np.cross(xi, np.cross(xi, b3)) * f / (p.m_Q * p.l) - (xd @ xd) * xi
+        return -f * b3 / (p.m_Q * p.l)  # slack: relative free flight (gravity cancels)
+
+    def _jacobian(self, x, f, R, s, dt):
+        h = 1e-6
+        J = np.zeros((6, 6))
+        for i in range(6):
+            e = np.zeros(6)
+            e[i] = h
+            J[:, i] = (self._step(x + e, f, R, s, dt) - self._step(x - e, f, R, s, dt)) / (2 * h)
+        return J
+
+    def _step(self, x, f, R, s, dt):
+        a = self._accel(x, f, R, s)
+        return np.concatenate([x[0:3] + dt * x[3:6] + 0.5 * dt * dt * a, x[3:6] + dt * a])
+
+    def predict(self, f: float, q, dt: float, s: int) -> None:
+        R = rotation_matrix(q)
+        x = self.ekf.x
+        F = self._jacobian(x, f, R, s, dt)
+        G = np.vstack([0.5 * dt * dt * np.eye(3), dt * np.eye(3)])
+        self.ekf.x = self._step(x, f, R, s, dt)
+        self.ekf.P = F @ self.ekf.P @ F.T + G @ G.T * self.q_accel**2
+        if s == 1:
+            self._project()
+
+    def _h(self, x, R, omega):
+        l = self.params.l
+        xi, xd = x[0:3], x[3:6]
+        return np.concatenate([R.T @ (l * xi), l * (R.T @ xd - np.cross(omega, R.T @ xi))])
+
+    def _H(self, x, R, omega):
+        l = self.params.l
+        H = np.zeros((6, 6))
+        H[0:3, 0:3] = l * R.T
+        H[3:6, 0:3] = -l * _hat(omega) @ R.T
+        H[3:6, 3:6] = l * R.T
+        return H
+
+    def update(self, sample: CameraSample, R_pos, q, omega, s: int):
+        """Fuse one detection: body-frame payload position from the camera, and its rate by
+        difference with the previous detection. Returns the normalised innovation squared."""
+        p = self.params
+        R = rotation_matrix(q)
+        R_QC = rotation_matrix(p.camera_quaternion)
+        xq = p.camera_position + R_QC @ sample.x_c
+        Rq = R_QC @ R_pos @ R_QC.T
+        if self._last_meas is None or sample.t - self._last_meas[0] > 0.2:
+            self._last_meas = (sample.t, xq, Rq)
+            return None
+        t0, xq0, Rq0 = self._last_meas
+        dt = sample.t - t0
+        vq = (xq - xq0) / dt
+        self._last_meas = (sample.t, xq, Rq)
+        z = np.concatenate([xq, vq])
+        Rz = np.zeros((6, 6))
+        Rz[0:3, 0:3] = Rq
+        Rz[3:6, 3:6] = (Rq + Rq0) / dt**2 + np.eye(3) * 0.05**2  # plus the rate's discretisation error
+        Rz[0:3, 3:6] = Rz[3:6, 0:3] = Rq / dt
+        self.ekf.update(z, lambda x: self._H(x, R, omega), lambda x: self._h(x, R, omega), R=Rz)
+        if s == 1:
+            self._project()
+        y = self.ekf.y
+        return float(y @ np.linalg.solve(self.ekf.S, y))
+
+    def _project(self):
+        xi = self.ekf.x[0:3]
+        n = np.linalg.norm(xi)
+        if n > 0:
+            xi = xi / n
+            xd = self.ekf.x[3:6]
+            self.ekf.x = np.concatenate([xi, xd - (xi @ xd) * xi])
+
+
+class QuadrotorUKF:
+    """IMU-driven UKF on [p, v, phi, b_g, b_a] corrected by VIO [p, v, phi]."""
+
+    def __init__(self, params: SystemParams, sensor_config):
+        self.params = params
+        c = sensor_config
+        pts = MerweScaledSigmaPoints(15, alpha=0.1, beta=2.0, kappa=0.0)
+        self.ukf = UnscentedKalmanFilter(dim_x=15, dim_z=9, dt=1.0, fx=self._fx, hx=self._hx, points=pts,
+                                         residual_z=self._res_z, residual_x=self._res_x)
+        self.cfg = c
+        self._imu = None
+
+    def reset(self, p, v, q) -> None:
+        u = self.ukf
+        u.x = np.concatenate([p, v, _log_so3(rotation_matrix(q)), np.zeros(6)])
+        c = self.cfg
+        u.P = np.diag(np.concatenate([np.full(3, 1e-4), np.full(3, 1e-4), np.full(3, 1e-4),
+                                      np.full(3, max(c.gyro_bias, 1e-4) ** 2), np.full(3, max(c.accel_bias, 1e-3) ** 2)]))
+        u.R = np.diag(np.concatenate([np.full(3, c.vio_position_noise**2), np.full(3, c.vio_velocity_noise**2),
+                                      np.full(3, c.vio_attitude_noise**2)]) + 1e-12)
+
+    def _fx(self, x, dt, imu=None):
+        gyro, acc = self._imu
+        R = expm_so3(x[6:9])
+        w = gyro - x[9:12]
+        a = R @ (acc - x[12:15]) - self.params.g * _E3
+        p = x[0:3] + x[3:6] * dt + 0.5 * a * dt * dt
+        v = x[3:6] + a * dt
+        phi = _log_so3(R @ expm_so3(w * dt))
+        return np.concatenate([p, v, phi, x[9:15]])
+
+    @staticmethod
+    def _hx(x):
+        return x[0:9]
+
+    @staticmethod
+    def _res_z(a, b):
+        r = a - b
+        r[6:9] = _log_so3(expm_so3(b[6:9]).T @ expm_so3(a[6:9]))
+        return r
+
+    @staticmethod
+    def _res_x(a, b):
+        r = a - b
+        r[6:9] = _log_so3(expm_so3(b[6:9]).T @ expm_so3(a[6:9]))
+        return r
+
+    def predict(self, gyro, accel, dt) -> None:
+        c = self.cfg
+        self._imu = (np.asarray(gyro), np.asarray(accel))
+        qd = np.concatenate([np.full(3, (c.accel_noise * dt) ** 2 * 0.25 * dt ** 2 + 1e-12),
+                             np.full(3, (c.accel_noise * dt) ** 2 + 1e-12), np.full(3, (c.gyro_noise * dt) ** 2 + 1e-12),
+                             np.full(3, c.bias_walk**2 * dt * 150), np.full(3, c.bias_walk**2 * dt * 150)])
+        self.ukf.Q = np.diag(qd) * 4.0
+        self.ukf.predict(dt=dt)
+
+    def update(self, vio) -> None:
+        z = np.concatenate([vio.position, vio.velocity, _log_so3(rotation_matrix(vio.quaternion))])
+        self.ukf.update(z)
+
+    def estimate(self):
+        x = self.ukf.x
+        return x[0:3], x[3:6], rot_to_quat(expm_so3(x[6:9]))
+
+
+class StateEstimator:
+    """Sensors -> quadrotor UKF, payload EKF, mode detector -> (x_hat[22], s_hat).
+
+    Called once per control period by :func:`eshpc.simulate` with the true state, its
+    derivative and the last input. ``ideal=True`` returns the truth (and the true mode)."""
+
+    def __init__(self, params: SystemParams = SystemParams(), sensors: Sensors | None = None, *, ideal: bool = False,
+                 detector: ModeDetector | None = None, rate_hz: float = 150.0):
+        self.params = params
+        self.sensors = sensors or Sensors(params)
+        self.ideal = ideal
+        self.detector = detector or ModeDetector(params.l)
+        self.dt = 1.0 / rate_hz
+        self.ukf = QuadrotorUKF(params, self.sensors.config)
+        self.ekf = PayloadEKF(params)
+        self.diagnostics: dict[str, float] = {}
+
+    def reset(self, x0: np.ndarray, s0: int = 1) -> None:
+        self.sensors.reset()
+        self.ukf.reset(x0[X.xQ], x0[X.vQ], x0[X.q])
+        d = x0[X.xL] - x0[X.xQ]
+        self.ekf.reset(d / self.params.l, (x0[X.vL] - x0[X.vQ]) / self.params.l)
+        self.detector.reset(s0)
+        self._next_vio = 0.0
+        self._next_cam = 0.0
+        self.t_last_seen = 0.0
+
+    def step(self, t: float, x: np.ndarray, xdot: np.ndarray, u: np.ndarray, s_true: int):
+        if self.ideal:
+            self.diagnostics = {"s_hat": float(s_true), "visible": 1.0}
+            return x.copy(), int(s_true)
+        sen, c = self.sensors, self.sensors.config
+        imu = sen.imu(t, x, xdot)
+        self.ukf.predict(imu.gyro, imu.accel, self.dt)
+        if t + 1e-9 >= self._next_vio:
+            self.ukf.update(sen.vio(t, x))
+            self._next_vio += 1.0 / c.vio_rate
+        pQ, vQ, q = self.ukf.estimate()
+        omega = imu.gyro - self.ukf.ukf.x[9:12]
+        s_hat = self.detector.s
+        self.ekf.predict(float(u[0]), q, self.dt, s_hat)
+        nis = None
+        visible = 0.0
+        if t + 1e-9 >= self._next_cam:
+            self._next_cam += 1.0 / c.camera_rate
+            det = sen.camera(t, x)
+            if det is not None:
+                visible = 1.0
+                self.t_last_seen = t
+                nis = self.ekf.update(det, self._camera_cov(det), q, omega, s_hat)
+        l = self.params.l
+        xi, xi_dot = self.ekf.xi, self.ekf.xi_dot
+        x_hat = np.zeros(NX)
+        x_hat[X.xQ], x_hat[X.vQ], x_hat[X.q], x_hat[X.omega] = pQ, vQ, q, omega
+        x_hat[X.xL] = pQ + l * xi
+        x_hat[X.vL] = vQ + l * xi_dot
+        R = rotation_matrix(q)
+        R_QC = rotation_matrix(self.params.camera_quaternion)
+        x_hat[X.xLC] = R_QC.T @ (R.T @ (x_hat[X.xL] - pQ) - self.params.camera_position)
+        s_hat = self.detector.update(float(np.linalg.norm(l * xi)), self.dt)
+        self.diagnostics = {"s_hat": float(s_hat), "visible": visible, "nis": float("nan") if nis is None else nis,
+                            "time_since_seen": t - self.t_last_seen, "P_xi_trace": float(np.trace(self.ekf.ekf.P[0:3, 0:3]))}
+        return x_hat, s_hat
+
+    def _camera_cov(self, det: CameraSample) -> np.ndarray:
+        """First-order covariance of the reconstructed x_C from pixel and radius noise."""
+        c, K = self.sensors.config, self.sensors.intrinsics
+        u, v = det.pixel
+        r = det.radius_px
+        z = K.fx * c.payload_radius / r
+        dz_dr = -z / r
+        J = np.array([[z / K.fx, 0, (u - K.cx) / K.fx * dz_dr],
+                      [0, z / K.fy, (v - K.cy) / K.fy * dz_dr],
+                      [0, 0, dz_dr]])
+        S = np.diag([c.pixel_noise**2, c.pixel_noise**2, c.radius_noise**2])
+        return J @ S @ J.T + np.eye(3) * 1e-8

@@ -1,0 +1,160 @@
+"""Simulated onboard sensors (paper Section V): IMU, visual-inertial odometry and the
+downward camera that detects the payload.
+
+All rates and noise levels are in :class:`SensorConfig`, every draw comes from one seeded
+generator, so a flight's measurements are reproducible.
+
+The camera detects the payload only when it projects inside the 1280 x 720 image. It
+measures the payload's pixel centre and its apparent radius; with the payload's known
+radius the apparent size gives the depth (z_C = f R / r_px), and pixel plus depth give
+x_L^C. That is how a single camera recovers a 3D position of a ball of known size.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from .camera import CameraIntrinsics, project
+from .lagrangian import rotation_matrix
+from .params import SystemParams
+from .state import X
+
+__all__ = ["SensorConfig", "Sensors", "ImuSample", "VioSample", "CameraSample"]
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    """Rates [Hz], noise standard deviations (per sample) and camera options.
+
+    Defaults: a consumer MEMS IMU (gyro 0.005 rad/s and accelerometer 0.05 m/s^2 per sample
+    at 500 Hz, biases 0.01 rad/s and 0.1 m/s^2 walking slowly), VIO at 30 Hz with 1 cm,
+    2 cm/s and 0.5 deg errors, the camera at 30 Hz with 1 px of centroid noise and 0.5 px of
+    radius noise on a payload of 3 cm radius."""
+
+    imu_rate: float = 500.0
+    gyro_noise: float = 0.005
+    accel_noise: float = 0.05
+    gyro_bias: float = 0.01
+    accel_bias: float = 0.1
+    bias_walk: float = 1e-4
+    vio_rate: float = 30.0
+    vio_position_noise: float = 0.01
+    vio_velocity_noise: float = 0.02
+    vio_attitude_noise: float = math.radians(0.5)
+    camera_rate: float = 30.0
+    pixel_noise: float = 1.0
+    radius_noise: float = 0.5
+    payload_radius: float = 0.03
+    camera_latency: float = 0.0
+    camera_dropout: float = 0.0
+    blackouts: tuple = ()  # ((start, end), ...) windows in which the camera sees nothing
+
+    def __post_init__(self):
+        for k, v in asdict(self).items():
+            if k == "blackouts":
+                for w in v:
+                    if len(w) != 2 or not (w[0] < w[1]):
+                        raise ValueError(f"SensorConfig.blackouts must be (start, end) pairs with start < end, got {v!r}")
+                continue
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"SensorConfig.{k} must be a number >= 0, got {v!r}")
+        for k in ("imu_rate", "vio_rate", "camera_rate", "payload_radius"):
+            if getattr(self, k) <= 0:
+                raise ValueError(f"SensorConfig.{k} must be > 0, got {getattr(self, k)!r}")
+        if self.camera_dropout >= 1:
+            raise ValueError(f"SensorConfig.camera_dropout must be < 1, got {self.camera_dropout!r}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class ImuSample:
+    t: float
+    gyro: np.ndarray  # body rate + bias + noise [rad/s]
+    accel: np.ndarray  # specific force in the body frame + bias + noise [m/s^2]
+
+
+@dataclass
+class VioSample:
+    t: float
+    position: np.ndarray
+    velocity: np.ndarray
+    quaternion: np.ndarray
+
+
+@dataclass
+class CameraSample:
+    t: float
+    pixel: np.ndarray  # (u, v) [px]
+    radius_px: float
+    x_c: np.ndarray  # reconstructed camera-frame payload position [m]
+
+
+def _quat_mul(p, q):
+    w1, x1, y1, z1 = p
+    w2, x2, y2, z2 = q
+    return np.array([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
+
+
+class Sensors:
+    """Measurements of the true state, drawn from one seeded generator."""
+
+    def __init__(self, params: SystemParams = SystemParams(), config: SensorConfig = SensorConfig(),
+                 intrinsics: CameraIntrinsics = CameraIntrinsics(), seed: int = 0):
+        self.params, self.config, self.intrinsics = params, config, intrinsics
+        self.seed = int(seed)
+        self.reset()
+
+    def reset(self) -> None:
+        c = self.config
+        self.rng = np.random.default_rng(self.seed)
+        self.b_g = self.rng.normal(0, c.gyro_bias, 3)
+        self.b_a = self.rng.normal(0, c.accel_bias, 3)
+        self._pending: list[CameraSample] = []
+
+    def imu(self, t: float, x: np.ndarray, xdot: np.ndarray) -> ImuSample:
+        """Gyro and accelerometer from the true state and its derivative (specific force
+        R^T (a_Q + g e3))."""
+        c = self.config
+        self.b_g += self.rng.normal(0, c.bias_walk, 3)
+        self.b_a += self.rng.normal(0, c.bias_walk, 3)
+        R = rotation_matrix(x[X.q])
+        f_spec = R.T @ (xdot[X.vQ] + np.array([0.0, 0.0, self.params.g]))
+        return ImuSample(t, x[X.omega] + self.b_g + self.rng.normal(0, c.gyro_noise, 3),
+                         f_spec + self.b_a + self.rng.normal(0, c.accel_noise, 3))
+
+    def vio(self, t: float, x: np.ndarray) -> VioSample:
+        c = self.config
+        dphi = self.rng.normal(0, c.vio_attitude_noise, 3)
+        ang = np.linalg.norm(dphi)
+        dq = np.concatenate([[math.cos(ang / 2)], (math.sin(ang / 2) / ang if ang > 0 else 0.5) * dphi])
+        q = _quat_mul(x[X.q], dq)
+        return VioSample(t, x[X.xQ] + self.rng.normal(0, c.vio_position_noise, 3),
+                         x[X.vQ] + self.rng.normal(0, c.vio_velocity_noise, 3), q / np.linalg.norm(q))
+
+    def camera(self, t: float, x: np.ndarray) -> CameraSample | None:
+        """A detection taken at t, delivered after the latency; None when the payload is out
+        of view, in a blackout, or dropped. Returns the detection due now, if any."""
+        c, K = self.config, self.intrinsics
+        sample = None
+        blacked = any(a <= t < b for a, b in c.blackouts)
+        p = x[X.xLC]
+        uv, inside = project(K, p)
+        dropped = c.camera_dropout > 0 and self.rng.random() < c.camera_dropout
+        if inside and not blacked and not dropped and p[2] > c.payload_radius:
+            uv_m = uv + self.rng.normal(0, c.pixel_noise, 2)
+            r_px = K.fx * c.payload_radius / p[2] + self.rng.normal(0, c.radius_noise)
+            if r_px > 0.5:
+                z = K.fx * c.payload_radius / r_px
+                xc = np.array([(uv_m[0] - K.cx) / K.fx * z, (uv_m[1] - K.cy) / K.fy * z, z])
+                sample = CameraSample(t + c.camera_latency, uv_m, r_px, xc)
+        if sample is not None:
+            self._pending.append(sample)
+        due = [s for s in self._pending if s.t <= t + 1e-12]
+        self._pending = [s for s in self._pending if s.t > t + 1e-12]
+        return due[-1] if due else None
