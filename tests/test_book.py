@@ -22,9 +22,11 @@ pytestmark = pytest.mark.book
 
 
 @pytest.fixture(scope="session")
-def built_book():
-    """Build the whole book once per session, in FAST mode, strictly (-W)."""
-    env = dict(os.environ, ESHPC_FAST="1", ESHPC_BOOK_BUILD="1")
+def built_book(tmp_path_factory):
+    """Build the whole book once per session, in FAST mode, strictly (-W), with an empty
+    compiled-function cache, as on a fresh machine."""
+    env = dict(os.environ, ESHPC_FAST="1", ESHPC_BOOK_BUILD="1",
+               ESHPC_CACHE=str(tmp_path_factory.mktemp("eshpc-cache")))
     if BUILD.exists():
         shutil.rmtree(BUILD)
     jb = Path(sys.executable).parent / "jupyter-book"

@@ -101,6 +101,12 @@ class RtiSolver:
 
     # -- one iteration -------------------------------------------------------------
     def solve(self, x0: np.ndarray, s: int, R: np.ndarray, RD: np.ndarray, UREF: np.ndarray) -> np.ndarray:
+        # a diverging plan overflows the condensing products; that is detected below and
+        # raised as QpFailure, so numpy's floating-point warnings would only be noise
+        with np.errstate(all="ignore"):
+            return self._solve(x0, s, R, RD, UREF)
+
+    def _solve(self, x0, s, R, RD, UREF):
         cfg, N = self.cfg, self.cfg.N
         t0 = time.perf_counter()
         n1 = N + 1
