@@ -83,7 +83,7 @@ class ModeDetector:
 class PayloadEKF:
     """Cable direction and rate (paper Section V-B), with filterpy's EKF."""
 
-    def __init__(self, params: SystemParams, q_accel: float = 4.0, p0: float = 1e-3):
+    def __init__(self, params: SystemParams, q_accel: float = 14.0, p0: float = 1e-3):
         self.params = params
         self.q_accel = q_accel
         self.ekf = ExtendedKalmanFilter(dim_x=6, dim_z=6)
@@ -93,6 +93,7 @@ class PayloadEKF:
         self.ekf.x = np.concatenate([xi, xi_dot]).astype(float)
         self.ekf.P = np.eye(6) * self.p0
         self._last_meas = None
+        self._last_f = None
 
     @property
     def xi(self):
@@ -124,6 +125,7 @@ class PayloadEKF:
         return np.concatenate([x[0:3] + dt * x[3:6] + 0.5 * dt * dt * a, x[3:6] + dt * a])
 
     def predict(self, f: float, q, dt: float, s: int) -> None:
+        self._last_f = f
         R = rotation_matrix(q)
         x = self.ekf.x
         F = self._jacobian(x, f, R, s, dt)
@@ -133,10 +135,13 @@ class PayloadEKF:
         if s == 1:
             self._project()
 
-    def _h(self, x, R, omega):
+    def _h(self, x, R, omega, lag=0.0, acc=None):
         l = self.params.l
         xi, xd = x[0:3], x[3:6]
-        return np.concatenate([R.T @ (l * xi), l * (R.T @ xd - np.cross(omega, R.T @ xi))])
+        if acc is not None and lag > 0:
+            # the differenced rate belongs to the middle of the two detections
+            xi, xd = xi - lag * xd, xd - lag * acc
+        return np.concatenate([R.T @ (l * x[0:3]), l * (R.T @ xd - np.cross(omega, R.T @ xi))])
 
     def _H(self, x, R, omega):
         l = self.params.l
@@ -146,7 +151,7 @@ class PayloadEKF:
         H[3:6, 3:6] = l * R.T
         return H
 
-    def update(self, sample: CameraSample, R_pos, q, omega, s: int):
+    def update(self, sample: CameraSample, R_pos, q, omega, s: int, P_att=None):
         """Fuse one detection: body-frame payload position from the camera, and its rate by
         difference with the previous detection. Returns the normalised innovation squared."""
         p = self.params
@@ -164,9 +169,13 @@ class PayloadEKF:
         z = np.concatenate([xq, vq])
         Rz = np.zeros((6, 6))
         Rz[0:3, 0:3] = Rq
-        Rz[3:6, 3:6] = (Rq + Rq0) / dt**2 + np.eye(3) * 0.05**2  # plus the rate's discretisation error
+        Rz[3:6, 3:6] = (Rq + Rq0) / dt**2 + np.eye(3) * 0.02**2  # plus the rate's discretisation error
         Rz[0:3, 3:6] = Rz[3:6, 0:3] = Rq / dt
-        self.ekf.update(z, lambda x: self._H(x, R, omega), lambda x: self._h(x, R, omega), R=Rz)
+        if P_att is not None:  # the world-frame state is seen through the estimated attitude
+            B = _hat(xq)
+            Rz[0:3, 0:3] += B @ P_att @ B.T
+        acc = self._accel(self.ekf.x, self._last_f, R, s) if self._last_f is not None else None
+        self.ekf.update(z, lambda x: self._H(x, R, omega), lambda x: self._h(x, R, omega, dt / 2, acc), R=Rz)
         if s == 1:
             self._project()
         y = self.ekf.y
@@ -295,7 +304,7 @@ class StateEstimator:
             if det is not None:
                 visible = 1.0
                 self.t_last_seen = t
-                nis = self.ekf.update(det, self._camera_cov(det), q, omega, s_hat)
+                nis = self.ekf.update(det, self._camera_cov(det), q, omega, s_hat, P_att=self.ukf.ukf.P[6:9, 6:9])
         l = self.params.l
         xi, xi_dot = self.ekf.xi, self.ekf.xi_dot
         x_hat = np.zeros(NX)

@@ -1,0 +1,121 @@
+"""Sensors, filters and the mode detector."""
+
+import numpy as np
+import pytest
+from scipy.stats import chi2
+
+import eshpc
+from eshpc import X
+from eshpc.estimation import ModeDetector, PayloadEKF, StateEstimator
+from eshpc.flatness import flat_reference
+from eshpc.geometric import GeometricPayloadController
+from eshpc.lagrangian import rotation_matrix
+from eshpc.sensors import SensorConfig, Sensors
+
+from .conftest import random_unit
+
+
+def test_ekf_measurement_jacobian_matches_finite_differences(params, rng):
+    ekf = PayloadEKF(params)
+    for _ in range(20):
+        x = np.concatenate([random_unit(rng), rng.normal(size=3)])
+        R = rotation_matrix(random_unit(rng, 4))
+        w = rng.normal(size=3)
+        H = ekf._H(x, R, w)
+        fd = np.column_stack([(ekf._h(x + h, R, w) - ekf._h(x - h, R, w)) / 2e-6 for h in np.eye(6) * 1e-6])
+        np.testing.assert_allclose(H, fd, atol=1e-7)
+
+
+def test_ekf_process_model_is_the_models_cable_equation(params, rng):
+    """The EKF's taut process model against the CasADi model's relative acceleration."""
+    f = eshpc.hybrid_dynamics(params)
+    ekf = PayloadEKF(params)
+    for _ in range(20):
+        xi = random_unit(rng)
+        x = eshpc.make_state(params, x_Q=[0, 0, 1], x_L=np.array([0, 0, 1]) + params.l * xi,
+                             v_L=np.cross(rng.normal(size=3), xi), q=random_unit(rng, 4))
+        u = np.array([rng.uniform(2, 15), 0, 0, 0])
+        xd = np.asarray(f(x, u, 1)).ravel()
+        xi_ddot = (xd[X.vL] - xd[X.vQ]) / params.l
+        state = np.concatenate([xi, (x[X.vL] - x[X.vQ]) / params.l])
+        np.testing.assert_allclose(ekf._accel(state, u[0], rotation_matrix(x[X.q]), 1), xi_ddot, atol=1e-10)
+
+
+class _NeesEstimator(StateEstimator):
+    def step(self, t, x, xdot, u, s):
+        out = super().step(t, x, xdot, u, s)
+        e = np.concatenate([(x[X.xL] - x[X.xQ]), (x[X.vL] - x[X.vQ])]) / self.params.l - self.ekf.ekf.x
+        self.diagnostics["nees"] = float(e @ np.linalg.solve(self.ekf.ekf.P, e))
+        return out
+
+
+def test_payload_ekf_is_consistent_over_monte_carlo_runs(params):
+    ref = flat_reference(params, eshpc.Lissajous(peak_speed=2.4, duration=3.0))
+    runs = []
+    for seed in range(4):
+        est = _NeesEstimator(params, Sensors(params, seed=seed))
+        rec = eshpc.simulate(GeometricPayloadController(params, ref), ref.state(0.0), 3.0, estimator=est)
+        runs.append(rec.controller["est_nees"][75:])
+    nees = np.mean(runs)  # average over runs and time
+    M = len(runs)
+    lo, hi = chi2.ppf([0.0025, 0.9975], 6 * M) / M
+    assert lo < nees < hi, (nees, lo, hi)
+
+
+def test_camera_blackout_grows_the_covariance_and_recovers(params):
+    ref = flat_reference(params, eshpc.Lissajous(peak_speed=2.0, duration=5.0))
+    est = StateEstimator(params, Sensors(params, SensorConfig(blackouts=((2.0, 3.0),)), seed=3))
+    rec = eshpc.simulate(GeometricPayloadController(params, ref), ref.state(0.0), 5.0, estimator=est)
+    c = rec.controller
+    tr = c["est_P_xi_trace"]
+    t = c["t"]
+    before, during_end, after = tr[np.searchsorted(t, 1.9)], tr[np.searchsorted(t, 2.99)], tr[np.searchsorted(t, 4.5)]
+    assert during_end > 20 * before and after < 0.1 * during_end
+    assert np.all(c["est_visible"][(t > 2.0) & (t < 3.0)] == 0)
+    err = np.linalg.norm(c["x_hat"][:, X.xL] - rec.x[np.searchsorted(rec.t, t), X.xL], axis=1)
+    assert err[(t > 4.0)].max() < 0.03
+
+
+def test_estimates_are_deterministic(params):
+    ref = flat_reference(params, eshpc.Hover(duration=1.0))
+    outs = []
+    for _ in range(2):
+        est = StateEstimator(params, Sensors(params, seed=11))
+        rec = eshpc.simulate(GeometricPayloadController(params, ref), ref.state(0.0), 1.0, estimator=est)
+        outs.append(rec.controller["x_hat"])
+    np.testing.assert_array_equal(outs[0], outs[1])
+
+
+def test_ideal_switch_passes_the_truth(params):
+    ref = flat_reference(params, eshpc.Hover(duration=0.5))
+    rec = eshpc.simulate(GeometricPayloadController(params, ref), ref.state(0.0), 0.5,
+                         estimator=StateEstimator(params, ideal=True))
+    np.testing.assert_array_equal(rec.controller["x_hat"][0], rec.x[0])
+
+
+def test_mode_detector_threshold_lowpass_and_hysteresis():
+    det = ModeDetector(l=0.481, eps=0.05, tau=0.0, hysteresis=0.02)
+    assert det.update(0.481, 0.01) == 1
+    assert det.update(0.425, 0.01) == 0  # below l - eps
+    assert det.update(0.435, 0.01) == 0  # above the threshold but inside the hysteresis band
+    assert det.update(0.455, 0.01) == 1
+    noisy = ModeDetector(l=0.481, eps=0.05, tau=0.05, hysteresis=0.02)
+    rng = np.random.default_rng(0)
+    switches = 0
+    s_prev = 1
+    for k in range(500):  # jitter around the threshold does not chatter
+        s = noisy.update(0.431 + rng.normal(0, 0.01), 1 / 150)
+        switches += s != s_prev
+        s_prev = s
+    assert switches <= 2
+    with pytest.raises(ValueError, match="eps"):
+        ModeDetector(l=0.481, eps=0.6)
+
+
+def test_bad_sensor_config():
+    with pytest.raises(ValueError, match="vio_rate"):
+        SensorConfig(vio_rate=0)
+    with pytest.raises(ValueError, match="blackouts"):
+        SensorConfig(blackouts=((3.0, 2.0),))
+    with pytest.raises(ValueError, match="camera_dropout"):
+        SensorConfig(camera_dropout=1.0)
