@@ -13,6 +13,9 @@ parts:
     chapters:
       - file: book/mpc
       - file: book/baseline
+  - caption: Estimation
+    chapters:
+      - file: book/estimation
   - caption: Appendix
     chapters:
       - file: book/notation

@@ -94,6 +94,7 @@ class PayloadEKF:
         self.ekf.P = np.eye(6) * self.p0
         self._last_meas = None
         self._last_f = None
+        self.last_body_position = None
 
     @property
     def xi(self):
@@ -161,7 +162,9 @@ class PayloadEKF:
         Rq = R_QC @ R_pos @ R_QC.T
         if self._last_meas is None or sample.t - self._last_meas[0] > 0.2:
             self._last_meas = (sample.t, xq, Rq)
+            self.last_body_position = xq
             return None
+        self.last_body_position = xq
         t0, xq0, Rq0 = self._last_meas
         dt = sample.t - t0
         vq = (xq - xq0) / dt
@@ -176,7 +179,9 @@ class PayloadEKF:
             Rz[0:3, 0:3] += B @ P_att @ B.T
         acc = self._accel(self.ekf.x, self._last_f, R, s) if self._last_f is not None else None
         self.ekf.update(z, lambda x: self._H(x, R, omega), lambda x: self._h(x, R, omega, dt / 2, acc), R=Rz)
-        if s == 1:
+        if s == 1 and np.linalg.norm(xq) > p.l - 0.02:
+            # keep xi on the unit sphere while the camera agrees the cable is at full length;
+            # a detection well inside the sphere is left alone so the detector can see it
             self._project()
         y = self.ekf.y
         return float(y @ np.linalg.solve(self.ekf.S, y))
@@ -284,7 +289,7 @@ class StateEstimator:
 
     def step(self, t: float, x: np.ndarray, xdot: np.ndarray, u: np.ndarray, s_true: int):
         if self.ideal:
-            self.diagnostics = {"s_hat": float(s_true), "visible": 1.0}
+            self.diagnostics = {"s_hat": float(s_true), "visible": 1.0, "camera_frame": 1.0}
             return x.copy(), int(s_true)
         sen, c = self.sensors, self.sensors.config
         imu = sen.imu(t, x, xdot)
@@ -298,7 +303,9 @@ class StateEstimator:
         self.ekf.predict(float(u[0]), q, self.dt, s_hat)
         nis = None
         visible = 0.0
+        frame = 0.0
         if t + 1e-9 >= self._next_cam:
+            frame = 1.0
             self._next_cam += 1.0 / c.camera_rate
             det = sen.camera(t, x)
             if det is not None:
@@ -314,8 +321,12 @@ class StateEstimator:
         R = rotation_matrix(q)
         R_QC = rotation_matrix(self.params.camera_quaternion)
         x_hat[X.xLC] = R_QC.T @ (R.T @ (x_hat[X.xL] - pQ) - self.params.camera_position)
-        s_hat = self.detector.update(float(np.linalg.norm(l * xi)), self.dt)
-        self.diagnostics = {"s_hat": float(s_hat), "visible": visible, "nis": float("nan") if nis is None else nis,
+        # the detector watches the estimated distance; a fresh detection measures it directly
+        # (|x_L^Q| from the camera), between detections the EKF's prediction stands in
+        fresh = visible and self.ekf.last_body_position is not None
+        dist = float(np.linalg.norm(self.ekf.last_body_position)) if fresh else float(np.linalg.norm(l * xi))
+        s_hat = self.detector.update(dist, self.dt)
+        self.diagnostics = {"s_hat": float(s_hat), "visible": visible, "camera_frame": frame, "nis": float("nan") if nis is None else nis,
                             "time_since_seen": t - self.t_last_seen, "P_xi_trace": float(np.trace(self.ekf.ekf.P[0:3, 0:3]))}
         return x_hat, s_hat
 

@@ -14,6 +14,7 @@ import time
 
 import daqp
 import numpy as np
+from threadpoolctl import ThreadpoolController
 
 from ..params import SystemParams
 from ..state import NU, NX, X
@@ -23,6 +24,10 @@ from .ocp import MpcConfig, stage_function
 __all__ = ["RtiSolver", "QpFailure"]
 
 _INF = 1e30
+# The condensing multiplies many small matrices. A multithreaded BLAS gains nothing on them
+# and, when the other core is busy (a second flight, an estimator, the plant), its threads
+# wait on each other: the median step went from 1.7 ms to over 20 ms. One BLAS thread per solve.
+_BLAS = ThreadpoolController()
 
 
 class QpFailure(RuntimeError):
@@ -103,7 +108,7 @@ class RtiSolver:
     def solve(self, x0: np.ndarray, s: int, R: np.ndarray, RD: np.ndarray, UREF: np.ndarray) -> np.ndarray:
         # a diverging plan overflows the condensing products; that is detected below and
         # raised as QpFailure, so numpy's floating-point warnings would only be noise
-        with np.errstate(all="ignore"):
+        with np.errstate(all="ignore"), _BLAS.limit(limits=1, user_api="blas"):
             return self._solve(x0, s, R, RD, UREF)
 
     def _solve(self, x0, s, R, RD, UREF):
