@@ -95,7 +95,7 @@ def _cmd_fly(args) -> int:
     rec, ref = fly(args.controller, args.trajectory, speed=args.speed, disturbance=args.disturbance,
                    magnitude=args.magnitude, disturbance_duration=args.disturbance_duration,
                    disturbance_start=args.disturbance_start, mass_factor=args.mass_factor,
-                   duration=args.duration, seed=args.seed, progress=not args.json)
+                   duration=args.duration, seed=args.seed, progress=not args.json, state=args.state)
     summary = summarize(rec, ref)
     if args.out:
         rec.metadata["summary"] = summary
@@ -148,7 +148,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--disturbance-start", type=_nonneg, default=4.0, help="seconds (default 4.0)")
     s.add_argument("--mass-factor", type=_positive, default=1.0, help="plant payload mass / model mass (1.5 = +50 %%)")
     s.add_argument("--duration", type=_positive, help="flight length [s] (default: the trajectory's)")
-    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--seed", type=int, default=0, help="seeds the sensors' noise (the plant is deterministic)")
+    s.add_argument("--state", choices=("ideal", "estimated"), default="ideal",
+                   help="fly on the true state or on the onboard estimator (IMU+VIO UKF, camera EKF, detector)")
     s.add_argument("--out", help="save the record (.npz)")
     s.add_argument("--json", action="store_true", help="print the summary as JSON")
     s.set_defaults(func=_cmd_fly)

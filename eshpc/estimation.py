@@ -286,19 +286,31 @@ class StateEstimator:
         self._next_vio = 0.0
         self._next_cam = 0.0
         self.t_last_seen = 0.0
+        self._imu_buf = []
+
+    def on_plant_step(self, t: float, x: np.ndarray, xdot: np.ndarray) -> None:
+        """Sample the IMU at the plant rate; samples are averaged into the next prediction."""
+        if not self.ideal:
+            self._imu_buf.append(self.sensors.imu(t, x, xdot))
 
     def step(self, t: float, x: np.ndarray, xdot: np.ndarray, u: np.ndarray, s_true: int):
         if self.ideal:
             self.diagnostics = {"s_hat": float(s_true), "visible": 1.0, "camera_frame": 1.0}
             return x.copy(), int(s_true)
         sen, c = self.sensors, self.sensors.config
-        imu = sen.imu(t, x, xdot)
-        self.ukf.predict(imu.gyro, imu.accel, self.dt)
+        if self._imu_buf:  # IMU samples taken at the plant rate since the last step, averaged
+            gyro = np.mean([s.gyro for s in self._imu_buf], axis=0)
+            accel = np.mean([s.accel for s in self._imu_buf], axis=0)
+            self._imu_buf = []
+        else:  # called without the runner's plant-rate hook: sample now
+            imu = sen.imu(t, x, xdot)
+            gyro, accel = imu.gyro, imu.accel
+        self.ukf.predict(gyro, accel, self.dt)
         if t + 1e-9 >= self._next_vio:
             self.ukf.update(sen.vio(t, x))
             self._next_vio += 1.0 / c.vio_rate
         pQ, vQ, q = self.ukf.estimate()
-        omega = imu.gyro - self.ukf.ukf.x[9:12]
+        omega = gyro - self.ukf.ukf.x[9:12]
         s_hat = self.detector.s
         self.ekf.predict(float(u[0]), q, self.dt, s_hat)
         nis = None

@@ -65,9 +65,13 @@ def disturbances_for(name: str, magnitude: float | None = None, duration: float 
 def fly(controller: str = "es-hpc-mpc", trajectory: str = "lissajous", *, speed: float | None = None,
         disturbance: str = "none", magnitude: float | None = None, disturbance_duration: float = 0.5,
         disturbance_start: float = 4.0, mass_factor: float = 1.0, duration: float | None = None,
-        seed: int = 0, params: SystemParams = SystemParams(), progress: bool = False, controller_options=None):
+        seed: int = 0, params: SystemParams = SystemParams(), progress: bool = False, controller_options=None,
+        state: str = "ideal"):
     """One closed-loop flight; returns (record, reference). The controller's model uses
-    ``params``; the plant's payload mass is ``mass_factor`` times it."""
+    ``params``; the plant's payload mass is ``mass_factor`` times it. ``state='estimated'``
+    flies on the onboard estimator (sensors seeded with ``seed``), ``'ideal'`` on the truth."""
+    if state not in ("ideal", "estimated"):
+        raise ValueError(f"state must be 'ideal' or 'estimated', got {state!r}")
     if not (mass_factor > 0 and np.isfinite(mass_factor)):
         raise ValueError(f"mass_factor must be a positive number, got {mass_factor!r}")
     traj = make_trajectory(trajectory, speed, duration)
@@ -79,7 +83,14 @@ def fly(controller: str = "es-hpc-mpc", trajectory: str = "lissajous", *, speed:
                        "magnitude": magnitude, "disturbance_duration": disturbance_duration,
                        "disturbance_start": disturbance_start, "mass_factor": mass_factor},
             "controller_params": params.to_dict()}
-    rec = simulate(ctrl, ref.state(0.0), traj.duration, plant=plant, seed=seed, progress=progress, metadata=meta)
+    estimator = None
+    if state == "estimated":
+        from .estimation import StateEstimator
+        from .sensors import Sensors
+        estimator = StateEstimator(params, Sensors(params, seed=seed))
+    meta["flight"]["state"] = state
+    rec = simulate(ctrl, ref.state(0.0), traj.duration, plant=plant, seed=seed, progress=progress, metadata=meta,
+                   estimator=estimator)
     return rec, ref
 
 

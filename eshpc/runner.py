@@ -139,6 +139,8 @@ def simulate(controller, x0, duration: float, *, plant: Plant | None = None,
                     diag[k].append(math.nan)
         if tick % plant_every == 0:
             record(tick)
+            if estimator is not None and hasattr(estimator, "on_plant_step") and tick < n_ticks:
+                estimator.on_plant_step(t, plant.x, plant.xdot(u))
         if tick >= n_ticks:
             break
         nxt = min((tick // plant_every + 1) * plant_every, (tick // ctrl_every + 1) * ctrl_every, n_ticks)

@@ -29,8 +29,9 @@ __all__ = ["SensorConfig", "Sensors", "ImuSample", "VioSample", "CameraSample"]
 class SensorConfig:
     """Rates [Hz], noise standard deviations (per sample) and camera options.
 
-    Defaults: a consumer MEMS IMU (gyro 0.005 rad/s and accelerometer 0.05 m/s^2 per sample
-    at 500 Hz, biases 0.01 rad/s and 0.1 m/s^2 walking slowly), VIO at 30 Hz with 1 cm,
+    The IMU is sampled at the plant rate (500 Hz, by the runner; ``imu_rate`` documents it)
+    and its samples are averaged over each estimator period. Defaults: a consumer MEMS IMU
+    (gyro 0.005 rad/s and accelerometer 0.05 m/s^2 per sample, biases 0.01 rad/s and 0.1 m/s^2 walking slowly), VIO at 30 Hz with 1 cm,
     2 cm/s and 0.5 deg errors, the camera at 30 Hz with 1 px of centroid noise and 0.5 px of
     radius noise on a payload of 3 cm radius."""
 
