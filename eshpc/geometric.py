@@ -26,6 +26,7 @@ import numpy as np
 
 from .flatness import FlatReference
 from .params import SystemParams
+from .se3_control import _R, _vee  # one numpy rotation helper for both geometric controllers
 from .state import NU, U, X
 
 __all__ = ["GeometricGains", "GeometricPayloadController", "clf_gains_for"]
@@ -33,19 +34,8 @@ __all__ = ["GeometricGains", "GeometricPayloadController", "clf_gains_for"]
 _E3 = np.array([0.0, 0.0, 1.0])
 
 
-def _R(q):
-    w, x, y, z = q / np.linalg.norm(q)
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
-
-
 def _hat(v):
     return np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
-
-
-def _vee(M):
-    return np.array([M[2, 1], M[0, 2], M[1, 0]])
 
 
 @dataclass(frozen=True)
