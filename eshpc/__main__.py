@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 
 __all__ = ["main"]
@@ -120,6 +121,28 @@ def _cmd_bench(args) -> int:
     return 0
 
 
+def _cmd_table1(args) -> int:
+    from .table1 import aggregate, run_table1, trials, write_results, _md_table
+
+    if args.trials < 1 or args.jobs < 1:
+        print("eshpc table1: error: --trials and --jobs must be >= 1", file=sys.stderr)
+        return 2
+    tl = trials(args.trials, duration=args.duration, state=args.state, seed=args.seed)
+    start = __import__("time").perf_counter()
+    results = run_table1(tl, jobs=args.jobs, progress=not args.json)
+    rows = aggregate(results)
+    config = {"trials": args.trials, "jobs": args.jobs, "duration_s": args.duration, "state": args.state,
+              "seed": args.seed, "wall_s": __import__("time").perf_counter() - start}
+    paths = write_results(results, rows, args.out, config)
+    if args.json:
+        print(json.dumps([{k: r.get(k) for k in ("scenario", "controller", "rmse_mean_m", "rmse_std_m", "violation_rate")}
+                          for r in rows]))
+    else:
+        print(_md_table(rows))
+        print(f"\nsaved: {paths['markdown']}, {paths['table_csv']}, {paths['json']} ({config['wall_s']:.0f} s)")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="eshpc", description="ES-HPC-MPC from first principles: model, simulator and tools.")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -154,6 +177,16 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", help="save the record (.npz)")
     s.add_argument("--json", action="store_true", help="print the summary as JSON")
     s.set_defaults(func=_cmd_fly)
+    s = sub.add_parser("table1", help="the simulation study of Table I (parallel, seeded, saved with provenance)")
+    s.add_argument("--trials", type=int, default=20, help="Lissajous peak speeds over 1.5-3.5 m/s (default 20)")
+    s.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="worker processes (default: all cores)")
+    s.add_argument("--duration", type=_positive, default=12.0, help="seconds per flight (default 12)")
+    s.add_argument("--state", choices=("estimated", "ideal"), default="estimated",
+                   help="fly on the onboard estimator (default, as on the robot) or on the true state")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--out", default="results/table1", help="output folder (default results/table1)")
+    s.add_argument("--json", action="store_true", help="print the aggregated rows as JSON")
+    s.set_defaults(func=_cmd_table1)
     s = sub.add_parser("bench", help="solver timing: median, p95, p99, max per step; N sweep; build and start times")
     s.add_argument("--json", action="store_true", help="machine-readable output")
     s.add_argument("--quick", action="store_true", help="shorter flights (for smoke tests)")

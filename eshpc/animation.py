@@ -143,7 +143,7 @@ def animate_record(record: Record, path, params: SystemParams | None = None, *, 
                     f[name].set_transform(T)
                     f[name].set_property("scale", "vector3", [1.0, length, 1.0])
                     f[name].set_property("visible", "boolean", visible)
-        vis.set_animation(anim, play=True, repetitions=0)
+        vis.set_animation(anim, play=True, repetitions=1_000_000)  # loop (0 would play no repetition)
         html = vis.static_html()
     finally:
         proc = getattr(vis.window, "server_proc", None)

@@ -1,0 +1,49 @@
+import json
+import math
+import subprocess
+import sys
+
+import pytest
+
+from eshpc.table1 import PAPER_TABLE1, Trial, aggregate, run_trial, trials, write_results
+
+
+def test_trial_grid_and_validation():
+    t = trials(20)
+    assert len(t) == 20 * 3 * 4
+    speeds = sorted({x.speed for x in t})
+    assert speeds[0] == 1.5 and speeds[-1] == 3.5 and len(speeds) == 20
+    assert len({x.seed for x in t if x.scenario == "ideal" and x.controller == "baseline"}) == 20
+    with pytest.raises(ValueError, match="scenario"):
+        trials(2, scenarios=("wind",))
+    with pytest.raises(ValueError, match="n_trials"):
+        trials(0)
+
+
+def test_aggregate_against_hand_computed_numbers(tmp_path):
+    res = []
+    for ctrl, vals, viol in (("es-hpc-mpc", [0.05, 0.07], [False, False]), ("baseline", [0.1, 0.14], [True, False])):
+        for i, (v, h) in enumerate(zip(vals, viol)):
+            res.append({"scenario": "force", "controller": ctrl, "index": i, "payload_rmse_m": v, "cbf_violation": h})
+    res.append({"scenario": "force", "controller": "baseline", "index": 2, "payload_rmse_m": math.nan,
+                "cbf_violation": None, "error": "RuntimeError: boom"})
+    rows = {r["controller"]: r for r in aggregate(res)}
+    es, bl = rows["es-hpc-mpc"], rows["baseline"]
+    assert es["rmse_mean_m"] == pytest.approx(0.06) and es["rmse_std_m"] == pytest.approx(0.0141421356)
+    assert bl["failed"] == 1 and bl["violation_rate"] == pytest.approx(0.5)
+    assert es["reduction_pct"] == pytest.approx(50.0)
+    assert es["paper_reduction_pct"] == PAPER_TABLE1["force"]["reduction"]
+    paths = write_results(res, list(rows.values()), tmp_path, {"trials": 2})
+    data = json.loads(open(paths["json"]).read())
+    assert data["format"] == "eshpc-table1/1" and data["environment"]["packages"]["numpy"]
+
+
+def test_a_failing_trial_is_reported_not_raised():
+    bad = Trial("ideal", "geometric", -1.0, 0, 0, 1.0, "ideal", 6.0)  # negative speed: invalid trajectory
+    r = run_trial(bad)
+    assert r["error"] and "peak_speed" in r["error"] and math.isnan(r["payload_rmse_m"])
+
+
+def test_table1_cli_usage_error():
+    r = subprocess.run([sys.executable, "-m", "eshpc", "table1", "--trials", "0"], capture_output=True, text=True)
+    assert r.returncode == 2 and "--trials" in r.stderr and "Traceback" not in r.stderr
