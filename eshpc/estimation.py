@@ -108,18 +108,25 @@ class PayloadEKF:
         xi, xd = x[0:3], x[3:6]
         p = self.params
         b3 = R @ _E3
-        if s == 1:  # the paper's cable equation
-            return np.cross(xi, np.cross(xi, b3)) * f / (p.m_Q * p.l) - (xd @ xd) * xi
+        if s == 1:  # the paper's cable equation, with xi x (xi x b) = xi (xi . b) - b (|xi| = 1)
+            return (xi * (xi @ b3) - b3 * (xi @ xi)) * f / (p.m_Q * p.l) - (xd @ xd) * xi
         return -f * b3 / (p.m_Q * p.l)  # slack: relative free flight (gravity cancels)
 
     def _jacobian(self, x, f, R, s, dt):
-        h = 1e-6
-        J = np.zeros((6, 6))
-        for i in range(6):
-            e = np.zeros(6)
-            e[i] = h
-            J[:, i] = (self._step(x + e, f, R, s, dt) - self._step(x - e, f, R, s, dt)) / (2 * h)
-        return J
+        """Analytic Jacobian of :meth:`_step` (checked against finite differences in the tests)."""
+        I3 = np.eye(3)
+        if s == 1:
+            p = self.params
+            xi, xd = x[0:3], x[3:6]
+            b = R @ _E3
+            k = f / (p.m_Q * p.l)
+            A_xi = k * (np.outer(xi, b) + (xi @ b) * I3 - 2 * np.outer(b, xi)) - (xd @ xd) * I3
+            A_xd = -2 * np.outer(xi, xd)
+        else:
+            A_xi = np.zeros((3, 3))
+            A_xd = np.zeros((3, 3))
+        h2 = 0.5 * dt * dt
+        return np.block([[I3 + h2 * A_xi, dt * I3 + h2 * A_xd], [dt * A_xi, I3 + dt * A_xd]])
 
     def _step(self, x, f, R, s, dt):
         a = self._accel(x, f, R, s)
@@ -232,14 +239,21 @@ class QuadrotorUKF:
 
     @staticmethod
     def _res_z(a, b):
+        # the state and the VIO attitude are both rotation vectors: their plain difference is
+        # consistent with the filter's (weighted-average) mean; only a difference across the
+        # rotation-vector wrap (far apart) needs the SO(3) residual
         r = a - b
-        r[6:9] = _log_so3(expm_so3(b[6:9]).T @ expm_so3(a[6:9]))
+        if r[6:9] @ r[6:9] > 0.01:
+            r[6:9] = _log_so3(expm_so3(b[6:9]).T @ expm_so3(a[6:9]))
         return r
 
     @staticmethod
     def _res_x(a, b):
         r = a - b
-        r[6:9] = _log_so3(expm_so3(b[6:9]).T @ expm_so3(a[6:9]))
+        # sigma points sit close to their mean: the plain difference of rotation vectors is
+        # then the SO(3) residual to second order; fall back to the exact one when far apart
+        if r[6:9] @ r[6:9] > 0.01:
+            r[6:9] = _log_so3(expm_so3(b[6:9]).T @ expm_so3(a[6:9]))
         return r
 
     def predict(self, gyro, accel, dt) -> None:

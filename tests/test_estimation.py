@@ -119,3 +119,16 @@ def test_bad_sensor_config():
         SensorConfig(blackouts=((3.0, 2.0),))
     with pytest.raises(ValueError, match="camera_dropout"):
         SensorConfig(camera_dropout=1.0)
+
+
+def test_ekf_process_jacobian_matches_finite_differences(params, rng):
+    ekf = PayloadEKF(params)
+    for s in (1, 0):
+        for _ in range(10):
+            x = np.concatenate([random_unit(rng), rng.normal(size=3)])
+            R = rotation_matrix(random_unit(rng, 4))
+            f, dt = rng.uniform(2, 15), 1 / 150
+            J = ekf._jacobian(x, f, R, s, dt)
+            fd = np.column_stack([(ekf._step(x + h, f, R, s, dt) - ekf._step(x - h, f, R, s, dt)) / 2e-6
+                                  for h in np.eye(6) * 1e-6])
+            np.testing.assert_allclose(J, fd, atol=1e-6)
