@@ -20,6 +20,8 @@ import numpy as np
 
 from .lyapunov import ClfGains
 from .params import SystemParams
+from .so3 import exp_so3 as expm_so3  # re-exported: pages import it from here
+from .so3 import exp_so3_minus_identity as expm_so3_minus_identity
 
 __all__ = ["BoundReport", "check_inequality", "random_rotations", "error_vectors", "psi", "attitude_error",
            "V_translational", "V_rotational", "quad_form", "run_all_checks", "expm_so3"]
@@ -65,24 +67,6 @@ def check_inequality(name: str, statement: str, lhs, rhs, samples: dict | None =
 
 
 # -- samplers -------------------------------------------------------------------
-
-def _hat(v):
-    return np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
-
-
-def expm_so3_minus_identity(w) -> np.ndarray:
-    """exp(hat(w)) - I, accurate for small |w| (1 - cos written as 2 sin^2(th/2))."""
-    th = np.linalg.norm(w)
-    if th < 1e-14:
-        return _hat(w)
-    K = _hat(w / th)
-    return np.sin(th) * K + 2.0 * np.sin(0.5 * th) ** 2 * K @ K
-
-
-def expm_so3(w) -> np.ndarray:
-    """Rotation exp(hat(w)) (Rodrigues)."""
-    return np.eye(3) + expm_so3_minus_identity(w)
-
 
 def random_rotations(n: int, rng: np.random.Generator) -> np.ndarray:
     """n rotations covering SO(3): a third uniform (Haar), a third with angles log-uniform

@@ -20,39 +20,22 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter, MerweScaledSigmaPoints, UnscentedKalmanFilter
 
-from .bound_verification import expm_so3
 from .camera import CameraIntrinsics
 from .lagrangian import rotation_matrix
 from .params import SystemParams
 from .sensors import CameraSample, Sensors
+from .so3 import exp_so3 as expm_so3
+from .so3 import hat_np as _hat
+from .so3 import log_so3 as _log_so3
 from .so3 import rot_to_quat
 from .state import NX, X
 
 __all__ = ["PayloadEKF", "QuadrotorUKF", "ModeDetector", "StateEstimator"]
 
 _E3 = np.array([0.0, 0.0, 1.0])
-
-
-def _hat(v):
-    return np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
-
-
-def _log_so3(R) -> np.ndarray:
-    c = np.clip((np.trace(R) - 1) / 2, -1.0, 1.0)
-    th = math.acos(c)
-    if th < 1e-9:
-        return np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]) / 2
-    if th > math.pi - 1e-6:  # near pi: axis from the symmetric part
-        A = (R + np.eye(3)) / 2
-        k = int(np.argmax(np.diag(A)))
-        axis = A[:, k] / math.sqrt(max(A[k, k], 1e-12))
-        return axis * th
-    return th / (2 * math.sin(th)) * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
 
 
 class ModeDetector:
@@ -210,7 +193,7 @@ class QuadrotorUKF:
         c = sensor_config
         pts = MerweScaledSigmaPoints(15, alpha=0.1, beta=2.0, kappa=0.0)
         self.ukf = UnscentedKalmanFilter(dim_x=15, dim_z=9, dt=1.0, fx=self._fx, hx=self._hx, points=pts,
-                                         residual_z=self._res_z, residual_x=self._res_x)
+                                         residual_z=self._residual, residual_x=self._residual)
         self.cfg = c
         self._imu = None
 
@@ -238,20 +221,11 @@ class QuadrotorUKF:
         return x[0:9]
 
     @staticmethod
-    def _res_z(a, b):
-        # the state and the VIO attitude are both rotation vectors: their plain difference is
-        # consistent with the filter's (weighted-average) mean; only a difference across the
-        # rotation-vector wrap (far apart) needs the SO(3) residual
+    def _residual(a, b):
+        """Residual of [p, v, phi, ...] vectors (states and VIO measurements alike). phi is a
+        rotation vector: the plain difference is consistent with the filter's weighted-average
+        mean; only across the rotation-vector wrap (far apart) is the SO(3) residual needed."""
         r = a - b
-        if r[6:9] @ r[6:9] > 0.01:
-            r[6:9] = _log_so3(expm_so3(b[6:9]).T @ expm_so3(a[6:9]))
-        return r
-
-    @staticmethod
-    def _res_x(a, b):
-        r = a - b
-        # sigma points sit close to their mean: the plain difference of rotation vectors is
-        # then the SO(3) residual to second order; fall back to the exact one when far apart
         if r[6:9] @ r[6:9] > 0.01:
             r[6:9] = _log_so3(expm_so3(b[6:9]).T @ expm_so3(a[6:9]))
         return r

@@ -27,15 +27,12 @@ import numpy as np
 from .flatness import FlatReference
 from .params import SystemParams
 from .se3_control import _R, _vee  # one numpy rotation helper for both geometric controllers
+from .so3 import hat_np as _hat
 from .state import NU, U, X
 
 __all__ = ["GeometricGains", "GeometricPayloadController", "clf_gains_for"]
 
 _E3 = np.array([0.0, 0.0, 1.0])
-
-
-def _hat(v):
-    return np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
 
 
 @dataclass(frozen=True)

@@ -143,6 +143,7 @@ class Plant:
         self._cam = payload_in_camera(params)
         self._xdot = None
         self._xdot_held = None
+        self._fc_cache = None  # (t, u bytes, tension) of the current state
         self._x = None
         self._s = 1
         self._t = 0.0
@@ -183,6 +184,7 @@ class Plant:
             raise ValueError(f"s0 = 1 (taut) but |x_L - x_Q| = {d:.6g} m < l = {l:.6g} m")
         self._t = float(t0)
         self._s = int(s0)
+        self._fc_cache = None
         self._grasp_origin = None
         if self._held(self._t):
             self._grasp_origin = x[X.xL].copy()
@@ -194,7 +196,10 @@ class Plant:
         if self._s == 0:
             return 0.0
         u = check_input(u, "u")
-        return max(self._tension_now(self._x, u, self.w(self._t), self._t, self._held(self._t)), 0.0)
+        fc = self._tension_now(self._x, u, self.w(self._t), self._t, self._held(self._t))
+        # the runner asks for this right before stepping with the same input: step() reuses it
+        self._fc_cache = (self._t, u.tobytes(), fc)
+        return max(fc, 0.0)
 
     def xdot(self, u) -> np.ndarray:
         """The true state derivative now under input u (what an IMU feels)."""
@@ -247,7 +252,11 @@ class Plant:
         remaining = dt
         for _ in range(8):  # at most a few mode changes inside one step
             if s == 1:
-                fc = self._tension_now(x, u, w, t, held)
+                cached = self._fc_cache
+                if remaining == dt and cached is not None and cached[0] == t and cached[1] == u.tobytes():
+                    fc = cached[2]
+                else:
+                    fc = self._tension_now(x, u, w, t, held)
                 if remaining == dt:
                     info.tension = max(fc, 0.0)
                 if fc < 0.0:
@@ -271,6 +280,7 @@ class Plant:
             break
         self._t = self._t + dt
         self._s = s
+        self._fc_cache = None
         self._x = self._finish(x, s, self._held(self._t) or held)
         if not np.all(np.isfinite(self._x)):
             raise SimulationDiverged(f"plant state became non-finite at t = {self._t:.4f} s")

@@ -10,7 +10,7 @@ import casadi as ca
 import numpy as np
 
 __all__ = ["hat", "vee", "quat_to_rot", "quat_mul", "hamilton_plus", "quat_from_axis_angle",
-           "rot_to_quat", "quat_conj"]
+           "rot_to_quat", "quat_conj", "hat_np", "exp_so3", "exp_so3_minus_identity", "log_so3"]
 
 
 def hat(v):
@@ -88,3 +88,38 @@ def rot_to_quat(R: np.ndarray) -> np.ndarray:
     q = np.array(q)
     q /= np.linalg.norm(q)
     return q if q[0] >= 0 else -q
+
+
+# -- numpy versions (estimators, verification) --------------------------------------
+
+def hat_np(v) -> np.ndarray:
+    """numpy skew-symmetric matrix with hat(a) b = a x b."""
+    return np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+
+
+def exp_so3_minus_identity(w) -> np.ndarray:
+    """exp(hat(w)) - I, accurate for small |w| (1 - cos written as 2 sin^2(th/2))."""
+    th = np.linalg.norm(w)
+    if th < 1e-14:
+        return hat_np(w)
+    K = hat_np(w / th)
+    return np.sin(th) * K + 2.0 * np.sin(0.5 * th) ** 2 * K @ K
+
+
+def exp_so3(w) -> np.ndarray:
+    """Rotation exp(hat(w)) (Rodrigues)."""
+    return np.eye(3) + exp_so3_minus_identity(w)
+
+
+def log_so3(R) -> np.ndarray:
+    """Rotation vector of a rotation matrix (inverse of :func:`exp_so3`), also near pi."""
+    c = np.clip((np.trace(R) - 1) / 2, -1.0, 1.0)
+    th = float(np.arccos(c))
+    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if th < 1e-9:
+        return w / 2
+    if th > np.pi - 1e-6:  # near pi: axis from the symmetric part
+        A = (R + np.eye(3)) / 2
+        k = int(np.argmax(np.diag(A)))
+        return A[:, k] / np.sqrt(max(A[k, k], 1e-12)) * th
+    return th / (2 * np.sin(th)) * w

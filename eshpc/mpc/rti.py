@@ -220,8 +220,3 @@ class RtiSolver:
             "t_linearize_ms": 1e3 * (t1 - t0), "t_condense_ms": 1e3 * (t2 - t1), "t_qp_ms": 1e3 * (t3 - t2),
         }
         return self.U[0].copy()
-
-
-def _blocks(M: np.ndarray, r: int, c: int, n: int) -> np.ndarray:
-    """Split the horizontal concatenation of n (r x c) blocks into an (n, r, c) array."""
-    return M.reshape(r, n, c).transpose(1, 0, 2)
