@@ -42,12 +42,13 @@ def clf_series(record: Record, reference: FlatReference, params: SystemParams | 
 def cbf_series(record: Record, params: SystemParams, barrier: PerceptionBarrier) -> dict:
     """h and h-dot at every sample, and whether h < 0 ever happened."""
     F = barrier_functions(params, barrier)
-    h = np.array([float(F["h"](x)) for x in record.x])
-    hdot = np.array([float(F["hdot"](x, u, s)) for x, u, s in zip(record.x, record.u, record.s)])
+    K = len(record)
+    h = np.asarray(F["h"].map(K, "serial")(record.x.T)).ravel()
+    hdot = np.asarray(F["hdot"].map(K, "serial")(record.x.T, record.u.T, np.asarray(record.s, float)[None, :])).ravel()
     return {"t": record.t, "h": h, "hdot": hdot, "violation": bool(np.any(h < 0)), "min_h": float(h.min())}
 
 
 def payload_rmse(record: Record, reference: FlatReference) -> float:
     """Root-mean-square payload position error [m] over the record."""
-    ref = np.array([reference.at(t)["x_L"] for t in record.t])
+    ref = reference.payload_positions(record.t)
     return float(np.sqrt(np.mean(np.sum((record.x[:, 0:3] - ref) ** 2, axis=1))))

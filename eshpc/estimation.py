@@ -28,6 +28,7 @@ from .lagrangian import rotation_matrix
 from .params import SystemParams
 from .sensors import CameraSample, Sensors
 from .so3 import exp_so3 as expm_so3
+from .so3 import exp_so3_batch, log_so3_batch
 from .so3 import hat_np as _hat
 from .so3 import log_so3 as _log_so3
 from .so3 import rot_to_quat
@@ -185,6 +186,18 @@ class PayloadEKF:
             self.ekf.x = np.concatenate([xi, xd - (xi @ xd) * xi])
 
 
+class _BatchedUKF(UnscentedKalmanFilter):
+    """filterpy's UKF with the sigma points propagated in one vectorised call (the stock
+    loop calls fx once per point, which dominated a flight's cost)."""
+
+    def __init__(self, fx_batch, **kw):
+        super().__init__(**kw)
+        self._fx_batch = fx_batch
+
+    def compute_process_sigmas(self, dt, fx=None, **fx_args):
+        self.sigmas_f = self._fx_batch(self.points_fn.sigma_points(self.x, self.P), dt)
+
+
 class QuadrotorUKF:
     """IMU-driven UKF on [p, v, phi, b_g, b_a] corrected by VIO [p, v, phi]."""
 
@@ -192,7 +205,7 @@ class QuadrotorUKF:
         self.params = params
         c = sensor_config
         pts = MerweScaledSigmaPoints(15, alpha=0.1, beta=2.0, kappa=0.0)
-        self.ukf = UnscentedKalmanFilter(dim_x=15, dim_z=9, dt=1.0, fx=self._fx, hx=self._hx, points=pts,
+        self.ukf = _BatchedUKF(self._fx_batch, dim_x=15, dim_z=9, dt=1.0, fx=self._fx, hx=self._hx, points=pts,
                                          residual_z=self._residual, residual_x=self._residual)
         self.cfg = c
         self._imu = None
@@ -206,15 +219,19 @@ class QuadrotorUKF:
         u.R = np.diag(np.concatenate([np.full(3, c.vio_position_noise**2), np.full(3, c.vio_velocity_noise**2),
                                       np.full(3, c.vio_attitude_noise**2)]) + 1e-12)
 
-    def _fx(self, x, dt, imu=None):
+    def _fx_batch(self, S, dt):
+        """IMU strapdown propagation of the sigma points ``S`` (n, 15), all at once."""
         gyro, acc = self._imu
-        R = expm_so3(x[6:9])
-        w = gyro - x[9:12]
-        a = R @ (acc - x[12:15]) - self.params.g * _E3
-        p = x[0:3] + x[3:6] * dt + 0.5 * a * dt * dt
-        v = x[3:6] + a * dt
-        phi = _log_so3(R @ expm_so3(w * dt))
-        return np.concatenate([p, v, phi, x[9:15]])
+        R = exp_so3_batch(S[:, 6:9])
+        w = gyro[None, :] - S[:, 9:12]
+        a = np.einsum("nij,nj->ni", R, acc[None, :] - S[:, 12:15]) - self.params.g * _E3
+        p = S[:, 0:3] + S[:, 3:6] * dt + 0.5 * a * dt * dt
+        v = S[:, 3:6] + a * dt
+        phi = log_so3_batch(R @ exp_so3_batch(w * dt))
+        return np.hstack([p, v, phi, S[:, 9:15]])
+
+    def _fx(self, x, dt):
+        return self._fx_batch(np.asarray(x, dtype=float)[None, :], dt)[0]
 
     @staticmethod
     def _hx(x):

@@ -91,6 +91,11 @@ class FlatReference:
         xlc = np.asarray(cam(x22.T)).T
         return {"t": times, "r": r, "r_dot": r_dot, "u": u, "x_LC": xlc}
 
+    def payload_positions(self, times) -> np.ndarray:
+        """Reference payload positions x_L (K, 3) at many times in one call."""
+        times = np.asarray(times, dtype=float).reshape(-1)
+        return np.asarray(_position_function(self.trajectory).map(len(times), "serial")(times[None, :])).T
+
     def state(self, t: float, r: dict | None = None) -> np.ndarray:
         from .model import payload_in_camera
 
@@ -108,6 +113,12 @@ class FlatReference:
         qw, qv = q[0], q[1:]
         q_dot = 0.5 * np.concatenate([[-qv @ w], qw * w + np.cross(qv, w)])
         return np.concatenate([r["v_L"], r["a_L"], r["v_Q"], r["a_Q"], q_dot, r["omega_dot_d"]])
+
+
+@functools.lru_cache(maxsize=64)
+def _position_function(trajectory: Trajectory) -> ca.Function:
+    t = ca.SX.sym("t")
+    return ca.Function("payload_reference", [t], [trajectory.expr(t)[0]])
 
 
 @functools.lru_cache(maxsize=64)

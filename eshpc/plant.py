@@ -26,6 +26,7 @@ import casadi as ca
 import numpy as np
 
 from .disturbances import PayloadMotion, StepForce, StepMoment
+from .fastcall import NumpyFunction
 from .integrators import rk4_step
 from .model import (NW, held_payload_dynamics, held_payload_tension, payload_in_camera,
                     plant_dynamics, tension_expr)
@@ -91,10 +92,6 @@ def inelastic_impact(params: SystemParams, x, t: float = 0.0, *, held: bool = Fa
     return x, ImpactEvent(t, v_n, impulse, loss)
 
 
-def _np(dm) -> np.ndarray:
-    return np.asarray(dm).reshape(-1)
-
-
 @dataclass
 class _StepInfo:
     tension: float = 0.0
@@ -136,11 +133,11 @@ class Plant:
         if payload_motion is not None and not isinstance(payload_motion, PayloadMotion):
             raise ValueError(f"payload_motion must be a PayloadMotion, got {type(payload_motion).__name__}")
         self.payload_motion = payload_motion
-        self._rk4 = rk4_step(plant_dynamics(params), "plant_rk4")
-        self._rk4_held = rk4_step(held_payload_dynamics(params), "held_rk4")
-        self._tension = cable_tension_with_disturbance(params)
-        self._held_tension = held_payload_tension(params)
-        self._cam = payload_in_camera(params)
+        self._rk4 = NumpyFunction(rk4_step(plant_dynamics(params), "plant_rk4"))
+        self._rk4_held = NumpyFunction(rk4_step(held_payload_dynamics(params), "held_rk4"))
+        self._tension = NumpyFunction(cable_tension_with_disturbance(params))
+        self._held_tension = NumpyFunction(held_payload_tension(params))
+        self._cam = NumpyFunction(payload_in_camera(params))
         self._xdot = None
         self._xdot_held = None
         self._fc_cache = None  # (t, u bytes, tension) of the current state
@@ -207,11 +204,11 @@ class Plant:
         w = self.w(self._t)
         if self._held(self._t):
             if self._xdot_held is None:
-                self._xdot_held = held_payload_dynamics(self.params)
-            return _np(self._xdot_held(self._x, u, self._s, self._held_w(self._t, w)))
+                self._xdot_held = NumpyFunction(held_payload_dynamics(self.params))
+            return (self._xdot_held(self._x, u, self._s, self._held_w(self._t, w)))
         if self._xdot is None:
-            self._xdot = plant_dynamics(self.params)
-        return _np(self._xdot(self._x, u, self._s, w))
+            self._xdot = NumpyFunction(plant_dynamics(self.params))
+        return (self._xdot(self._x, u, self._s, w))
 
     # -- exogenous inputs ----------------------------------------------------
     def w(self, t: float) -> np.ndarray:
@@ -289,14 +286,14 @@ class Plant:
     # -- helpers ---------------------------------------------------------------
     def _tension_now(self, x, u, w, t, held) -> float:
         if held:
-            return float(self._held_tension(x, u, self._held_w(t, w)))
-        return float(self._tension(x, u, w))
+            return float(self._held_tension(x, u, self._held_w(t, w))[0])
+        return float(self._tension(x, u, w)[0])
 
     def _integrate(self, x, u, s, w, t, tau, held) -> np.ndarray:
         if held:
-            return _np(self._rk4_held(x, u, s, self._held_w(t, w), self._held_w(t + tau / 2, w),
-                                      self._held_w(t + tau, w), tau))
-        return _np(self._rk4(x, u, s, w, w, w, tau))
+            return self._rk4_held(x, u, s, self._held_w(t, w), self._held_w(t + tau / 2, w),
+                                  self._held_w(t + tau, w), tau)
+        return self._rk4(x, u, s, w, w, w, tau)
 
     def _dist(self, x) -> float:
         return float(np.linalg.norm(x[X.xL] - x[X.xQ]))
@@ -345,5 +342,5 @@ class Plant:
                 x[X.xQ] = c - p.m_L / M * p.l * xi
                 x[X.vL] = vc + p.m_Q / M * v_rel_t
                 x[X.vQ] = vc - p.m_L / M * v_rel_t
-        x[X.xLC] = _np(self._cam(x))
+        x[X.xLC] = self._cam(x)
         return x

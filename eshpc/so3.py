@@ -111,6 +111,35 @@ def exp_so3(w) -> np.ndarray:
     return np.eye(3) + exp_so3_minus_identity(w)
 
 
+def exp_so3_batch(W) -> np.ndarray:
+    """Rotations exp(hat(w_i)) of the rows of ``W`` (n, 3) -> (n, 3, 3), as :func:`exp_so3`."""
+    W = np.asarray(W, dtype=float)
+    th = np.linalg.norm(W, axis=1)
+    small = th < 1e-14
+    k = W / np.where(small, 1.0, th)[:, None]
+    K = np.zeros((len(W), 3, 3))
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
+    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = k[:, 2], -k[:, 1], k[:, 0]
+    s = np.where(small, 0.0, np.sin(th))[:, None, None]
+    c = np.where(small, 0.0, 2.0 * np.sin(0.5 * th) ** 2)[:, None, None]
+    return np.eye(3) + s * K + c * (K @ K)
+
+
+def log_so3_batch(R) -> np.ndarray:
+    """Rotation vectors of the rotations ``R`` (n, 3, 3) -> (n, 3), as :func:`log_so3`
+    (the rare angles within 1e-6 of pi go through the scalar routine)."""
+    R = np.asarray(R, dtype=float)
+    c = np.clip((np.trace(R, axis1=1, axis2=2) - 1) / 2, -1.0, 1.0)
+    th = np.arccos(c)
+    w = np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], axis=1)
+    tiny = th < 1e-9
+    scale = np.where(tiny, 0.5, th / (2 * np.sin(np.where(tiny, 1.0, th))))
+    out = scale[:, None] * w
+    for i in np.flatnonzero(th > np.pi - 1e-6):
+        out[i] = log_so3(R[i])
+    return out
+
+
 def log_so3(R) -> np.ndarray:
     """Rotation vector of a rotation matrix (inverse of :func:`exp_so3`), also near pi."""
     c = np.clip((np.trace(R) - 1) / 2, -1.0, 1.0)
