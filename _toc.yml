@@ -16,6 +16,11 @@ parts:
   - caption: Estimation
     chapters:
       - file: book/estimation
+  - caption: Experiments
+    chapters:
+      - file: book/simulation_study
+      - file: book/robot_experiments
+      - file: book/findings
   - caption: Appendix
     chapters:
       - file: book/notation

@@ -143,6 +143,67 @@ def _cmd_table1(args) -> int:
     return 0
 
 
+def _cmd_experiment(args) -> int:
+    from .experiments import EXPERIMENTS
+    from .figures import FIGURES
+    from .plotting import save_figure
+
+    exp = EXPERIMENTS[args.name](state=args.state, seed=args.seed, progress=not args.json)
+    out = exp.save(args.out)
+    summary = {"experiment": args.name, "saved": str(out), "flights": exp.table()}
+    if args.figure:
+        import matplotlib
+
+        matplotlib.use("Agg")  # a command-line run draws to files only
+        summary["figure"] = str(save_figure(FIGURES[args.name](exp), f"experiment_{args.name}", args.out))
+    if args.animate:
+        from .animation import animate_record
+
+        anim = []
+        for key, f in exp.flights.items():
+            ref = f.reference.payload_positions(f.record.t)
+            anim.append(str(animate_record(f.record, f"{args.out}/{args.name}_{key}.html", reference=ref)))
+        summary["animations"] = anim
+    if args.json:
+        print(json.dumps(summary, default=str))
+    else:
+        from .book import table_markdown
+
+        print(table_markdown(summary["flights"]))
+        print(f"\nsaved: {out}" + (f", {summary['figure']}" if args.figure else ""))
+    return 0
+
+
+def _cmd_figures(args) -> int:
+    import matplotlib
+
+    matplotlib.use("Agg")  # a command-line run draws to files only
+    from .figures import write_figures
+
+    rows = None
+    if args.table1:
+        from .table1 import load_rows
+
+        try:
+            rows = load_rows(args.table1)
+        except (OSError, ValueError) as exc:
+            print(f"eshpc figures: error: {exc}", file=sys.stderr)
+            return 2
+    elif not args.skip_table1:
+        from .table1 import aggregate, run_table1, trials, write_results
+
+        tl = trials(args.trials, seed=0)
+        results = run_table1(tl, jobs=args.jobs, progress=True)
+        rows = aggregate(results)
+        write_results(results, rows, args.records + "/table1", {"trials": args.trials, "jobs": args.jobs,
+                                                                "command": "figures"})
+    names = args.only or None
+    paths = write_figures(args.out, names, state=args.state, table1_rows=rows, records_dir=args.records)
+    for p in paths:
+        print(f"{p} (+ .svg)")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="eshpc", description="ES-HPC-MPC from first principles: model, simulator and tools.")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -187,6 +248,31 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", default="results/table1", help="output folder (default results/table1)")
     s.add_argument("--json", action="store_true", help="print the aggregated rows as JSON")
     s.set_defaults(func=_cmd_table1)
+    from .experiments import EXPERIMENTS
+    s = sub.add_parser("experiment", help="rerun one of the paper's experiments (Section VI) and save its flights",
+                       description="Experiments: " + ", ".join(EXPERIMENTS) + ". Flights run on the onboard "
+                                   "estimator by default, as on the robot.")
+    s.add_argument("name", choices=list(EXPERIMENTS))
+    s.add_argument("--state", choices=("estimated", "ideal"), default="estimated")
+    s.add_argument("--seed", type=int, default=0, help="seeds the sensors' noise")
+    s.add_argument("--out", default="results/experiments", help="folder for records, JSON and figure")
+    s.add_argument("--figure", action="store_true", help="also save the figure (PNG and SVG) in --out")
+    s.add_argument("--animate", action="store_true", help="also write a meshcat HTML animation per flight")
+    s.add_argument("--json", action="store_true", help="print the summary as JSON")
+    s.set_defaults(func=_cmd_experiment)
+    s = sub.add_parser("figures", help="rerun the experiments and write every figure of record (PNG and SVG)",
+                       description="Writes figures/experiment_<name>.png/.svg and figures/table1.png/.svg. "
+                                   "Table I is rerun (--trials, --jobs) unless --table1 gives saved results "
+                                   "or --skip-table1 is set.")
+    s.add_argument("--out", default="figures", help="output folder (default figures/)")
+    s.add_argument("--only", nargs="+", choices=list(EXPERIMENTS), help="only these experiments")
+    s.add_argument("--state", choices=("estimated", "ideal"), default="estimated")
+    s.add_argument("--table1", help="plot Table I from a saved table1.json instead of rerunning it")
+    s.add_argument("--skip-table1", action="store_true", help="no Table I figure")
+    s.add_argument("--trials", type=int, default=20, help="Table I trials when rerun (default 20)")
+    s.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="worker processes for Table I")
+    s.add_argument("--records", default="results/figures", help="where the flights behind the figures are saved")
+    s.set_defaults(func=_cmd_figures)
     s = sub.add_parser("bench", help="solver timing: median, p95, p99, max per step; N sweep; build and start times")
     s.add_argument("--json", action="store_true", help="machine-readable output")
     s.add_argument("--quick", action="store_true", help="shorter flights (for smoke tests)")

@@ -19,21 +19,22 @@ def clf_series(record: Record, reference: FlatReference, params: SystemParams | 
     rate) and -|z|^2_W at every sample. ``mode='true'`` uses the plant's mode s."""
     params = params or reference.params
     F = clf_functions(params, gains)
-    keys = ("V", "Vdot", "bound", "V_xQ", "V_q", "V_xL", "Psi", "V_xQ_dot", "V_q_dot", "V_xL_dot",
-            "W1_bound", "W2_bound", "W3_bound")
-    out = {k: np.empty(len(record)) for k in keys}
-    for k, (t, x, u, s) in enumerate(zip(record.t, record.x, record.u, record.s)):
-        r = reference.at(t)
-        rv = reference.state(t, r)[:19]
-        rd = reference.rate(t, r)
-        out["V"][k] = float(F["V"](x, rv, s))
-        out["Vdot"][k] = float(F["Vdot"](x, u, rv, rd, s))
-        out["bound"][k] = -float(F["zWz"](x, rv, s))
-        b = F["blocks"](x, rv)
-        out["V_xQ"][k], out["V_q"][k], out["V_xL"][k], out["Psi"][k] = (float(v) for v in b)
-        bd = F["blocks_dot"](x, u, rv, rd, s)
-        for name, v in zip(("V_xQ_dot", "V_q_dot", "V_xL_dot", "W1_bound", "W2_bound", "W3_bound"), bd):
-            out[name][k] = float(v)
+    K = len(record)
+    tab = reference.table(record.t)
+    X_, U_, R_, RD_ = record.x.T, record.u.T, tab["r"].T, tab["r_dot"].T
+    S_ = np.asarray(record.s, float)[None, :]
+
+    def mapped(name, *args):
+        res = F[name].map(K, "serial")(*args)
+        return [np.asarray(v).ravel() for v in (res if isinstance(res, (list, tuple)) else [res])]
+
+    out = {"V": mapped("V", X_, R_, S_)[0], "Vdot": mapped("Vdot", X_, U_, R_, RD_, S_)[0],
+           "bound": -mapped("zWz", X_, R_, S_)[0]}
+    for name, v in zip(("V_xQ", "V_q", "V_xL", "Psi"), mapped("blocks", X_, R_)):
+        out[name] = v
+    for name, v in zip(("V_xQ_dot", "V_q_dot", "V_xL_dot", "W1_bound", "W2_bound", "W3_bound"),
+                       mapped("blocks_dot", X_, U_, R_, RD_, S_)):
+        out[name] = v
     out["t"] = record.t
     out["s"] = record.s
     return out

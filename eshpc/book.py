@@ -9,7 +9,7 @@ from pathlib import Path
 
 from .config import fast_mode
 
-__all__ = ["mode_banner", "animation_path", "show_animation", "markdown_table"]
+__all__ = ["mode_banner", "animation_path", "show_animation", "markdown_table", "table_markdown"]
 
 
 def mode_banner():
@@ -56,15 +56,20 @@ def show_animation(path, height: int = 480, title: str = "meshcat animation"):
         display(HTML(tag))
 
 
-def markdown_table(rows, columns=None):
-    """Display a list of dicts as a Markdown table (rendered by the book, readable in Jupyter)."""
-    from IPython.display import Markdown, display
-
+def table_markdown(rows, columns=None) -> str:
+    """A list of dicts as the text of a Markdown table."""
     rows = list(rows)
     if not rows:
-        raise ValueError("markdown_table needs at least one row")
+        raise ValueError("a table needs at least one row")
     columns = columns or list(rows[0])
     lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
     for r in rows:
         lines.append("| " + " | ".join(str(r.get(c, "")).replace("|", "\\|") for c in columns) + " |")
-    display(Markdown("\n".join(lines)))
+    return "\n".join(lines)
+
+
+def markdown_table(rows, columns=None):
+    """Display a list of dicts as a Markdown table (rendered by the book, readable in Jupyter)."""
+    from IPython.display import Markdown, display
+
+    display(Markdown(table_markdown(rows, columns)))

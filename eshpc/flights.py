@@ -11,14 +11,14 @@ from __future__ import annotations
 import numpy as np
 
 from .analysis import cbf_series, payload_rmse
-from .disturbances import StepForce, StepMoment
+from .disturbances import PayloadMotion, StepForce, StepMoment
 from .flatness import flat_reference
 from .geometric import GeometricPayloadController
 from .params import SystemParams
 from .perception import default_barrier
 from .plant import Plant
 from .runner import simulate
-from .trajectories import Hover, Lissajous, PointToPoint, StraightLine
+from .trajectories import Hover, Lissajous, PointToPoint, StraightLine, Trajectory
 
 __all__ = ["CONTROLLERS", "TRAJECTORY_NAMES", "DISTURBANCES", "make_trajectory", "make_controller", "fly",
            "summarize"]
@@ -62,24 +62,38 @@ def disturbances_for(name: str, magnitude: float | None = None, duration: float 
     return []
 
 
-def fly(controller: str = "es-hpc-mpc", trajectory: str = "lissajous", *, speed: float | None = None,
-        disturbance: str = "none", magnitude: float | None = None, disturbance_duration: float = 0.5,
+def fly(controller: str = "es-hpc-mpc", trajectory="lissajous", *, speed: float | None = None,
+        disturbance="none", magnitude: float | None = None, disturbance_duration: float = 0.5,
         disturbance_start: float = 4.0, mass_factor: float = 1.0, duration: float | None = None,
         seed: int = 0, params: SystemParams = SystemParams(), progress: bool = False, controller_options=None,
-        state: str = "ideal"):
-    """One closed-loop flight; returns (record, reference). The controller's model uses
-    ``params``; the plant's payload mass is ``mass_factor`` times it. ``state='estimated'``
-    flies on the onboard estimator (sensors seeded with ``seed``), ``'ideal'`` on the truth."""
+        state: str = "ideal", payload_motion: PayloadMotion | None = None, sensor_config=None):
+    """One closed-loop flight; returns (record, reference).
+
+    trajectory : a name from ``TRAJECTORY_NAMES`` (with ``speed``, ``duration``) or a
+        :class:`~eshpc.trajectories.Trajectory`.
+    disturbance : a name from ``DISTURBANCES`` (with ``magnitude``, ``disturbance_duration``,
+        ``disturbance_start``) or a list of :class:`StepForce` / :class:`StepMoment`.
+    payload_motion : a gripper moving the payload (:class:`PayloadMotion`), or None.
+    The controller's model uses ``params``; the plant's payload mass is ``mass_factor``
+    times it. ``state='estimated'`` flies on the onboard estimator (sensors seeded with
+    ``seed``, configured by ``sensor_config``), ``'ideal'`` on the truth."""
     if state not in ("ideal", "estimated"):
         raise ValueError(f"state must be 'ideal' or 'estimated', got {state!r}")
-    if not (mass_factor > 0 and np.isfinite(mass_factor)):
+    if not (isinstance(mass_factor, (int, float)) and mass_factor > 0 and np.isfinite(mass_factor)):
         raise ValueError(f"mass_factor must be a positive number, got {mass_factor!r}")
-    traj = make_trajectory(trajectory, speed, duration)
+    if isinstance(trajectory, Trajectory):
+        traj, traj_name = trajectory, type(trajectory).__name__
+    else:
+        traj, traj_name = make_trajectory(trajectory, speed, duration), trajectory
+    if isinstance(disturbance, str):
+        dists, dist_name = disturbances_for(disturbance, magnitude, disturbance_duration, disturbance_start), disturbance
+    else:
+        dists, dist_name = list(disturbance), "custom"
     ref = flat_reference(params, traj)
     ctrl = make_controller(controller, params, ref, **(controller_options or {}))
-    plant = Plant(params.replace(m_L=params.m_L * mass_factor),
-                  disturbances=disturbances_for(disturbance, magnitude, disturbance_duration, disturbance_start))
-    meta = {"flight": {"controller": controller, "trajectory": trajectory, "speed": speed, "disturbance": disturbance,
+    plant = Plant(params.replace(m_L=params.m_L * mass_factor), disturbances=dists, payload_motion=payload_motion)
+    meta = {"flight": {"controller": controller, "trajectory": traj_name, "trajectory_config": traj.config(),
+                       "speed": speed, "disturbance": dist_name,
                        "magnitude": magnitude, "disturbance_duration": disturbance_duration,
                        "disturbance_start": disturbance_start, "mass_factor": mass_factor},
             "controller_params": params.to_dict()}
@@ -87,7 +101,8 @@ def fly(controller: str = "es-hpc-mpc", trajectory: str = "lissajous", *, speed:
     if state == "estimated":
         from .estimation import StateEstimator
         from .sensors import Sensors
-        estimator = StateEstimator(params, Sensors(params, seed=seed))
+        sensors = Sensors(params, seed=seed) if sensor_config is None else Sensors(params, sensor_config, seed=seed)
+        estimator = StateEstimator(params, sensors)
     meta["flight"]["state"] = state
     rec = simulate(ctrl, ref.state(0.0), traj.duration, plant=plant, seed=seed, progress=progress, metadata=meta,
                    estimator=estimator)

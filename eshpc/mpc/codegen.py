@@ -47,7 +47,7 @@ def compiled(fn: ca.Function, *, verbose: bool = True) -> tuple[ca.Function, dic
         if verbose:
             print(f"eshpc: compiling {fn.name()} to C once (cached in {d}) ...", file=sys.stderr, flush=True)
         start = time.perf_counter()
-        csrc = d / f"{fn.name()}_{key}.c"
+        csrc = d / f"{fn.name()}_{key}_p{os.getpid()}.c"  # per process: parallel builds never share a file
         cwd = os.getcwd()
         try:
             os.chdir(d)  # CasADi writes the file into the working directory
@@ -59,6 +59,7 @@ def compiled(fn: ca.Function, *, verbose: bool = True) -> tuple[ca.Function, dic
         if proc.returncode != 0:
             raise RuntimeError(f"compiling {csrc} failed:\n{proc.stderr[-2000:]}")
         os.replace(tmp, so)  # atomic: parallel processes never load a half-written library
+        csrc.unlink(missing_ok=True)
         info["build_s"] = time.perf_counter() - start
         if verbose:
             print(f"eshpc: built {so.name} in {info['build_s']:.1f} s", file=sys.stderr, flush=True)
