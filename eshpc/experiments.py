@@ -39,7 +39,8 @@ from .state import X
 from .trajectories import Hover, Lissajous, PointToPoint, StraightLine
 
 __all__ = ["Flight", "Experiment", "lissajous_disturbance", "line_with_pushes", "infeasible_step",
-           "payload_manipulation", "symmetric_barrier", "camera_images", "EXPERIMENTS"]
+           "payload_manipulation", "symmetric_barrier", "camera_images", "heading_deg",
+           "robot_verdicts", "hover_push", "swing_angle_deg", "EXPERIMENTS"]
 
 LABELS = {"es-hpc-mpc": "ES-HPC-MPC", "baseline": "baseline (HPA-MPC)", "geometric": "geometric"}
 
@@ -222,5 +223,116 @@ def payload_manipulation(*, offsets=None, state: str = "estimated", controllers=
                       [(motion.grasp_time, motion.release_time, "payload held")])
 
 
+def hover_push(*, magnitude: float = 0.6, duration: float | None = None, state: str = "ideal", seed: int = 0,
+               progress: bool = False) -> Experiment:
+    """A diagnostic, not a paper experiment: the Table I push (0.6 N on the payload along +x
+    for 0.5 s, at t = 1 s) while hovering, for ES-HPC-MPC, ES-HPC-MPC without its barrier
+    (CBF slack penalties ~0) and the baseline. Separates what the barrier does to the swing
+    from what the moving reference does."""
+    _check_state(state)
+    duration = fast_or_full(6.0, 10.0) if duration is None else duration
+    traj = Hover(position=(0.0, 0.0, 1.0), duration=duration)
+    push = [StepForce(magnitude, (1.0, 0.0, 0.0), start=1.0, duration=0.5)]
+    flights = {}
+    for key, c, cfg in (("es-hpc-mpc", "es-hpc-mpc", MpcConfig()),
+                        ("es-no-cbf", "es-hpc-mpc", MpcConfig(cbf_slack=(1e-6, 1e-6))),
+                        ("baseline", "baseline", MpcConfig())):
+        rec, ref = fly(c, traj, disturbance=push, state=state, seed=seed, progress=progress,
+                       controller_options={"verbose": False, "cfg": cfg})
+        b = default_barrier(SystemParams())
+        summ = summarize(rec, ref)
+        cb = cbf_series(rec, ref.params, b)
+        summ.update({"min_h": cb["min_h"], "violation": cb["violation"]})
+        label = {"es-hpc-mpc": "ES-HPC-MPC", "es-no-cbf": "ES-HPC-MPC without CBF", "baseline": LABELS["baseline"]}[key]
+        flights[key] = Flight(label, c, rec, ref, b, summ)
+    return Experiment("hover_push", f"Hover, {magnitude} N push on the payload at 1 s", flights,
+                      {"magnitude": magnitude, "duration": duration, "state": state, "seed": seed},
+                      [(1.0, 1.5, f"{magnitude} N push")])
+
+
+def swing_angle_deg(record: Record) -> np.ndarray:
+    """Angle between the cable and the vertical [deg] at each sample."""
+    d = record.x[:, X.xL] - record.x[:, X.xQ]
+    return np.degrees(np.arctan2(np.linalg.norm(d[:, :2], axis=1), -d[:, 2]))
+
+
 EXPERIMENTS = {"lissajous_disturbance": lissajous_disturbance, "line_with_pushes": line_with_pushes,
                "infeasible_step": infeasible_step, "payload_manipulation": payload_manipulation}
+
+
+def _visible_share(f: Flight, intrinsics: CameraIntrinsics = CameraIntrinsics()) -> float:
+    """Share of samples at which the payload projects inside the image (true state)."""
+    from .camera import project
+
+    return float(np.mean([project(intrinsics, p)[1] for p in f.record.x[:, X.xLC]]))
+
+
+def heading_deg(record: Record) -> np.ndarray:
+    """Unwrapped heading of the body x axis projected on the ground [deg]."""
+    w, x, y, z = record.x[:, X.q].T
+    r10, r00 = 2 * (x * y + w * z), 1 - 2 * (y * y + z * z)  # the body x axis in the world frame
+    return np.degrees(np.unwrap(np.arctan2(r10, r00)))
+
+
+def _v(ok: bool, partly: bool = False) -> str:
+    return "reproduced" if ok else ("partly" if partly else "not reproduced")
+
+
+def robot_verdicts(line: Experiment | None = None, step: Experiment | None = None,
+                   manip: Experiment | None = None) -> list[dict]:
+    """The claims of Section VI-C, each with a verdict computed from the flights by a fixed
+    rule (stated in the claim's ``test`` column)."""
+    out = []
+    if line is not None:
+        f = line.flights["es-hpc-mpc"]
+        V = clf_series(f.record, f.reference, gains=MpcConfig().gains)["V"]
+        t = f.record.t
+        settled = []
+        for t0, t1, _ in line.windows:
+            win = (t >= t0) & (t < t1 + 0.5)
+            later = (t >= t1 + 1.5) & (t < t1 + 1.7)
+            settled.append(bool(later.any() and V[later].max() < 0.25 * V[win].max()))
+        h = f.cbf()["h"]
+        slack = bool((f.record.s == 0).any()) and len(f.record.impacts()) > 0
+        out.append({"experiment": "line with pushes", "claim": "stable through the slack-to-taut transitions",
+                    "test": "V 1.5 s after each push below 25 % of its peak during it",
+                    "result": f"{sum(settled)}/{len(settled)} pushes" + ("" if slack else " (no slack occurred)"),
+                    "verdict": _v(all(settled) and slack, any(settled))})
+        out.append({"experiment": "line with pushes", "claim": "the perception constraint is maintained",
+                    "test": "min h >= 0 over the flight", "result": f"min h = {h.min():.4f}",
+                    "verdict": _v(h.min() >= 0, h.min() > -0.01)})
+        vis = _visible_share(f)
+        out.append({"experiment": "line with pushes", "claim": "the camera images always contain the payload",
+                    "test": "payload projects inside the 1280 x 720 image at every sample",
+                    "result": f"{100 * vis:.1f} % of samples", "verdict": _v(vis == 1.0, vis > 0.95)})
+    if step is not None:
+        a, s = step.flights["aspect_K"], step.flights["symmetric_K"]
+        ya, ys = np.abs(heading_deg(a.record)).max(), np.abs(heading_deg(s.record)).max()
+        wa = np.abs(a.record.x[:, X.omega][:, 2]).max()
+        out.append({"experiment": "infeasible step", "claim": "the controller raises omega_z to turn the camera's "
+                    "wide axis into the motion", "test": "heading change >= 30 deg with the aspect-ratio K",
+                    "result": f"peak |omega_z| {wa:.2f} rad/s, heading change {ya:.0f} deg (symmetric K: {ys:.0f} deg)",
+                    "verdict": _v(ya >= 30.0, ya >= 10.0)})
+        h = a.cbf()["h"]
+        below = (h < 0).sum() / a.record.metadata["plant_rate_hz"]
+        out.append({"experiment": "infeasible step", "claim": "the perception constraint is met during the move",
+                    "test": "min h >= 0 (aspect-ratio K); partly: below 0 for less than 0.2 s",
+                    "result": f"min h = {h.min():.4f}, {1e3 * below:.0f} ms below 0",
+                    "verdict": _v(h.min() >= 0, below < 0.2)})
+    if manip is not None:
+        es = manip.flights["es-hpc-mpc"]
+        h = es.cbf()["h"]
+        out.append({"experiment": "payload manipulation", "claim": "the payload stays in the field of view",
+                    "test": "min h >= 0 while the payload is moved", "result": f"min h = {h.min():.4f}",
+                    "verdict": _v(h.min() >= 0, _visible_share(es) == 1.0)})
+        if "baseline" in manip.flights:
+            def follow(f):
+                held = (f.record.t > manip.windows[0][0]) & (f.record.t < manip.windows[0][1])
+                off = np.linalg.norm((f.record.x[:, X.xQ] - f.record.x[:, X.xL])[:, :2], axis=1)
+                return float(np.sqrt(np.mean(off[held] ** 2)))
+            fe, fb = follow(es), follow(manip.flights["baseline"])
+            out.append({"experiment": "payload manipulation", "claim": "the quadrotor follows the payload faster "
+                        "than HPA-MPC", "test": "RMS horizontal quadrotor-payload offset while held: smaller",
+                        "result": f"ES-HPC-MPC {100 * fe:.1f} cm, baseline {100 * fb:.1f} cm",
+                        "verdict": _v(fe < 0.9 * fb, fe < fb)})
+    return out

@@ -16,7 +16,8 @@ from .plotting import shade_slack
 from .state import X
 
 __all__ = ["lissajous_disturbance_figure", "line_with_pushes_figure", "infeasible_step_figure",
-           "payload_manipulation_figure", "camera_strip_figure", "table1_figure", "FIGURES"]
+           "payload_manipulation_figure", "camera_strip_figure", "table1_figure", "hover_push_figure",
+           "FIGURES"]
 
 COLORS = {"es-hpc-mpc": "tab:blue", "baseline": "tab:orange", "geometric": "tab:green",
           "aspect_K": "tab:blue", "symmetric_K": "tab:purple"}
@@ -106,6 +107,8 @@ def camera_strip_figure(exp: Experiment, key: str, times, title: str | None = No
         fig = ax_row[0].figure
     depth = f.reference.params.l - abs(float(f.reference.params.camera_position[2]))
     ell = safe_ellipse_pixels(f.barrier, depth)
+    for ax in list(np.atleast_1d(ax_row))[len(times):]:
+        ax.set_visible(False)
     for ax, img, t in zip(np.atleast_1d(ax_row), imgs, times):
         ax.imshow(img, cmap="gray", vmin=0, vmax=1, extent=(0, 1280, 720, 0))
         ax.plot(ell[:, 0], ell[:, 1], color="tab:green", lw=0.8)
@@ -124,7 +127,7 @@ def _image_times(f, exp, n=4):
     h = f.cbf()["h"]
     k = int(np.argmin(h))
     a = exp.windows[0][0] if exp.windows else t[0]
-    picks = [max(a - 0.3, t[0]), t[k], min(t[k] + 0.5, t[-1]), t[-1] - 0.05]
+    picks = [max(a - 0.3, t[0]), t[k], min(t[k] + 0.5, t[-1] - 0.6), t[-1] - 0.05]
     return sorted(set(round(float(p), 2) for p in picks))[:n]
 
 
@@ -236,6 +239,31 @@ def payload_manipulation_figure(exp: Experiment):
         shade_slack(ax, main.record, label=ax is axs[0])
         ax.grid(alpha=0.3)
     axs[0].legend(fontsize=8, ncol=2, loc="upper left")
+    fig.suptitle(exp.title)
+    return fig
+
+
+def hover_push_figure(exp: Experiment):
+    """Cable angle from the vertical, camera angle to the payload (h) and quadrotor tilt
+    after the push, per controller."""
+    from .experiments import swing_angle_deg
+
+    fig, axs = plt.subplots(3, 1, figsize=(10, 7), sharex=True, layout="constrained")
+    for key, f in exp.flights.items():
+        c = {"es-hpc-mpc": "tab:blue", "es-no-cbf": "tab:cyan", "baseline": "tab:orange"}.get(key, "k")
+        t = f.record.t
+        axs[0].plot(t, swing_angle_deg(f.record), color=c, label=f.label)
+        axs[1].plot(t, 100 * np.linalg.norm(f.payload_error(), axis=1), color=c, label=f.label)
+        axs[2].plot(t, f.cbf()["h"], color=c, label=f.label)
+    axs[0].set_ylabel("cable angle from vertical [deg]")
+    axs[1].set_ylabel(r"$\|x_L - x_{L,d}\|$ [cm]")
+    axs[2].set_ylabel(r"$h(x)$ [m$^2$]")
+    axs[2].axhline(0, color="r", lw=0.8)
+    axs[2].set_xlabel("time [s]")
+    for ax in axs:
+        _windows(ax, exp, label=ax is axs[0])
+        ax.grid(alpha=0.3)
+    axs[0].legend(fontsize=8)
     fig.suptitle(exp.title)
     return fig
 

@@ -60,6 +60,7 @@ VARIANTS = {
     "payload-loop-x4": "ES-CLF payload gains from a payload loop four times as fast (w_load 8.8 rad/s)",
     "no-cbf": "CBF slack penalties ~0 (1e-6): the barrier switched off, only the ES-CLF parts remain",
     "no-clf-constraint": "CLF slack penalties ~0 (1e-8): the decay constraint switched off, the ES-CLF cost kept",
+    "light-inputs": "ES-HPC-MPC's input weights / 100: the ES-CLF cost dominates the input regularisation",
     "hard-cbf": "CBF slack penalties x100 (1e2, 1e2): the barrier nearly hard",
     "cbf-first-node": "the CBF row only at the first predicted node (a safety filter) instead of all N",
     "cbf-alpha-5": "CBF rate alpha = 5 1/s instead of 1 (the barrier lets h fall faster)",
@@ -93,6 +94,8 @@ def variant_options(variant: str, controller: str) -> tuple[dict, dict]:
         cfg = MpcConfig(cbf_slack=(1e-6, 1e-6))
     elif variant == "no-clf-constraint" and controller == "es-hpc-mpc":
         cfg = MpcConfig(clf_slack=(1e-8, 1e-8))
+    elif variant == "light-inputs" and controller == "es-hpc-mpc":
+        cfg = MpcConfig(input_weight=tuple(w / 100 for w in MpcConfig().input_weight))
     elif variant == "hard-cbf" and controller == "es-hpc-mpc":
         cfg = MpcConfig(cbf_slack=(100.0, 100.0))
     elif variant == "cbf-first-node" and controller == "es-hpc-mpc":
