@@ -23,7 +23,6 @@ from __future__ import annotations
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter, MerweScaledSigmaPoints, UnscentedKalmanFilter
 
-from .camera import CameraIntrinsics
 from .lagrangian import rotation_matrix
 from .params import SystemParams
 from .sensors import CameraSample, Sensors

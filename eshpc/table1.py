@@ -55,6 +55,8 @@ VARIANTS = {
     "true-state": "fly on the true state instead of the onboard estimate",
     "horizon-N40": "MPC horizon N = 40 (0.8 s) instead of 20 (0.4 s)",
     "horizon-N10-1s": "N = 10 steps of 0.1 s (1 s), like the group's acados payload MPC",
+    "force-0.5N": "the lower end of the paper's force range: 0.5 N instead of 0.6 N",
+    "force-0.7N": "the upper end of the paper's force range: 0.7 N instead of 0.6 N",
     "force-on-quadrotor": "the step force acts on the quadrotor instead of the payload",
     "payload-loop-x2": "ES-CLF payload gains from a payload loop twice as fast (w_load 4.4 rad/s)",
     "payload-loop-x4": "ES-CLF payload gains from a payload loop four times as fast (w_load 8.8 rad/s)",
@@ -144,6 +146,8 @@ def run_trial(trial: Trial) -> dict:
     if trial.variant == "force-on-quadrotor" and trial.scenario == "force":
         kw["disturbance"] = [StepForce(0.6, (1.0, 0.0, 0.0), start=trial.disturbance_start, duration=0.5,
                                        target="quadrotor")]
+    if trial.variant in ("force-0.5N", "force-0.7N") and trial.scenario == "force":
+        kw["magnitude"] = float(trial.variant[6:9])
     kw.update(fly_kw)
     opts = {"controller_options": opts} if opts else {}
     start = time.perf_counter()
@@ -175,15 +179,25 @@ def _warm_cache(trial_list=()):
             make_controller(ctrl, p, ref, **variant_options(variant, ctrl)[1])
 
 
+class _NoBar:
+    def update(self, n: int = 1) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
 def run_table1(trial_list, jobs: int = 1, progress: bool = True) -> list[dict]:
     """Run every trial, in parallel over ``jobs`` processes, with a progress bar."""
     if not (isinstance(jobs, int) and jobs >= 1):
         raise ValueError(f"jobs must be a whole number >= 1, got {jobs!r}")
     _warm_cache(trial_list)
     results = []
-    from tqdm.auto import tqdm
+    bar = _NoBar()
+    if progress:  # imported only when shown: tqdm.auto warns on stderr in a kernel without ipywidgets
+        from tqdm.auto import tqdm
 
-    bar = tqdm(total=len(trial_list), desc="Table I", unit="flight", disable=not progress)
+        bar = tqdm(total=len(trial_list), desc="Table I", unit="flight")
     if jobs == 1:
         for t in trial_list:
             results.append(run_trial(t))

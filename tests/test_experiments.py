@@ -107,3 +107,26 @@ def test_experiment_cli_help_and_usage():
     assert r.returncode == 0 and "infeasible_step" in r.stdout
     r = subprocess.run([sys.executable, "-m", "eshpc", "experiment", "loop"], capture_output=True, text=True)
     assert r.returncode == 2 and "invalid choice" in r.stderr
+
+
+def test_the_barrier_is_what_keeps_the_payload_swinging_after_a_push():
+    """The book's explanation of ES-HPC-MPC's poor recovery (chapter Simulation study):
+    with its CBF switched off the same controller damps the swing; with it, it does not."""
+    from eshpc.experiments import hover_push, swing_angle_deg
+
+    exp = hover_push(duration=6.0)
+    late = {k: swing_angle_deg(f.record)[f.record.t > 4.0].max() for k, f in exp.flights.items()}
+    assert late["es-no-cbf"] < 0.7 * late["es-hpc-mpc"], late
+    assert late["baseline"] < 5.0, late  # the baseline's cost damps it to a few degrees
+    for f in exp.flights.values():
+        assert f.summary["solver_failures"] == 0 and not f.record.metadata["diverged"]
+
+
+def test_the_aspect_ratio_barrier_turns_the_vehicle_during_the_fast_move():
+    """Section VI-C2's mechanism: the aspect-ratio K makes the MPC yaw (tens of degrees) so
+    the swing falls on the image's wide axis; the swing is along the short axis at zero yaw."""
+    from eshpc.experiments import heading_deg
+
+    exp = infeasible_step(state="ideal", include_baseline=False)
+    turn = np.abs(heading_deg(exp.flights["aspect_K"].record)).max()
+    assert turn >= 30.0, turn

@@ -47,3 +47,17 @@ def test_a_failing_trial_is_reported_not_raised():
 def test_table1_cli_usage_error():
     r = subprocess.run([sys.executable, "-m", "eshpc", "table1", "--trials", "0"], capture_output=True, text=True)
     assert r.returncode == 2 and "--trials" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_same_seed_same_numbers_in_serial_and_parallel():
+    from eshpc.table1 import run_table1
+
+    grid = trials(2, controllers=("baseline", "geometric"), scenarios=("force",), duration=5.0,
+                  disturbance_start=2.0)
+    a = run_table1(grid, jobs=1, progress=False)
+    b = run_table1(grid, jobs=2, progress=False)
+    keys = ("payload_rmse_m", "min_cbf", "cbf_violation", "impacts")
+    assert [[r[k] for k in keys] for r in a] == [[r[k] for k in keys] for r in b]
+    c = run_table1(trials(2, controllers=("geometric",), scenarios=("force",), duration=5.0, disturbance_start=2.0,
+                          seed=1), jobs=1, progress=False)
+    assert c[0]["payload_rmse_m"] != a[2]["payload_rmse_m"]  # another seed, other sensor noise
