@@ -21,6 +21,15 @@ Public API (stable):
 * Perception: :class:`CameraIntrinsics`, :class:`PerceptionBarrier`, :func:`default_barrier`,
   :func:`barrier_functions` (Section IV-F).
 * :class:`GeometricPayloadController` - geometric tracking in both cable modes.
+
+Imported on use (they pull in the solvers and filters):
+
+* ``eshpc.mpc`` - :class:`EsHpcMpc`, :class:`BaselineMpc`, :class:`MpcConfig` (Section IV-A).
+* ``eshpc.estimation`` - :class:`StateEstimator` (Section V); ``eshpc.sensors`` - the sensors.
+* ``eshpc.flights`` - :func:`fly`, one named closed-loop flight, and :func:`summarize`.
+* ``eshpc.table1`` - the simulation study (Table I), its variants and verdicts.
+* ``eshpc.experiments`` - the experiments of Section VI, one function each;
+  ``eshpc.figures`` - their figures of record.
 """
 
 from .config import fast_mode

@@ -126,7 +126,9 @@ def animate_record(record: Record, path, params: SystemParams | None = None, *, 
         # orbit target: the middle of the flight; the offset is in meshcat's y-up camera frame
         camera_target = 0.5 * (record.x[:, X.xQ].min(axis=0) + record.x[:, X.xQ].max(axis=0)) - [0, 0, 0.25]
         vis["/Cameras/default"].set_transform(_transform(p=camera_target))
-        vis["/Cameras/default/rotated/<object>"].set_property("position", [1.3, 0.9, 1.3])
+        extent = float(np.ptp(record.x[:, X.xQ], axis=0).max())
+        zoom = max(1.0, extent / 1.6)  # back the camera off so long flights stay in view
+        vis["/Cameras/default/rotated/<object>"].set_property("position", [1.3 * zoom, 0.9 * zoom, 1.3 * zoom])
         anim = Animation(default_framerate=fps)
         t_frames = np.arange(record.t[0], record.t[-1] + 1e-9, speed / fps)
         idx = np.clip(np.searchsorted(record.t, t_frames), 0, len(record) - 1)

@@ -62,7 +62,7 @@ def table_markdown(rows, columns=None) -> str:
     if not rows:
         raise ValueError("a table needs at least one row")
     columns = columns or list(rows[0])
-    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+    lines = ["| " + " | ".join(str(c).replace("|", "\\|") for c in columns) + " |", "|" + "---|" * len(columns)]
     for r in rows:
         lines.append("| " + " | ".join(str(r.get(c, "")).replace("|", "\\|") for c in columns) + " |")
     return "\n".join(lines)

@@ -66,11 +66,22 @@ class ModeDetector:
 class PayloadEKF:
     """Cable direction and rate (paper Section V-B), with filterpy's EKF."""
 
-    def __init__(self, params: SystemParams, q_accel: float = 14.0, p0: float = 1e-3):
+    def __init__(self, params: SystemParams, q_accel: float = 14.0, p0: float = 1e-3, gate: float | None = None,
+                 max_rejections: int = 3):
+        """``gate``: reject a detection whose normalised innovation squared exceeds it (an
+        outlier; chi-square with 6 degrees of freedom, so e.g. 50 is a p-value of 1e-8), but
+        accept the next one after ``max_rejections`` rejections in a row, so that a real
+        jump (a push) is re-acquired rather than ignored for good. None: no gate."""
+        if gate is not None and not (isinstance(gate, (int, float)) and gate > 0):
+            raise ValueError(f"gate must be a positive number or None, got {gate!r}")
         self.params = params
         self.q_accel = q_accel
         self.ekf = ExtendedKalmanFilter(dim_x=6, dim_z=6)
         self.p0 = p0
+        self.gate = gate
+        self.max_rejections = int(max_rejections)
+        self.rejections = 0
+        self._in_a_row = 0
 
     def reset(self, xi, xi_dot) -> None:
         self.ekf.x = np.concatenate([xi, xi_dot]).astype(float)
@@ -78,6 +89,8 @@ class PayloadEKF:
         self._last_meas = None
         self._last_f = None
         self.last_body_position = None
+        self.rejections = 0
+        self._in_a_row = 0
 
     @property
     def xi(self):
@@ -154,11 +167,9 @@ class PayloadEKF:
             self._last_meas = (sample.t, xq, Rq)
             self.last_body_position = xq
             return None
-        self.last_body_position = xq
         t0, xq0, Rq0 = self._last_meas
         dt = sample.t - t0
         vq = (xq - xq0) / dt
-        self._last_meas = (sample.t, xq, Rq)
         z = np.concatenate([xq, vq])
         Rz = np.zeros((6, 6))
         Rz[0:3, 0:3] = Rq
@@ -168,6 +179,17 @@ class PayloadEKF:
             B = _hat(xq)
             Rz[0:3, 0:3] += B @ P_att @ B.T
         acc = self._accel(self.ekf.x, self._last_f, R, s) if self._last_f is not None else None
+        if self.gate is not None:
+            H = self._H(self.ekf.x, R, omega)
+            y = z - self._h(self.ekf.x, R, omega, dt / 2, acc)
+            nis = float(y @ np.linalg.solve(H @ self.ekf.P @ H.T + Rz, y))
+            if nis > self.gate and self._in_a_row < self.max_rejections:
+                self._in_a_row += 1
+                self.rejections += 1
+                return nis  # the previous detection stays the reference for the next rate
+            self._in_a_row = 0
+        self._last_meas = (sample.t, xq, Rq)
+        self.last_body_position = xq
         self.ekf.update(z, lambda x: self._H(x, R, omega), lambda x: self._h(x, R, omega, dt / 2, acc), R=Rz)
         if s == 1 and np.linalg.norm(xq) > p.l - 0.02:
             # keep xi on the unit sphere while the camera agrees the cable is at full length;
@@ -271,14 +293,14 @@ class StateEstimator:
     derivative and the last input. ``ideal=True`` returns the truth (and the true mode)."""
 
     def __init__(self, params: SystemParams = SystemParams(), sensors: Sensors | None = None, *, ideal: bool = False,
-                 detector: ModeDetector | None = None, rate_hz: float = 150.0):
+                 detector: ModeDetector | None = None, rate_hz: float = 150.0, outlier_gate: float | None = None):
         self.params = params
         self.sensors = sensors or Sensors(params)
         self.ideal = ideal
         self.detector = detector or ModeDetector(params.l)
         self.dt = 1.0 / rate_hz
         self.ukf = QuadrotorUKF(params, self.sensors.config)
-        self.ekf = PayloadEKF(params)
+        self.ekf = PayloadEKF(params, gate=outlier_gate)
         self.diagnostics: dict[str, float] = {}
 
     def reset(self, x0: np.ndarray, s0: int = 1) -> None:
@@ -311,7 +333,9 @@ class StateEstimator:
             gyro, accel = imu.gyro, imu.accel
         self.ukf.predict(gyro, accel, self.dt)
         if t + 1e-9 >= self._next_vio:
-            self.ukf.update(sen.vio(t, x))
+            vio = sen.vio(t, x)
+            if vio is not None:  # None during a VIO dropout: the UKF runs on the IMU alone
+                self.ukf.update(vio)
             self._next_vio += 1.0 / c.vio_rate
         pQ, vQ, q = self.ukf.estimate()
         omega = gyro - self.ukf.ukf.x[9:12]
@@ -343,7 +367,8 @@ class StateEstimator:
         dist = float(np.linalg.norm(self.ekf.last_body_position)) if fresh else float(np.linalg.norm(l * xi))
         s_hat = self.detector.update(dist, self.dt)
         self.diagnostics = {"s_hat": float(s_hat), "visible": visible, "camera_frame": frame, "nis": float("nan") if nis is None else nis,
-                            "time_since_seen": t - self.t_last_seen, "P_xi_trace": float(np.trace(self.ekf.ekf.P[0:3, 0:3]))}
+                            "time_since_seen": t - self.t_last_seen, "rejected": float(self.ekf.rejections),
+                            "P_xi_trace": float(np.trace(self.ekf.ekf.P[0:3, 0:3]))}
         return x_hat, s_hat
 
     def _camera_cov(self, det: CameraSample) -> np.ndarray:

@@ -257,7 +257,8 @@ def swing_angle_deg(record: Record) -> np.ndarray:
 
 
 EXPERIMENTS = {"lissajous_disturbance": lissajous_disturbance, "line_with_pushes": line_with_pushes,
-               "infeasible_step": infeasible_step, "payload_manipulation": payload_manipulation}
+               "infeasible_step": infeasible_step, "payload_manipulation": payload_manipulation,
+               "hover_push": hover_push}
 
 
 def _visible_share(f: Flight, intrinsics: CameraIntrinsics = CameraIntrinsics()) -> float:
@@ -311,7 +312,7 @@ def robot_verdicts(line: Experiment | None = None, step: Experiment | None = Non
         wa = np.abs(a.record.x[:, X.omega][:, 2]).max()
         out.append({"experiment": "infeasible step", "claim": "the controller raises omega_z to turn the camera's "
                     "wide axis into the motion", "test": "heading change >= 30 deg with the aspect-ratio K",
-                    "result": f"peak |omega_z| {wa:.2f} rad/s, heading change {ya:.0f} deg (symmetric K: {ys:.0f} deg)",
+                    "result": f"peak yaw rate {wa:.2f} rad/s, heading change {ya:.0f} deg (symmetric K: {ys:.0f} deg)",
                     "verdict": _v(ya >= 30.0, ya >= 10.0)})
         h = a.cbf()["h"]
         below = (h < 0).sum() / a.record.metadata["plant_rate_hz"]

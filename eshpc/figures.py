@@ -131,15 +131,19 @@ def _image_times(f, exp, n=4):
     return sorted(set(round(float(p), 2) for p in picks))[:n]
 
 
+def _panels_with_strip(figsize, heights):
+    """Four stacked time panels sharing x, and a row of four camera images below."""
+    fig = plt.figure(figsize=figsize, layout="constrained")
+    gs = fig.add_gridspec(5, 4, height_ratios=heights)
+    top = fig.add_subplot(gs[0, :])
+    axs = [top] + [fig.add_subplot(gs[i, :], sharex=top) for i in (1, 2, 3)]
+    return fig, axs, [fig.add_subplot(gs[4, i]) for i in range(4)]
+
+
 def line_with_pushes_figure(exp: Experiment, image_key: str = "es-hpc-mpc"):
     """(b) ES-CLF, (c) payload velocity and position errors, (d) h, (e) camera images;
     pushes shaded yellow, slack intervals orange."""
-    fig = plt.figure(figsize=(11, 9), layout="constrained")
-    gs = fig.add_gridspec(5, 4, height_ratios=[1, 1, 1, 1, 0.9])
-    ax_v = fig.add_subplot(gs[0, :])
-    ax_ev = fig.add_subplot(gs[1, :], sharex=ax_v)
-    ax_ex = fig.add_subplot(gs[2, :], sharex=ax_v)
-    ax_h = fig.add_subplot(gs[3, :], sharex=ax_v)
+    fig, (ax_v, ax_ev, ax_ex, ax_h), row = _panels_with_strip((11, 9), [1, 1, 1, 1, 0.9])
     for key, f in exp.flights.items():
         c = _color(key, f)
         ax_v.semilogy(f.record.t, np.maximum(_clf(f)["V"], 1e-8), color=c, label=f.label)
@@ -162,7 +166,6 @@ def line_with_pushes_figure(exp: Experiment, image_key: str = "es-hpc-mpc"):
     ax_h.set_xlabel("time [s]")
     ax_v.legend(fontsize=8, ncol=4, loc="upper right")
     times = _image_times(main, exp)
-    row = [fig.add_subplot(gs[4, i]) for i in range(4)]
     camera_strip_figure(exp, image_key, times, ax_row=row)
     row[0].set_ylabel("(e) camera", fontsize=9)
     fig.suptitle(exp.title)
@@ -173,12 +176,7 @@ def infeasible_step_figure(exp: Experiment):
     """(b) ES-CLF, (c) payload position error, (d) angular velocity (omega_z bold),
     (e) h, for the aspect-ratio K, the symmetric K and the baseline; (f) camera images
     at the lowest h of the aspect-ratio flight."""
-    fig = plt.figure(figsize=(11, 10), layout="constrained")
-    gs = fig.add_gridspec(5, 4, height_ratios=[1, 1, 1.2, 1, 0.9])
-    ax_v = fig.add_subplot(gs[0, :])
-    ax_e = fig.add_subplot(gs[1, :], sharex=ax_v)
-    ax_w = fig.add_subplot(gs[2, :], sharex=ax_v)
-    ax_h = fig.add_subplot(gs[3, :], sharex=ax_v)
+    fig, (ax_v, ax_e, ax_w, ax_h), row = _panels_with_strip((11, 10), [1, 1, 1.2, 1, 0.9])
     for key, f in exp.flights.items():
         c = _color(key, f)
         t = f.record.t
@@ -208,7 +206,6 @@ def infeasible_step_figure(exp: Experiment):
     k = int(np.argmin(main.cbf()["h"]))
     tk = float(main.record.t[k])
     times = [round(v, 2) for v in (0.9, tk - 0.3, tk, min(tk + 0.6, main.record.t[-1] - 0.05))]
-    row = [fig.add_subplot(gs[4, i]) for i in range(4)]
     camera_strip_figure(exp, "aspect_K", times, ax_row=row)
     row[0].set_ylabel("(f) camera", fontsize=9)
     fig.suptitle(exp.title + ": perception safety during a dynamically infeasible move")
@@ -308,7 +305,8 @@ def table1_figure(rows):
 
 
 FIGURES = {"lissajous_disturbance": lissajous_disturbance_figure, "line_with_pushes": line_with_pushes_figure,
-           "infeasible_step": infeasible_step_figure, "payload_manipulation": payload_manipulation_figure}
+           "infeasible_step": infeasible_step_figure, "payload_manipulation": payload_manipulation_figure,
+           "hover_push": hover_push_figure}
 
 
 def write_figures(directory="figures", names=None, *, state: str = "estimated", table1_rows=None,

@@ -66,7 +66,8 @@ def fly(controller: str = "es-hpc-mpc", trajectory="lissajous", *, speed: float 
         disturbance="none", magnitude: float | None = None, disturbance_duration: float = 0.5,
         disturbance_start: float = 4.0, mass_factor: float = 1.0, duration: float | None = None,
         seed: int = 0, params: SystemParams = SystemParams(), progress: bool = False, controller_options=None,
-        state: str = "ideal", payload_motion: PayloadMotion | None = None, sensor_config=None):
+        state: str = "ideal", payload_motion: PayloadMotion | None = None, sensor_config=None,
+        estimator_options: dict | None = None):
     """One closed-loop flight; returns (record, reference).
 
     trajectory : a name from ``TRAJECTORY_NAMES`` (with ``speed``, ``duration``) or a
@@ -76,7 +77,8 @@ def fly(controller: str = "es-hpc-mpc", trajectory="lissajous", *, speed: float 
     payload_motion : a gripper moving the payload (:class:`PayloadMotion`), or None.
     The controller's model uses ``params``; the plant's payload mass is ``mass_factor``
     times it. ``state='estimated'`` flies on the onboard estimator (sensors seeded with
-    ``seed``, configured by ``sensor_config``), ``'ideal'`` on the truth."""
+    ``seed``, configured by ``sensor_config``; ``estimator_options`` go to
+    :class:`~eshpc.estimation.StateEstimator`), ``'ideal'`` on the truth."""
     if state not in ("ideal", "estimated"):
         raise ValueError(f"state must be 'ideal' or 'estimated', got {state!r}")
     if not (isinstance(mass_factor, (int, float)) and mass_factor > 0 and np.isfinite(mass_factor)):
@@ -102,7 +104,7 @@ def fly(controller: str = "es-hpc-mpc", trajectory="lissajous", *, speed: float 
         from .estimation import StateEstimator
         from .sensors import Sensors
         sensors = Sensors(params, seed=seed) if sensor_config is None else Sensors(params, sensor_config, seed=seed)
-        estimator = StateEstimator(params, sensors)
+        estimator = StateEstimator(params, sensors, **(estimator_options or {}))
     meta["flight"]["state"] = state
     rec = simulate(ctrl, ref.state(0.0), traj.duration, plant=plant, seed=seed, progress=progress, metadata=meta,
                    estimator=estimator)

@@ -52,21 +52,35 @@ class SensorConfig:
     camera_latency: float = 0.0
     camera_dropout: float = 0.0
     blackouts: tuple = ()  # ((start, end), ...) windows in which the camera sees nothing
+    # fault injection (all off by default; when off they draw no random numbers, so the
+    # measurements of a fault-free flight do not depend on these fields)
+    vio_dropouts: tuple = ()  # ((start, end), ...) windows without VIO
+    camera_outlier_rate: float = 0.0  # probability that a camera frame reports a spurious detection
+    imu_bias_steps: tuple = ()  # ((t, (gyro step x3) [rad/s], (accel step x3) [m/s^2]), ...)
 
     def __post_init__(self):
         for k, v in asdict(self).items():
-            if k == "blackouts":
+            if k in ("blackouts", "vio_dropouts"):
                 for w in v:
                     if len(w) != 2 or not (w[0] < w[1]):
-                        raise ValueError(f"SensorConfig.blackouts must be (start, end) pairs with start < end, got {v!r}")
+                        raise ValueError(f"SensorConfig.{k} must be (start, end) pairs with start < end, got {v!r}")
+                continue
+            if k == "imu_bias_steps":
+                for st in v:
+                    ok = (len(st) == 3 and np.isfinite(st[0]) and len(st[1]) == 3 and len(st[2]) == 3
+                          and np.all(np.isfinite(st[1])) and np.all(np.isfinite(st[2])))
+                    if not ok:
+                        raise ValueError("SensorConfig.imu_bias_steps must be (t, (gx, gy, gz), (ax, ay, az)) "
+                                         f"entries of finite numbers, got {v!r}")
                 continue
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"SensorConfig.{k} must be a number >= 0, got {v!r}")
         for k in ("imu_rate", "vio_rate", "camera_rate", "payload_radius"):
             if getattr(self, k) <= 0:
                 raise ValueError(f"SensorConfig.{k} must be > 0, got {getattr(self, k)!r}")
-        if self.camera_dropout >= 1:
-            raise ValueError(f"SensorConfig.camera_dropout must be < 1, got {self.camera_dropout!r}")
+        for k in ("camera_dropout", "camera_outlier_rate"):
+            if getattr(self, k) >= 1:
+                raise ValueError(f"SensorConfig.{k} must be < 1, got {getattr(self, k)!r}")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -117,6 +131,8 @@ class Sensors:
         self.b_g = self.rng.normal(0, c.gyro_bias, 3)
         self.b_a = self.rng.normal(0, c.accel_bias, 3)
         self._pending: list[CameraSample] = []
+        self._steps_done = 0
+        self.outliers = 0  # spurious detections delivered so far (fault injection)
 
     def imu(self, t: float, x: np.ndarray, xdot: np.ndarray) -> ImuSample:
         """Gyro and accelerometer from the true state and its derivative (specific force
@@ -124,13 +140,22 @@ class Sensors:
         c = self.config
         self.b_g += self.rng.normal(0, c.bias_walk, 3)
         self.b_a += self.rng.normal(0, c.bias_walk, 3)
+        steps = sorted(c.imu_bias_steps, key=lambda st: st[0])
+        while self._steps_done < len(steps) and t >= steps[self._steps_done][0]:
+            _, dg, da = steps[self._steps_done]
+            self.b_g += np.asarray(dg, float)
+            self.b_a += np.asarray(da, float)
+            self._steps_done += 1
         R = rotation_matrix(x[X.q])
         f_spec = R.T @ (xdot[X.vQ] + np.array([0.0, 0.0, self.params.g]))
         return ImuSample(t, x[X.omega] + self.b_g + self.rng.normal(0, c.gyro_noise, 3),
                          f_spec + self.b_a + self.rng.normal(0, c.accel_noise, 3))
 
-    def vio(self, t: float, x: np.ndarray) -> VioSample:
+    def vio(self, t: float, x: np.ndarray) -> VioSample | None:
+        """A VIO pose and velocity; None inside a dropout window."""
         c = self.config
+        if any(a <= t < b for a, b in c.vio_dropouts):
+            return None
         dphi = self.rng.normal(0, c.vio_attitude_noise, 3)
         ang = np.linalg.norm(dphi)
         dq = np.concatenate([[math.cos(ang / 2)], (math.sin(ang / 2) / ang if ang > 0 else 0.5) * dphi])
@@ -154,6 +179,14 @@ class Sensors:
                 z = K.fx * c.payload_radius / r_px
                 xc = np.array([(uv_m[0] - K.cx) / K.fx * z, (uv_m[1] - K.cy) / K.fy * z, z])
                 sample = CameraSample(t + c.camera_latency, uv_m, r_px, xc)
+        if c.camera_outlier_rate > 0 and self.rng.random() < c.camera_outlier_rate:
+            # a spurious detection anywhere in the image, of any plausible size (glare, clutter)
+            uv_m = np.array([self.rng.uniform(0, K.width), self.rng.uniform(0, K.height)])
+            r_px = self.rng.uniform(4.0, 60.0)
+            z = K.fx * c.payload_radius / r_px
+            xc = np.array([(uv_m[0] - K.cx) / K.fx * z, (uv_m[1] - K.cy) / K.fy * z, z])
+            sample = CameraSample(t + c.camera_latency, uv_m, r_px, xc)
+            self.outliers += 1
         if sample is not None:
             self._pending.append(sample)
         due = [s for s in self._pending if s.t <= t + 1e-12]

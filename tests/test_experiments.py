@@ -2,6 +2,7 @@
 recorded physics, not on the code's own summary), and its figure must be complete."""
 
 import json
+import os
 import subprocess
 import sys
 
@@ -130,3 +131,28 @@ def test_the_aspect_ratio_barrier_turns_the_vehicle_during_the_fast_move():
     exp = infeasible_step(state="ideal", include_baseline=False)
     turn = np.abs(heading_deg(exp.flights["aspect_K"].record)).max()
     assert turn >= 30.0, turn
+
+
+def test_figures_command_writes_png_and_svg(tmp_path):
+    out, rec = tmp_path / "fig", tmp_path / "rec"
+    r = subprocess.run([sys.executable, "-m", "eshpc", "figures", "--skip-table1", "--only", "infeasible_step",
+                        "--state", "ideal", "--out", str(out), "--records", str(rec)],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    for ext in ("png", "svg"):
+        assert (out / f"experiment_infeasible_step.{ext}").stat().st_size > 10_000
+    saved = json.loads((rec / "infeasible_step.json").read_text())
+    assert set(saved["flights"]) == {"aspect_K", "symmetric_K", "baseline"} and saved["settings"]["state"] == "ideal"
+
+
+def test_experiment_command_saves_records_and_animations(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "eshpc", "experiment", "line_with_pushes", "--state", "ideal",
+                        "--animate", "--json", "--out", str(tmp_path)], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    summary = json.loads(r.stdout)
+    assert len(summary["animations"]) == 2
+    assert all(os.path.getsize(p) > 10_000 for p in summary["animations"])
+    from eshpc.record import Record
+
+    rec = Record.load(tmp_path / "line_with_pushes_es-hpc-mpc.npz")
+    assert rec.impacts() and rec.metadata["flight"]["state"] == "ideal"
