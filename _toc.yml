@@ -21,6 +21,9 @@ parts:
       - file: book/simulation_study
       - file: book/robot_experiments
       - file: book/findings
+  - caption: Trust
+    chapters:
+      - file: book/robustness
   - caption: Appendix
     chapters:
       - file: book/notation

@@ -17,7 +17,7 @@ from .state import X
 
 __all__ = ["lissajous_disturbance_figure", "line_with_pushes_figure", "infeasible_step_figure",
            "payload_manipulation_figure", "camera_strip_figure", "table1_figure", "hover_push_figure",
-           "FIGURES"]
+           "fault_figure", "limit_map_figure", "detector_chatter_figure", "FIGURES"]
 
 COLORS = {"es-hpc-mpc": "tab:blue", "baseline": "tab:orange", "geometric": "tab:green",
           "aspect_K": "tab:blue", "symmetric_K": "tab:purple"}
@@ -339,3 +339,100 @@ def write_figures(directory="figures", names=None, *, state: str = "estimated", 
         written.append(save_figure(fig, "table1", directory))
         plt.close(fig)
     return written
+
+
+OUTCOME_COLORS = {"ok": "#2ca02c", "left view": "#f2d94e", "diverged": "#ff7f0e", "crashed": "#d62728"}
+
+
+def fault_figure(results):
+    """One panel per injected fault: true payload error and payload-estimate error; the
+    fault starts at t = 3 s (the window is shaded where it has an end)."""
+    from .robustness import FAULTS
+
+    n = len(results)
+    cols = 3
+    rows = -(-n // cols)
+    fig, axs = plt.subplots(rows, cols, figsize=(12, 2.3 * rows), sharex=True, layout="constrained", squeeze=False)
+    for ax, r in zip(axs.flat, results):
+        rec, ref = r["record"], r["reference"]
+        e = 100 * np.linalg.norm(rec.x[:, X.xL] - ref.payload_positions(rec.t), axis=1)
+        ax.semilogy(rec.t, np.maximum(e, 1e-2), color="tab:blue", lw=1, label="payload error")
+        if "x_hat" in rec.controller:
+            tc = rec.controller["t"]
+            k = np.clip(np.searchsorted(rec.t, tc), 0, len(rec) - 1)
+            ee = 100 * np.linalg.norm(rec.controller["x_hat"][:, X.xL] - rec.x[k][:, X.xL], axis=1)
+            ax.semilogy(tc, np.maximum(ee, 1e-2), color="tab:red", lw=0.8, label="payload estimate error")
+        cfg, _, solver = FAULTS[r["fault"]]
+        windows = list(cfg.blackouts) + list(cfg.vio_dropouts) + ([solver[1:]] if solver else [])
+        for a, b in windows:
+            ax.axvspan(a, b, color=WINDOW, alpha=0.4, lw=0)
+        if cfg.imu_bias_steps or cfg.camera_outlier_rate:
+            ax.axvline(3.0 if cfg.imu_bias_steps else 0.0, color="k", lw=0.8, ls=":")
+        ax.set_title(f"{r['fault']}: {r['outcome']}", fontsize=9, color="k" if r["outcome"] == "ok" else "tab:red")
+        ax.set_ylabel("error [cm]")
+        ax.grid(alpha=0.3)
+    for ax in list(axs.flat)[n:]:
+        ax.set_visible(False)
+    for ax in axs[-1]:
+        ax.set_xlabel("time [s]")
+    axs[0, 0].legend(fontsize=7)
+    fig.suptitle("ES-HPC-MPC on the estimator, one injected fault per flight (shaded: while it lasts)")
+    return fig
+
+
+def limit_map_figure(rows):
+    """Outcome of every (disturbance, magnitude) per controller and payload-mass factor."""
+    from matplotlib.colors import ListedColormap
+    from matplotlib.patches import Patch
+
+    from .robustness import OUTCOMES
+
+    ctrls = list(dict.fromkeys(r["controller"] for r in rows))
+    masses = sorted({r["mass_factor"] for r in rows})
+    lines = list(dict.fromkeys((r["kind"], r["direction"]) for r in rows))
+    fig, axs = plt.subplots(len(masses), len(ctrls), figsize=(4.2 * len(ctrls), 0.55 * len(lines) * len(masses) + 1.6),
+                            layout="constrained", squeeze=False)
+    cmap = ListedColormap([OUTCOME_COLORS[o] for o in OUTCOMES])
+    for i, m in enumerate(masses):
+        for j, c in enumerate(ctrls):
+            ax = axs[i, j]
+            sel = [r for r in rows if r["controller"] == c and r["mass_factor"] == m]
+            mags = {ln: sorted({r["magnitude"] for r in sel if (r["kind"], r["direction"]) == ln}) for ln in lines}
+            ncol = max(len(v) for v in mags.values())
+            grid = np.full((len(lines), ncol), np.nan)
+            for r in sel:
+                ln = (r["kind"], r["direction"])
+                y, x = lines.index(ln), mags[ln].index(r["magnitude"])
+                grid[y, x] = OUTCOMES.index(r["outcome"])
+                ax.text(x, y, f"{r['magnitude']:g}", ha="center", va="center", fontsize=7)
+            ax.imshow(grid, cmap=cmap, vmin=-0.5, vmax=len(OUTCOMES) - 0.5, aspect="auto")
+            ax.set_yticks(range(len(lines)), [f"{k} {d}" for k, d in lines], fontsize=8)
+            ax.set_xticks(range(ncol), [f"step {k + 1}" for k in range(ncol)], fontsize=7)
+            ax.set_xlabel("magnitude (N or N m, in the cells)")
+            ax.set_ylabel("disturbance")
+            ax.set_title(f"{c}, payload mass x{m:g}", fontsize=9)
+    fig.legend(handles=[Patch(color=OUTCOME_COLORS[o], label=o) for o in OUTCOMES], loc="outside upper center",
+               ncol=4, fontsize=8)
+    return fig
+
+
+def detector_chatter_figure(r):
+    """A cable length hovering at the detector's threshold, and the three mode signals."""
+    fig, (a0, a1) = plt.subplots(2, 1, figsize=(10, 5), sharex=True, layout="constrained")
+    a0.plot(r["t"], 100 * r["distance"], color="0.5", lw=0.6, label=r"$\|x_L - x_Q\|$ (measured)")
+    a0.axhline(100 * r["threshold"], color="k", lw=1, label=r"threshold $l - \epsilon$")
+    a0.axhline(100 * (r["threshold"] + r["hysteresis"]), color="k", lw=1, ls="--", label="return threshold (hysteresis)")
+    a0.set_ylabel("distance [cm]")
+    a0.legend(fontsize=8, loc="upper right")
+    for k, (name, off) in enumerate((("bare", 0.0), ("lowpass", 1.5), ("detector", 3.0))):
+        a1.step(r["t"], r[name] + off, where="post", lw=0.8,
+                label={"bare": "bare threshold", "lowpass": "low-pass only", "detector": "low-pass + hysteresis"}[name])
+    a1.set_yticks([0, 1, 1.5, 2.5, 3, 4], ["slack", "taut"] * 3)
+    a1.set_ylabel("mode")
+    a1.set_xlabel("time [s]")
+    a1.legend(fontsize=8, loc="upper right", ncol=3)
+    for ax in (a0, a1):
+        ax.grid(alpha=0.3)
+    sw = r["switches"]
+    fig.suptitle("Mode detector at its threshold: switches " + ", ".join(f"{k} {v}" for k, v in sw.items()))
+    return fig

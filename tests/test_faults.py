@@ -80,3 +80,36 @@ def test_bad_fault_configuration_is_rejected():
         SensorConfig(camera_outlier_rate=1.5)
     with pytest.raises(ValueError, match="imu_bias_steps"):
         SensorConfig(imu_bias_steps=((1.0, (0.1, 0.0), (0, 0, 0)),))
+
+
+def test_injected_solver_failures_and_nans_are_survived_and_counted():
+    from eshpc.robustness import fault_flights
+
+    res = {r["fault"]: r for r in fault_flights(faults=("none", "NaN solution for 0.1 s", "QP fails for 0.1 s"),
+                                               duration=4.0)}
+    assert res["none"]["fallbacks"] == 0
+    for name in ("NaN solution for 0.1 s", "QP fails for 0.1 s"):
+        r = res[name]
+        assert r["error"] is None and not r["diverged"]
+        assert 14 <= r["fallbacks"] <= 16  # 0.1 s at 150 Hz: every solve in the window fell back
+        assert r["hover_fallbacks"] == r["fallbacks"] - 5  # five shifted plans, then hover
+        assert np.isfinite(r["payload_rmse_m"])
+
+
+def test_outcomes_are_classified_by_their_stated_rules():
+    from eshpc.robustness import classify
+
+    assert classify({"final_error_m": 0.1, "violation": False, "min_quad_height_m": 1.4}) == "ok"
+    assert classify({"final_error_m": 0.1, "violation": True, "min_quad_height_m": 1.4}) == "left view"
+    assert classify({"final_error_m": 0.7, "violation": True, "min_quad_height_m": 1.4}) == "diverged"
+    assert classify({"final_error_m": 0.1, "violation": False, "min_quad_height_m": 0.1}) == "crashed"
+    assert classify({"error": "RuntimeError: x", "diverged": True}) == "crashed"
+
+
+def test_a_long_flight_does_not_drift():
+    from eshpc.robustness import long_flight
+
+    r = long_flight("geometric", minutes=0.5)
+    assert r.duration_s == 30.0
+    assert r.max_taut_length_error_m < 1e-12 and r.max_quaternion_norm_error < 1e-12
+    assert r.payload_rmse_m < 0.01
