@@ -294,6 +294,10 @@ class StateEstimator:
 
     def __init__(self, params: SystemParams = SystemParams(), sensors: Sensors | None = None, *, ideal: bool = False,
                  detector: ModeDetector | None = None, rate_hz: float = 150.0, outlier_gate: float | None = None):
+        if not isinstance(params, SystemParams):
+            raise ValueError(f"params must be an eshpc.SystemParams, got {type(params).__name__}")
+        if sensors is not None and not isinstance(sensors, Sensors):
+            raise ValueError(f"sensors must be an eshpc.sensors.Sensors (or None), got {type(sensors).__name__}")
         self.params = params
         self.sensors = sensors or Sensors(params)
         self.ideal = ideal

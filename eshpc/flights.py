@@ -81,6 +81,8 @@ def fly(controller: str = "es-hpc-mpc", trajectory="lissajous", *, speed: float 
     :class:`~eshpc.estimation.StateEstimator`), ``'ideal'`` on the truth."""
     if state not in ("ideal", "estimated"):
         raise ValueError(f"state must be 'ideal' or 'estimated', got {state!r}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+        raise ValueError(f"seed must be a whole number, got {seed!r}")
     if not (isinstance(mass_factor, (int, float)) and mass_factor > 0 and np.isfinite(mass_factor)):
         raise ValueError(f"mass_factor must be a positive number, got {mass_factor!r}")
     if isinstance(trajectory, Trajectory):

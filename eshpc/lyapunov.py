@@ -237,6 +237,9 @@ def clf_functions(params: SystemParams = SystemParams(), gains: ClfGains = ClfGa
       -z_b^T W_b z_b,
     * ``errors(x, r) -> (e_xQ, e_vQ, e_R, e_w, e_xL, e_vL)``.
     """
+    if not isinstance(params, SystemParams) or not isinstance(gains, ClfGains):
+        raise ValueError(f"clf_functions needs a SystemParams and a ClfGains, got {type(params).__name__} and "
+                         f"{type(gains).__name__}")
     x = ca.SX.sym("x", NX)
     u = ca.SX.sym("u", NU)
     r = ca.SX.sym("r", NR)

@@ -128,10 +128,22 @@ def dynamics_expr(params: SystemParams, x, u, s, w=None):
     return ca.vertcat(x[X.vL], aL, x[X.vQ], aQ, q_dot, omega_dot, _camera_velocity(params, x, R))
 
 
+def _checked(fn):
+    """Reject anything but a SystemParams with a message that says so (not an AttributeError
+    from deep inside the expression graph)."""
+    @functools.wraps(fn)
+    def wrapper(params: SystemParams = SystemParams(), *args, **kw):
+        if not isinstance(params, SystemParams):
+            raise ValueError(f"{fn.__name__}: params must be an eshpc.SystemParams, got {type(params).__name__}")
+        return fn(params, *args, **kw)
+    return wrapper
+
+
 def _symbols():
     return ca.SX.sym("x", NX), ca.SX.sym("u", NU), ca.SX.sym("s")
 
 
+@_checked
 @functools.lru_cache(maxsize=32)
 def hybrid_dynamics(params: SystemParams = SystemParams()) -> ca.Function:
     """CasADi ``Function`` ``(x[22], u[4], s) -> xdot[22]``: the paper's hybrid model
@@ -142,6 +154,7 @@ def hybrid_dynamics(params: SystemParams = SystemParams()) -> ca.Function:
     )
 
 
+@_checked
 @functools.lru_cache(maxsize=32)
 def cable_tension(params: SystemParams = SystemParams()) -> ca.Function:
     """CasADi ``Function`` ``(x[22], u[4]) -> f_c``, the taut-mode cable tension
@@ -150,6 +163,7 @@ def cable_tension(params: SystemParams = SystemParams()) -> ca.Function:
     return ca.Function("cable_tension", [x, u], [tension_expr(params, x, u)], ["x", "u"], ["f_c"])
 
 
+@_checked
 @functools.lru_cache(maxsize=32)
 def control_affine(params: SystemParams = SystemParams()) -> tuple[ca.Function, ca.Function]:
     """The split x_dot = f(x, s) + g(x, s) u of eq. (hybrid_dynamics_control_affine):
@@ -168,6 +182,7 @@ def control_affine(params: SystemParams = SystemParams()) -> tuple[ca.Function, 
     )
 
 
+@_checked
 @functools.lru_cache(maxsize=32)
 def payload_in_camera(params: SystemParams = SystemParams()) -> ca.Function:
     """CasADi ``Function`` ``x[22] -> x_L^C[3]`` (eq. loadpos_in_cam_fram), computed
@@ -176,6 +191,7 @@ def payload_in_camera(params: SystemParams = SystemParams()) -> ca.Function:
     return ca.Function("payload_in_camera", [x], [camera_position_expr(params, x)], ["x"], ["xLC"])
 
 
+@_checked
 @functools.lru_cache(maxsize=32)
 def plant_dynamics(params: SystemParams = SystemParams()) -> ca.Function:
     """``(x, u, s, w[9]) -> xdot``: the same model with exogenous inputs
@@ -198,6 +214,7 @@ def held_payload_tension_expr(params: SystemParams, x, u, a_L, F_Q):
     ) - ca.dot(xi, thrust_w + F_Q)
 
 
+@_checked
 @functools.lru_cache(maxsize=32)
 def held_payload_tension(params: SystemParams = SystemParams()) -> ca.Function:
     """``(x, u, w[9]) -> f_c`` with w = [a_L (prescribed payload acceleration), F_Q, tau_ext]."""
@@ -209,6 +226,7 @@ def held_payload_tension(params: SystemParams = SystemParams()) -> ca.Function:
     )
 
 
+@_checked
 @functools.lru_cache(maxsize=32)
 def held_payload_dynamics(params: SystemParams = SystemParams()) -> ca.Function:
     """``(x, u, s, w[9]) -> xdot`` when a gripper prescribes the payload's motion;

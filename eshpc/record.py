@@ -99,6 +99,8 @@ class Record:
         """Read a record written by :meth:`save`; anything else raises
         :class:`RecordFormatError` saying what is wrong."""
         path = Path(path)
+        if path.is_dir():
+            raise RecordFormatError(f"{path} is a folder; give the .npz file of a record")
         if not path.is_file():
             raise RecordFormatError(f"{path}: no such file")
         if not zipfile.is_zipfile(path):

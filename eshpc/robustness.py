@@ -234,6 +234,8 @@ def long_flight(controller: str = "es-hpc-mpc", minutes: float | None = None, st
     from .flights import fly
 
     minutes = fast_or_full(1.0, 10.0) if minutes is None else minutes
+    if not (isinstance(minutes, (int, float)) and math.isfinite(minutes) and minutes > 0):
+        raise ValueError(f"minutes must be a positive number, got {minutes!r}")
     rss0 = _rss_mb()
     start = time.perf_counter()
     opts = {} if controller == "geometric" else {"controller_options": {"verbose": False}}

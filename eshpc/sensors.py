@@ -121,6 +121,12 @@ class Sensors:
 
     def __init__(self, params: SystemParams = SystemParams(), config: SensorConfig = SensorConfig(),
                  intrinsics: CameraIntrinsics = CameraIntrinsics(), seed: int = 0):
+        for name, v, kind in (("params", params, SystemParams), ("config", config, SensorConfig),
+                              ("intrinsics", intrinsics, CameraIntrinsics)):
+            if not isinstance(v, kind):
+                raise ValueError(f"Sensors: {name} must be a {kind.__name__}, got {type(v).__name__}")
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+            raise ValueError(f"Sensors: seed must be a whole number, got {seed!r}")
         self.params, self.config, self.intrinsics = params, config, intrinsics
         self.seed = int(seed)
         self.reset()

@@ -129,6 +129,9 @@ def trials(n_trials: int = 20, controllers=("es-hpc-mpc", "baseline", "geometric
             raise ValueError(f"unknown scenario {s!r}; valid: {', '.join(SCENARIOS)}")
     if speeds is None:
         speeds = np.linspace(1.5, 3.5, n_trials) if n_trials > 1 else np.array([2.5])
+    speeds = np.asarray(speeds, dtype=float).reshape(-1)
+    if len(speeds) != n_trials or not np.all(np.isfinite(speeds) & (speeds > 0)):
+        raise ValueError(f"speeds must be {n_trials} positive peak speeds [m/s], got {list(speeds)!r}")
     return [Trial(s, c, float(v), i, seed * 1000 + i, duration, state, disturbance_start, variant)
             for s in scenarios for c in controllers for i, v in enumerate(speeds)]
 

@@ -1,0 +1,64 @@
+"""Every public entry point rejects bad input with a ValueError that names the problem
+(never an AttributeError from deep inside, never a silent NaN)."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import eshpc
+from eshpc.animation import animate_record
+from eshpc.estimation import StateEstimator
+from eshpc.experiments import line_with_pushes
+from eshpc.flights import fly
+from eshpc.mpc import EsHpcMpc, MpcConfig
+from eshpc.robustness import fault_flights, limit_map, long_flight
+from eshpc.sensors import Sensors
+from eshpc.table1 import load_rows, trials
+
+P = eshpc.SystemParams()
+
+CASES = [
+    (lambda: eshpc.hybrid_dynamics("x"), "SystemParams"),
+    (lambda: eshpc.payload_in_camera(None), "SystemParams"),
+    (lambda: eshpc.Plant(P).reset(np.zeros(5)), "shape"),
+    (lambda: eshpc.simulate(eshpc.QuadrotorSE3Controller(P), np.zeros(3), 1.0), "shape"),
+    (lambda: fly("pid"), "valid: es-hpc-mpc"),
+    (lambda: fly("geometric", speed=-1.0), "peak_speed"),
+    (lambda: fly("geometric", duration=float("nan")), "duration"),
+    (lambda: fly("geometric", disturbance=["push"]), "StepForce"),
+    (lambda: fly("geometric", seed="a"), "seed"),
+    (lambda: fly("geometric", state="truth"), "state"),
+    (lambda: line_with_pushes(state="truth"), "state"),
+    (lambda: trials(2, speeds=[-1.0, 2.0]), "speeds"),
+    (lambda: trials(2, variant="magic"), "variant"),
+    (lambda: load_rows("/nonexistent/x.json"), "no Table I results"),
+    (lambda: limit_map(directions=("up",)), "direction"),
+    (lambda: fault_flights(faults=("fire",)), "unknown fault"),
+    (lambda: long_flight("geometric", minutes=-1), "minutes"),
+    (lambda: animate_record("x", "/tmp/a.html"), "Record"),
+    (lambda: MpcConfig(N=1), "MpcConfig.N"),
+    (lambda: EsHpcMpc(P, "ref"), "FlatReference"),
+    (lambda: StateEstimator(P, "sensors"), "Sensors"),
+    (lambda: Sensors(P, "cfg"), "SensorConfig"),
+    (lambda: eshpc.flat_reference(P, "lissajous"), "Trajectory"),
+    (lambda: eshpc.default_barrier(P, margin=2), "margin"),
+    (lambda: eshpc.clf_functions(P, "g"), "ClfGains"),
+    (lambda: eshpc.Record.load("/tmp"), "folder"),
+]
+
+
+@pytest.mark.parametrize("call,words", CASES, ids=[w for _, w in CASES])
+def test_bad_input_gets_a_clear_value_error(call, words):
+    with pytest.raises(ValueError, match=words):
+        call()
+
+
+@pytest.mark.parametrize("args", [["fly", "--speed", "-2"], ["fly", "--controller", "pid"],
+                                  ["experiment", "nope"], ["figures", "--only", "nope"], ["table1", "--jobs", "0"],
+                                  ["show", "/nonexistent.npz"], ["fly", "--state", "truth"]])
+def test_cli_usage_errors_exit_2_with_one_line(args):
+    r = subprocess.run([sys.executable, "-m", "eshpc", *args], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2, (args, r.returncode, r.stderr)
+    assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) <= 2, r.stderr
