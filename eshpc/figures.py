@@ -292,7 +292,7 @@ def table1_figure(rows):
         ax2.bar(xs + j * width, v, width, color=COLORS[c], alpha=0.35, hatch="//", label=f"{c} (paper)")
         j += 1
     for a in (ax, ax2):
-        a.set_xticks(xs + width * (j - 1) / 2, ["ideal", "mass +50 %", "force 0.6 N", "moment 0.04 N m"])
+        a.set_xticks(xs + width * (j - 1) / 2, ["ideal", "mass\n+50 %", "force\n0.6 N", "moment\n0.04 N m"])
         a.grid(alpha=0.3, axis="y")
         a.set_xlabel("scenario")
     ax.set_ylabel("payload position RMSE [cm]")
