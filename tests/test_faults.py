@@ -113,3 +113,12 @@ def test_a_long_flight_does_not_drift():
     assert r.duration_s == 30.0
     assert r.max_taut_length_error_m < 1e-12 and r.max_quaternion_norm_error < 1e-12
     assert r.payload_rmse_m < 0.01
+
+
+def test_the_detector_does_not_chatter_at_its_threshold():
+    from eshpc.robustness import detector_chatter
+
+    r = detector_chatter(duration=10.0)
+    sw = r["switches"]
+    assert sw["bare threshold"] > 100  # the raw condition flips with every noise sample
+    assert sw["low-pass + hysteresis"] <= 6 < sw["low-pass only"]
