@@ -61,6 +61,9 @@ def save_figure(fig, name: str, directory=None):
 
     root = Path(directory) if directory is not None else Path(__file__).resolve().parent.parent / "figures"
     root.mkdir(parents=True, exist_ok=True)
-    for ext in ("png", "svg"):
-        fig.savefig(root / f"{name}.{ext}", dpi=150 if ext == "png" else None)
+    import matplotlib
+
+    with matplotlib.rc_context({"svg.hashsalt": "eshpc"}):  # stable element ids: same figure, same file
+        fig.savefig(root / f"{name}.png", dpi=150, metadata={"Software": None})
+        fig.savefig(root / f"{name}.svg", metadata={"Date": None, "Creator": None})
     return root / f"{name}.png"

@@ -156,3 +156,20 @@ def test_experiment_command_saves_records_and_animations(tmp_path):
 
     rec = Record.load(tmp_path / "line_with_pushes_es-hpc-mpc.npz")
     assert rec.impacts() and rec.metadata["flight"]["state"] == "ideal"
+
+
+def test_figures_of_record_are_byte_identical_when_redrawn(tmp_path):
+    import matplotlib.pyplot as plt
+
+    from eshpc.plotting import save_figure
+
+    out = []
+    for k in range(2):
+        fig, ax = plt.subplots()
+        ax.plot([0, 1, 4])
+        ax.set_xlabel("t [s]")
+        ax.set_ylabel("e [m]")
+        save_figure(fig, "same", tmp_path / str(k))
+        plt.close(fig)
+        out.append([(tmp_path / str(k) / f"same.{e}").read_bytes() for e in ("png", "svg")])
+    assert out[0] == out[1]
