@@ -10,6 +10,7 @@ import argparse
 import json
 import os
 import sys
+import time
 
 __all__ = ["main"]
 
@@ -128,11 +129,11 @@ def _cmd_table1(args) -> int:
         print("eshpc table1: error: --trials and --jobs must be >= 1", file=sys.stderr)
         return 2
     tl = trials(args.trials, duration=args.duration, state=args.state, seed=args.seed)
-    start = __import__("time").perf_counter()
+    start = time.perf_counter()
     results = run_table1(tl, jobs=args.jobs, progress=not args.json)
     rows = aggregate(results)
     config = {"trials": args.trials, "jobs": args.jobs, "duration_s": args.duration, "state": args.state,
-              "seed": args.seed, "wall_s": __import__("time").perf_counter() - start}
+              "seed": args.seed, "wall_s": time.perf_counter() - start}
     paths = write_results(results, rows, args.out, config)
     if args.json:
         print(json.dumps([{k: r.get(k) for k in ("scenario", "controller", "rmse_mean_m", "rmse_std_m", "violation_rate")}
@@ -152,9 +153,6 @@ def _cmd_experiment(args) -> int:
     out = exp.save(args.out)
     summary = {"experiment": args.name, "saved": str(out), "flights": exp.table()}
     if args.figure:
-        import matplotlib
-
-        matplotlib.use("Agg")  # a command-line run draws to files only
         summary["figure"] = str(save_figure(FIGURES[args.name](exp), f"experiment_{args.name}", args.out))
     if args.animate:
         from .animation import animate_record
@@ -175,9 +173,6 @@ def _cmd_experiment(args) -> int:
 
 
 def _cmd_figures(args) -> int:
-    import matplotlib
-
-    matplotlib.use("Agg")  # a command-line run draws to files only
     from .figures import write_figures
 
     rows = None
@@ -286,4 +281,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
+    # a command-line run draws to files only; MPLBACKEND set by the user still wins, and
+    # main() called from a notebook leaves the kernel's backend alone
+    os.environ.setdefault("MPLBACKEND", "Agg")
     sys.exit(main())

@@ -10,7 +10,7 @@ from .params import SystemParams
 from .perception import PerceptionBarrier, barrier_functions
 from .record import Record
 
-__all__ = ["clf_series", "cbf_series", "payload_rmse"]
+__all__ = ["clf_series", "cbf_series", "payload_rmse", "payload_estimate_error"]
 
 
 def clf_series(record: Record, reference: FlatReference, params: SystemParams | None = None,
@@ -53,3 +53,13 @@ def payload_rmse(record: Record, reference: FlatReference) -> float:
     """Root-mean-square payload position error [m] over the record."""
     ref = reference.payload_positions(record.t)
     return float(np.sqrt(np.mean(np.sum((record.x[:, 0:3] - ref) ** 2, axis=1))))
+
+
+def payload_estimate_error(record: Record) -> tuple[np.ndarray, np.ndarray]:
+    """(times, x_L estimate - true x_L (K, 3) [m]) at the controller's samples of a flight
+    flown on the estimator (``record.controller['x_hat']``)."""
+    if "x_hat" not in record.controller:
+        raise ValueError("this record was flown on the true state: it has no estimates (x_hat)")
+    tc = np.asarray(record.controller["t"])
+    k = np.clip(np.searchsorted(record.t, tc), 0, len(record) - 1)
+    return tc, record.controller["x_hat"][:, 0:3] - record.x[k][:, 0:3]

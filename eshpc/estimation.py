@@ -212,7 +212,7 @@ class _BatchedUKF(UnscentedKalmanFilter):
     loop calls fx once per point, which dominated a flight's cost)."""
 
     def __init__(self, fx_batch, **kw):
-        super().__init__(**kw)
+        super().__init__(fx=lambda x, dt: fx_batch(np.asarray(x, float)[None, :], dt)[0], **kw)
         self._fx_batch = fx_batch
 
     def compute_process_sigmas(self, dt, fx=None, **fx_args):
@@ -226,8 +226,8 @@ class QuadrotorUKF:
         self.params = params
         c = sensor_config
         pts = MerweScaledSigmaPoints(15, alpha=0.1, beta=2.0, kappa=0.0)
-        self.ukf = _BatchedUKF(self._fx_batch, dim_x=15, dim_z=9, dt=1.0, fx=self._fx, hx=self._hx, points=pts,
-                                         residual_z=self._residual, residual_x=self._residual)
+        self.ukf = _BatchedUKF(self._fx_batch, dim_x=15, dim_z=9, dt=1.0, hx=self._hx, points=pts,
+                               residual_z=self._residual, residual_x=self._residual)
         self.cfg = c
         self._imu = None
 
@@ -250,9 +250,6 @@ class QuadrotorUKF:
         v = S[:, 3:6] + a * dt
         phi = log_so3_batch(R @ exp_so3_batch(w * dt))
         return np.hstack([p, v, phi, S[:, 9:15]])
-
-    def _fx(self, x, dt):
-        return self._fx_batch(np.asarray(x, dtype=float)[None, :], dt)[0]
 
     @staticmethod
     def _hx(x):
@@ -370,7 +367,8 @@ class StateEstimator:
         fresh = visible and self.ekf.last_body_position is not None
         dist = float(np.linalg.norm(self.ekf.last_body_position)) if fresh else float(np.linalg.norm(l * xi))
         s_hat = self.detector.update(dist, self.dt)
-        self.diagnostics = {"s_hat": float(s_hat), "visible": visible, "camera_frame": frame, "nis": float("nan") if nis is None else nis,
+        self.diagnostics = {"s_hat": float(s_hat), "visible": visible, "camera_frame": frame,
+                            "nis": float("nan") if nis is None else nis,
                             "time_since_seen": t - self.t_last_seen, "rejected": float(self.ekf.rejections),
                             "P_xi_trace": float(np.trace(self.ekf.ekf.P[0:3, 0:3]))}
         return x_hat, s_hat

@@ -57,8 +57,9 @@ class Flight:
     summary: dict = field(default_factory=dict)
 
     def clf(self) -> dict:
-        """ES-CLF series along the flight (:func:`eshpc.analysis.clf_series`)."""
-        return clf_series(self.record, self.reference)
+        """ES-CLF series along the flight (:func:`eshpc.analysis.clf_series`) with the MPC's
+        gains: the V that ES-HPC-MPC enforces, evaluated on any controller's flight."""
+        return clf_series(self.record, self.reference, gains=MpcConfig().gains)
 
     def cbf(self) -> dict:
         """Barrier h(x) along the flight, for this flight's K."""
@@ -123,16 +124,17 @@ def camera_images(record: Record, times, intrinsics: CameraIntrinsics = CameraIn
     return [render_payload_image(intrinsics, record.x[k, X.xLC], scale=scale) for k in idx]
 
 
-def _flight(key, controller, trajectory, *, barrier=None, state="estimated", seed=0, params=SystemParams(),
-            progress=False, **kw) -> tuple[str, Flight]:
-    barrier = barrier or default_barrier(params)
-    opts = {} if controller == "geometric" else {"controller_options": {"verbose": False,
-                                                                        "cfg": MpcConfig(barrier=barrier)}}
+def _flight(key, controller, trajectory, *, barrier=None, cfg: MpcConfig | None = None, label: str | None = None,
+            state="estimated", seed=0, params=SystemParams(), progress=False, **kw) -> tuple[str, Flight]:
+    """One flight judged against its own barrier (``cfg.barrier`` or ``barrier``, else the default)."""
+    cfg = cfg or MpcConfig(barrier=barrier)
+    barrier = cfg.resolved_barrier(params)
+    opts = {} if controller == "geometric" else {"controller_options": {"verbose": False, "cfg": cfg}}
     rec, ref = fly(controller, trajectory, state=state, seed=seed, params=params, progress=progress, **opts, **kw)
     summ = summarize(rec, ref, params)
     cb = cbf_series(rec, params, barrier)
     summ.update({"min_h": cb["min_h"], "violation": cb["violation"]})
-    return key, Flight(LABELS.get(controller, controller), controller, rec, ref, barrier, summ)
+    return key, Flight(label or LABELS.get(controller, controller), controller, rec, ref, barrier, summ)
 
 
 def _check_state(state):
@@ -191,18 +193,15 @@ def infeasible_step(*, distance: float = 1.5, move_time: float = 1.5, state: str
     _check_state(state)
     traj = PointToPoint(distance=distance, move_time=move_time, t0=1.0, duration=fast_or_full(4.0, 5.0))
     p = SystemParams()
-    specs = [("aspect_K", "es-hpc-mpc", default_barrier(p)), ("symmetric_K", "es-hpc-mpc", symmetric_barrier(p))]
+    specs = [("aspect_K", "es-hpc-mpc", default_barrier(p), "ES-HPC-MPC, aspect-ratio K"),
+             ("symmetric_K", "es-hpc-mpc", symmetric_barrier(p), "ES-HPC-MPC, symmetric K")]
     if include_baseline:
-        specs.append(("baseline", "baseline", default_barrier(p)))
-    flights = {}
-    for key, c, b in specs:
-        _, f = _flight(key, c, traj, barrier=b, state=state, seed=seed, progress=progress)
-        if key != "baseline":
-            f.label = f"ES-HPC-MPC, {'aspect-ratio' if key == 'aspect_K' else 'symmetric'} K"
-        flights[key] = f
+        specs.append(("baseline", "baseline", default_barrier(p), LABELS["baseline"]))
+    flights = dict(_flight(key, c, traj, barrier=b, label=label, state=state, seed=seed, progress=progress)
+                   for key, c, b, label in specs)
     return Experiment("infeasible_step", f"{distance} m in {move_time} s", flights,
                       {"distance": distance, "move_time": move_time, "state": state, "seed": seed,
-                       "barriers": {k: b.to_dict() for k, _, b in specs}},
+                       "barriers": {k: b.to_dict() for k, _, b, _ in specs}},
                       [(1.0, 1.0 + move_time, "move")])
 
 
@@ -233,18 +232,12 @@ def hover_push(*, magnitude: float = 0.6, duration: float | None = None, state: 
     duration = fast_or_full(6.0, 10.0) if duration is None else duration
     traj = Hover(position=(0.0, 0.0, 1.0), duration=duration)
     push = [StepForce(magnitude, (1.0, 0.0, 0.0), start=1.0, duration=0.5)]
-    flights = {}
-    for key, c, cfg in (("es-hpc-mpc", "es-hpc-mpc", MpcConfig()),
-                        ("es-no-cbf", "es-hpc-mpc", MpcConfig(cbf_slack=(1e-6, 1e-6))),
-                        ("baseline", "baseline", MpcConfig())):
-        rec, ref = fly(c, traj, disturbance=push, state=state, seed=seed, progress=progress,
-                       controller_options={"verbose": False, "cfg": cfg})
-        b = default_barrier(SystemParams())
-        summ = summarize(rec, ref)
-        cb = cbf_series(rec, ref.params, b)
-        summ.update({"min_h": cb["min_h"], "violation": cb["violation"]})
-        label = {"es-hpc-mpc": "ES-HPC-MPC", "es-no-cbf": "ES-HPC-MPC without CBF", "baseline": LABELS["baseline"]}[key]
-        flights[key] = Flight(label, c, rec, ref, b, summ)
+    flights = dict(_flight(key, c, traj, cfg=cfg, label=label, disturbance=push, state=state, seed=seed,
+                           progress=progress)
+                   for key, c, cfg, label in (("es-hpc-mpc", "es-hpc-mpc", MpcConfig(), "ES-HPC-MPC"),
+                                              ("es-no-cbf", "es-hpc-mpc", MpcConfig(cbf_slack=(1e-6, 1e-6)),
+                                               "ES-HPC-MPC without CBF"),
+                                              ("baseline", "baseline", MpcConfig(), LABELS["baseline"])))
     return Experiment("hover_push", f"Hover, {magnitude} N push on the payload at 1 s", flights,
                       {"magnitude": magnitude, "duration": duration, "state": state, "seed": seed},
                       [(1.0, 1.5, f"{magnitude} N push")])
@@ -286,7 +279,7 @@ def robot_verdicts(line: Experiment | None = None, step: Experiment | None = Non
     out = []
     if line is not None:
         f = line.flights["es-hpc-mpc"]
-        V = clf_series(f.record, f.reference, gains=MpcConfig().gains)["V"]
+        V = f.clf()["V"]
         t = f.record.t
         settled = []
         for t0, t1, _ in line.windows:

@@ -11,7 +11,6 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from .experiments import Experiment, camera_images
-from .mpc import MpcConfig
 from .plotting import shade_slack
 from .state import X
 
@@ -20,7 +19,7 @@ __all__ = ["lissajous_disturbance_figure", "line_with_pushes_figure", "infeasibl
            "fault_figure", "limit_map_figure", "detector_chatter_figure", "FIGURES"]
 
 COLORS = {"es-hpc-mpc": "tab:blue", "baseline": "tab:orange", "geometric": "tab:green",
-          "aspect_K": "tab:blue", "symmetric_K": "tab:purple"}
+          "aspect_K": "tab:blue", "symmetric_K": "tab:purple", "es-no-cbf": "tab:cyan"}
 WINDOW = "#f2d94e"  # the paper's yellow disturbance window
 
 
@@ -31,23 +30,6 @@ def _color(key, flight):
 def _windows(ax, exp: Experiment, label=True):
     for i, (a, b, name) in enumerate(exp.windows):
         ax.axvspan(a, b, color=WINDOW, alpha=0.35, lw=0, label=name if (label and i == 0) else None)
-
-
-def _mpc_gains():
-    return MpcConfig().gains
-
-
-def _clf(f):
-    from .analysis import clf_series
-
-    return clf_series(f.record, f.reference, gains=_mpc_gains())
-
-
-def _finish(axs, xlabel="time [s]"):
-    for ax in np.ravel(axs):
-        ax.grid(alpha=0.3)
-    for ax in np.ravel(axs)[-2:]:
-        ax.set_xlabel(xlabel)
 
 
 def lissajous_disturbance_figure(exp: Experiment):
@@ -67,7 +49,7 @@ def lissajous_disturbance_figure(exp: Experiment):
         win = (f.record.t >= exp.windows[0][0]) & (f.record.t < exp.windows[0][1]) if exp.windows else None
         if win is not None and win.any():
             ax_top.plot(x[win, 0], x[win, 1], color=WINDOW, lw=4, alpha=0.8, zorder=0)
-        V = _clf(f)["V"]
+        V = f.clf()["V"]
         ax_v.semilogy(f.record.t, np.maximum(V, 1e-8), color=c, label=f.label)
         ax_e.plot(f.record.t, 100 * np.linalg.norm(f.payload_error(), axis=1), color=c, label=f.label)
         ax_h.plot(f.record.t, f.cbf()["h"], color=c, label=f.label)
@@ -146,7 +128,7 @@ def line_with_pushes_figure(exp: Experiment, image_key: str = "es-hpc-mpc"):
     fig, (ax_v, ax_ev, ax_ex, ax_h), row = _panels_with_strip((11, 9), [1, 1, 1, 1, 0.9])
     for key, f in exp.flights.items():
         c = _color(key, f)
-        ax_v.semilogy(f.record.t, np.maximum(_clf(f)["V"], 1e-8), color=c, label=f.label)
+        ax_v.semilogy(f.record.t, np.maximum(f.clf()["V"], 1e-8), color=c, label=f.label)
         ax_ev.plot(f.record.t, np.linalg.norm(f.payload_velocity_error(), axis=1), color=c, label=f.label)
         ax_ex.plot(f.record.t, 100 * np.linalg.norm(f.payload_error(), axis=1), color=c, label=f.label)
         ax_h.plot(f.record.t, f.cbf()["h"], color=c, label=f.label)
@@ -180,7 +162,7 @@ def infeasible_step_figure(exp: Experiment):
     for key, f in exp.flights.items():
         c = _color(key, f)
         t = f.record.t
-        ax_v.semilogy(t, np.maximum(_clf(f)["V"], 1e-8), color=c, label=f.label)
+        ax_v.semilogy(t, np.maximum(f.clf()["V"], 1e-8), color=c, label=f.label)
         ax_e.plot(t, 100 * np.linalg.norm(f.payload_error(), axis=1), color=c, label=f.label)
         w = f.record.x[:, X.omega]
         ax_w.plot(t, w[:, 2], color=c, lw=1.8, label=rf"$\omega_z$, {f.label}")
@@ -247,7 +229,7 @@ def hover_push_figure(exp: Experiment):
 
     fig, axs = plt.subplots(3, 1, figsize=(10, 7), sharex=True, layout="constrained")
     for key, f in exp.flights.items():
-        c = {"es-hpc-mpc": "tab:blue", "es-no-cbf": "tab:cyan", "baseline": "tab:orange"}.get(key, "k")
+        c = _color(key, f)
         t = f.record.t
         axs[0].plot(t, swing_angle_deg(f.record), color=c, label=f.label)
         axs[1].plot(t, 100 * np.linalg.norm(f.payload_error(), axis=1), color=c, label=f.label)
@@ -358,9 +340,10 @@ def fault_figure(results):
         e = 100 * np.linalg.norm(rec.x[:, X.xL] - ref.payload_positions(rec.t), axis=1)
         ax.semilogy(rec.t, np.maximum(e, 1e-2), color="tab:blue", lw=1, label="payload error")
         if "x_hat" in rec.controller:
-            tc = rec.controller["t"]
-            k = np.clip(np.searchsorted(rec.t, tc), 0, len(rec) - 1)
-            ee = 100 * np.linalg.norm(rec.controller["x_hat"][:, X.xL] - rec.x[k][:, X.xL], axis=1)
+            from .analysis import payload_estimate_error
+
+            tc, de = payload_estimate_error(rec)
+            ee = 100 * np.linalg.norm(de, axis=1)
             ax.semilogy(tc, np.maximum(ee, 1e-2), color="tab:red", lw=0.8, label="payload estimate error")
         cfg, _, solver = FAULTS[r["fault"]]
         windows = list(cfg.blackouts) + list(cfg.vio_dropouts) + ([solver[1:]] if solver else [])

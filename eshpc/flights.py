@@ -67,7 +67,7 @@ def fly(controller: str = "es-hpc-mpc", trajectory="lissajous", *, speed: float 
         disturbance_start: float = 4.0, mass_factor: float = 1.0, duration: float | None = None,
         seed: int = 0, params: SystemParams = SystemParams(), progress: bool = False, controller_options=None,
         state: str = "ideal", payload_motion: PayloadMotion | None = None, sensor_config=None,
-        estimator_options: dict | None = None):
+        estimator_options: dict | None = None, controller_hook=None):
     """One closed-loop flight; returns (record, reference).
 
     trajectory : a name from ``TRAJECTORY_NAMES`` (with ``speed``, ``duration``) or a
@@ -78,7 +78,9 @@ def fly(controller: str = "es-hpc-mpc", trajectory="lissajous", *, speed: float 
     The controller's model uses ``params``; the plant's payload mass is ``mass_factor``
     times it. ``state='estimated'`` flies on the onboard estimator (sensors seeded with
     ``seed``, configured by ``sensor_config``; ``estimator_options`` go to
-    :class:`~eshpc.estimation.StateEstimator`), ``'ideal'`` on the truth."""
+    :class:`~eshpc.estimation.StateEstimator`), ``'ideal'`` on the truth.
+    controller_hook : called with the controller before the flight (e.g. to inject solver
+        faults, :mod:`eshpc.robustness`)."""
     if state not in ("ideal", "estimated"):
         raise ValueError(f"state must be 'ideal' or 'estimated', got {state!r}")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
@@ -95,6 +97,8 @@ def fly(controller: str = "es-hpc-mpc", trajectory="lissajous", *, speed: float 
         dists, dist_name = list(disturbance), "custom"
     ref = flat_reference(params, traj)
     ctrl = make_controller(controller, params, ref, **(controller_options or {}))
+    if controller_hook is not None:
+        controller_hook(ctrl)
     plant = Plant(params.replace(m_L=params.m_L * mass_factor), disturbances=dists, payload_motion=payload_motion)
     meta = {"flight": {"controller": controller, "trajectory": traj_name, "trajectory_config": traj.config(),
                        "speed": speed, "disturbance": dist_name,

@@ -205,10 +205,10 @@ class Plant:
         if self._held(self._t):
             if self._xdot_held is None:
                 self._xdot_held = NumpyFunction(held_payload_dynamics(self.params))
-            return (self._xdot_held(self._x, u, self._s, self._held_w(self._t, w)))
+            return self._xdot_held(self._x, u, self._s, self._held_w(self._t, w))
         if self._xdot is None:
             self._xdot = NumpyFunction(plant_dynamics(self.params))
-        return (self._xdot(self._x, u, self._s, w))
+        return self._xdot(self._x, u, self._s, w)
 
     # -- exogenous inputs ----------------------------------------------------
     def w(self, t: float) -> np.ndarray:

@@ -21,10 +21,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .analysis import cbf_series, payload_rmse
+from .analysis import cbf_series, payload_estimate_error, payload_rmse
 from .config import fast_or_full
 from .disturbances import StepForce, StepMoment
-from .flatness import flat_reference
 from .params import SystemParams
 from .perception import default_barrier
 from .sensors import SensorConfig
@@ -70,29 +69,21 @@ def _inject(controller, fault) -> None:
 
 def _flight(spec: dict) -> dict:
     """One flight of a sweep from a picklable spec; never raises."""
-    from .estimation import StateEstimator
-    from .flights import make_controller
-    from .plant import Plant
-    from .runner import simulate
-    from .sensors import Sensors
+    from .flights import fly
 
     start = time.perf_counter()
     out = {k: v for k, v in spec.items()
            if k not in ("disturbances", "sensor_config", "estimator_options", "keep_record")}
     try:
         p = SystemParams()
-        traj = Lissajous(peak_speed=spec.get("speed", 2.0), duration=spec["duration"])
-        ref = flat_reference(p, traj)
-        opts = {} if spec["controller"] == "geometric" else {"verbose": False}
-        ctrl = make_controller(spec["controller"], p, ref, **opts)
-        if spec.get("solver_fault"):
-            _inject(ctrl, spec["solver_fault"])
-        plant = Plant(p.replace(m_L=p.m_L * spec.get("mass_factor", 1.0)), disturbances=spec.get("disturbances", ()))
-        est = None
-        if spec.get("state", "estimated") == "estimated":
-            est = StateEstimator(p, Sensors(p, spec.get("sensor_config", SensorConfig()), seed=spec.get("seed", 0)),
-                                 **spec.get("estimator_options", {}))
-        rec = simulate(ctrl, ref.state(0.0), spec["duration"], plant=plant, estimator=est, seed=spec.get("seed", 0))
+        state = spec.get("state", "estimated")
+        fault = spec.get("solver_fault")
+        rec, ref = fly(spec["controller"], Lissajous(peak_speed=spec.get("speed", 2.0), duration=spec["duration"]),
+                       disturbance=spec.get("disturbances", ()), mass_factor=spec.get("mass_factor", 1.0),
+                       seed=spec.get("seed", 0), state=state, sensor_config=spec.get("sensor_config"),
+                       estimator_options=spec.get("estimator_options"),
+                       controller_options=None if spec["controller"] == "geometric" else {"verbose": False},
+                       controller_hook=(lambda c: _inject(c, fault)) if fault else None)
         cb = cbf_series(rec, p, default_barrier(p))
         err = np.linalg.norm(rec.x[:, X.xL] - ref.payload_positions(rec.t), axis=1)
         fb = np.asarray(rec.controller.get("fallback", [0.0]))
@@ -104,10 +95,8 @@ def _flight(spec: dict) -> dict:
         if spec.get("keep_record"):
             out["record"] = rec
             out["reference"] = ref
-        if est is not None:
-            tc = rec.controller["t"]
-            k = np.clip(np.searchsorted(rec.t, tc), 0, len(rec) - 1)
-            out["max_payload_estimate_error_m"] = float(np.abs(rec.controller["x_hat"][:, X.xL] - rec.x[k][:, X.xL]).max())
+        if state == "estimated":
+            out["max_payload_estimate_error_m"] = float(np.abs(payload_estimate_error(rec)[1]).max())
     except Exception as exc:  # noqa: BLE001 - a flight that cannot even run is reported
         out.update({"payload_rmse_m": math.nan, "error": f"{type(exc).__name__}: {exc}", "diverged": True})
     out["outcome"] = classify(out)
@@ -134,32 +123,13 @@ def classify(r: dict) -> str:
 def run_specs(specs, jobs: int = 1, progress: bool = False) -> list[dict]:
     """Fly every spec (a dict: controller, duration, disturbances, mass_factor, state,
     sensor_config, estimator_options, solver_fault, seed), in parallel over ``jobs``."""
-    if not (isinstance(jobs, int) and jobs >= 1):
-        raise ValueError(f"jobs must be a whole number >= 1, got {jobs!r}")
+    from .parallel import map_flights
     from .table1 import _warm_cache
 
+    if not (isinstance(jobs, int) and jobs >= 1):
+        raise ValueError(f"jobs must be a whole number >= 1, got {jobs!r}")
     _warm_cache()
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=len(specs), unit="flight")
-    out = [None] * len(specs)
-    if jobs == 1:
-        it = map(_flight, specs)
-        for i, r in enumerate(it):
-            out[i] = r
-            bar and bar.update()
-    else:
-        import multiprocessing as mp
-
-        with mp.get_context("fork" if os.name == "posix" else "spawn").Pool(jobs) as pool:
-            for i, r in enumerate(pool.imap(_flight, specs)):
-                out[i] = r
-                bar and bar.update()
-    if bar is not None:
-        bar.close()
-    return out
+    return map_flights(_flight, specs, jobs=jobs, progress=progress)
 
 
 def fault_flights(*, faults=tuple(FAULTS), controller: str = "es-hpc-mpc", duration: float | None = None,

@@ -137,6 +137,7 @@ class Sensors:
         self.b_g = self.rng.normal(0, c.gyro_bias, 3)
         self.b_a = self.rng.normal(0, c.accel_bias, 3)
         self._pending: list[CameraSample] = []
+        self._bias_steps = sorted(c.imu_bias_steps, key=lambda st: st[0])  # applied in time order
         self._steps_done = 0
         self.outliers = 0  # spurious detections delivered so far (fault injection)
 
@@ -146,7 +147,7 @@ class Sensors:
         c = self.config
         self.b_g += self.rng.normal(0, c.bias_walk, 3)
         self.b_a += self.rng.normal(0, c.bias_walk, 3)
-        steps = sorted(c.imu_bias_steps, key=lambda st: st[0])
+        steps = self._bias_steps
         while self._steps_done < len(steps) and t >= steps[self._steps_done][0]:
             _, dg, da = steps[self._steps_done]
             self.b_g += np.asarray(dg, float)

@@ -12,7 +12,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-import os
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -182,41 +181,15 @@ def _warm_cache(trial_list=()):
             make_controller(ctrl, p, ref, **variant_options(variant, ctrl)[1])
 
 
-class _NoBar:
-    def update(self, n: int = 1) -> None:
-        pass
-
-    def close(self) -> None:
-        pass
-
-
 def run_table1(trial_list, jobs: int = 1, progress: bool = True) -> list[dict]:
-    """Run every trial, in parallel over ``jobs`` processes, with a progress bar."""
+    """Run every trial, in parallel over ``jobs`` processes, with a progress bar; results in
+    the order of ``trial_list``."""
+    from .parallel import map_flights
+
     if not (isinstance(jobs, int) and jobs >= 1):
         raise ValueError(f"jobs must be a whole number >= 1, got {jobs!r}")
     _warm_cache(trial_list)
-    results = []
-    bar = _NoBar()
-    if progress:  # imported only when shown: tqdm.auto warns on stderr in a kernel without ipywidgets
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=len(trial_list), desc="Table I", unit="flight")
-    if jobs == 1:
-        for t in trial_list:
-            results.append(run_trial(t))
-            bar.update()
-    else:
-        import multiprocessing as mp
-
-        ctx = mp.get_context("fork" if os.name == "posix" else "spawn")
-        with ctx.Pool(jobs) as pool:
-            for r in pool.imap_unordered(run_trial, trial_list):
-                results.append(r)
-                bar.update()
-    bar.close()
-    key = {(t.scenario, t.controller, t.index, t.variant): k for k, t in enumerate(trial_list)}
-    results.sort(key=lambda r: key[(r["scenario"], r["controller"], r["index"], r["variant"])])
-    return results
+    return map_flights(run_trial, trial_list, jobs=jobs, progress=progress, desc="Table I")
 
 
 def aggregate(results: list[dict]) -> list[dict]:
