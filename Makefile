@@ -1,16 +1,21 @@
 # Two commands do everything on a fresh machine with Python 3.11, make and gcc:
 #   make book   - create .venv, install, execute and build the book (_build/html)
 #   make test   - create .venv, install, run the whole test suite
+#   make pdf    - optional: the book as a PDF (needs a TeX installation, see TEX_PACKAGES)
 PYTHON ?= $(shell command -v python3.11 >/dev/null 2>&1 && echo python3.11 || echo python3)
 VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: book test fast-book clean help
+.PHONY: book test fast-book pdf clean help
+
+# The PDF needs XeLaTeX, latexmk, xindy and the FreeFont family (Debian/Ubuntu package names):
+TEX_PACKAGES := latexmk texlive-xetex texlive-latex-recommended texlive-latex-extra texlive-fonts-recommended tex-gyre fonts-freefont-otf xindy
 
 help:
 	@echo "make book   build and execute the whole book into _build/html (ESHPC_FAST=1 for a quick build)"
 	@echo "make test   run the whole test suite (builds the FAST book once, in _build/test-book)"
+	@echo "make pdf    optional: the book as one PDF, _build/latex/eshpc.pdf (needs XeLaTeX; ESHPC_FAST=1 for a quick one)"
 	@echo "make clean  remove builds (keeps .venv)"
 
 $(STAMP): pyproject.toml
@@ -26,6 +31,13 @@ book: $(STAMP)
 
 fast-book:
 	ESHPC_FAST=1 $(MAKE) book
+
+pdf: $(STAMP)
+	@for tool in xelatex latexmk xindy; do command -v $$tool >/dev/null || { \
+	  echo "error: $$tool not found; the PDF needs a TeX installation: sudo apt-get install $(TEX_PACKAGES)"; exit 2; }; done
+	@fc-list | grep -q FreeSerif || { echo "error: the FreeSerif font is missing: sudo apt-get install fonts-freefont-otf"; exit 2; }
+	ESHPC_BOOK_BUILD=1 $(VENV)/bin/jupyter-book build . --all --builder pdflatex
+	@test -s _build/latex/eshpc.pdf && echo "PDF: _build/latex/eshpc.pdf"
 
 test: $(STAMP)
 	$(PY) -m pytest

@@ -29,17 +29,29 @@ html:
   use_issues_button: false
   home_page_in_navbar: true
 
-latex:
+latex:                     # `make pdf` (optional): the book as one PDF, animations as still frames
+  latex_engine: xelatex      # Unicode text (ħ, ≥, →) without per-character declarations
+  use_jupyterbook_latex: false   # its class needs bbm.sty (texlive-fonts-extra, 1 GB); Sphinx's own class does not
   latex_documents:
     targetname: eshpc.tex
 
 sphinx:
+  local_extensions:
+    ipynb_download: tools/     # each notebook page downloadable as .ipynb, generated at build time
+    latex_macros: tools/       # the PDF gets the MathJax macros below as LaTeX \newcommands
   extra_extensions:
     - sphinx-mathjax-offline   # MathJax served from _static: the book renders math with no network
+    - sphinx.ext.autodoc       # the API reference (book/api.md) is generated from the docstrings
+    - sphinx.ext.napoleon      # a few docstrings use NumPy-style sections
   config:
     html_static_path: ["book/_static"]   # animations are written to book/_static/anim by the pages
     html_css_files: ["eshpc.css"]
     nb_render_markdown_format: myst
+    autodoc_member_order: bysource
+    autodoc_typehints: description          # hints shown as parameter types, not in long signatures
+    autodoc_typehints_format: short
+    autodoc_preserve_defaults: true         # defaults shown as written (SystemParams(), not a repr)
+    add_module_names: false
     nb_execution_show_tb: true
     bibtex_reference_style: author_year
     suppress_warnings: ["mystnb.unknown_mime_type"]

@@ -24,6 +24,10 @@ parts:
   - caption: Trust
     chapters:
       - file: book/robustness
+  - caption: Using eshpc
+    chapters:
+      - file: book/using_eshpc
+      - file: book/api
   - caption: Appendix
     chapters:
       - file: book/notation

@@ -11,6 +11,10 @@ import json
 import os
 import sys
 import time
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from typing import NoReturn
 
 __all__ = ["main"]
 
@@ -18,7 +22,7 @@ SCENARIOS = ("hover", "swing", "drop")
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # one line, exit 2, no traceback
+    def error(self, message: str) -> NoReturn:  # one line, exit 2, no traceback
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
@@ -200,6 +204,7 @@ def _cmd_figures(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``python -m eshpc`` with its sub-commands."""
     p = _Parser(prog="eshpc", description="ES-HPC-MPC from first principles: model, simulator and tools.")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
     s = sub.add_parser("info", help="parameters and package versions as JSON")
@@ -276,6 +281,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the command in ``argv`` (default: the command line); returns the exit code."""
     args = build_parser().parse_args(argv)
     return args.func(args)
 

@@ -11,8 +11,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 __all__ = ["RotorLimits"]
 
@@ -26,7 +30,7 @@ class RotorLimits:
     arm_length: float = 0.12
     torque_coefficient: float = 0.013
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         for k in ("thrust_max", "arm_length", "torque_coefficient"):
             v = getattr(self, k)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
@@ -49,10 +53,12 @@ class RotorLimits:
         """M^-1: rotor thrusts from u."""
         return np.linalg.inv(self.mixer)
 
-    def feasible(self, u) -> bool:
+    def feasible(self, u: ArrayLike) -> bool:
+        """Whether the rotor thrusts of u = [f, tau] all lie within the bounds (to 1e-9 N)."""
         T = self.allocation @ np.asarray(u, float)
         return bool(np.all(T >= self.thrust_min - 1e-9) and np.all(T <= self.thrust_max + 1e-9))
 
     def to_dict(self) -> dict:
+        """The limits and geometry as a JSON-serialisable dict."""
         return {"thrust_min": self.thrust_min, "thrust_max": self.thrust_max,
                 "arm_length": self.arm_length, "torque_coefficient": self.torque_coefficient}

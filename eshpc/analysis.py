@@ -16,7 +16,7 @@ __all__ = ["clf_series", "cbf_series", "payload_rmse", "payload_estimate_error"]
 def clf_series(record: Record, reference: FlatReference, params: SystemParams | None = None,
                gains: ClfGains = ClfGains(), mode: str = "true") -> dict:
     """V, its blocks, V-dot (Lie derivative with the applied input and the reference's
-    rate) and -|z|^2_W at every sample. ``mode='true'`` uses the plant's mode s."""
+    rate) and ``-|z|^2_W`` at every sample. ``mode='true'`` uses the plant's mode s."""
     params = params or reference.params
     F = clf_functions(params, gains)
     K = len(record)
@@ -24,7 +24,7 @@ def clf_series(record: Record, reference: FlatReference, params: SystemParams | 
     X_, U_, R_, RD_ = record.x.T, record.u.T, tab["r"].T, tab["r_dot"].T
     S_ = np.asarray(record.s, float)[None, :]
 
-    def mapped(name, *args):
+    def mapped(name: str, *args: np.ndarray) -> list[np.ndarray]:
         res = F[name].map(K, "serial")(*args)
         return [np.asarray(v).ravel() for v in (res if isinstance(res, (list, tuple)) else [res])]
 

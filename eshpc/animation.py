@@ -3,7 +3,9 @@
 The scene: the quadrotor (body, arms, rotors) with its downward camera's viewing
 frustum, the cable (green taut, orange slack), the payload, and optionally the
 reference path and the payload's flown path. One ``set_animation`` per scene;
-the page plays with no server (``Visualizer.static_html()``).
+the page plays with no server (``Visualizer.static_html()``). Next to each page,
+``animate_record`` writes a still frame of the same scene as a PNG (matplotlib): the
+PDF of the book shows it in place of the animation.
 
 Slack cables are drawn straight between the two attachment points: a massless
 cable's shape when slack is not part of the model.
@@ -23,7 +25,7 @@ from .params import SystemParams
 from .record import Record
 from .state import X
 
-__all__ = ["animate_record"]
+__all__ = ["animate_record", "still_frame"]
 
 _TAUT, _SLACK = 0x2ca02c, 0xff7f0e
 
@@ -90,7 +92,7 @@ def _line(vis, name, points, color):
     vis[name].set_object(g.Line(g.PointsGeometry(pts), g.LineBasicMaterial(color=color, linewidth=2)))
 
 
-def animate_record(record: Record, path, params: SystemParams | None = None, *, fps: int = 30,
+def animate_record(record: Record, path: Path | str, params: SystemParams | None = None, *, fps: int = 30,
                    reference: np.ndarray | None = None, show_trace: bool = True,
                    intrinsics: CameraIntrinsics = CameraIntrinsics(), frustum_depth: float = 0.55,
                    speed: float = 1.0) -> Path:
@@ -153,4 +155,67 @@ def animate_record(record: Record, path, params: SystemParams | None = None, *, 
             proc.kill()
             proc.wait()
     path.write_text(html, encoding="utf-8")
+    still_frame(record, path.with_suffix(".png"), params, reference=reference, intrinsics=intrinsics)
+    return path
+
+
+def still_frame(record: Record, path: Path | str, params: SystemParams | None = None, *,
+                time: float | None = None, reference: np.ndarray | None = None,
+                intrinsics: CameraIntrinsics = CameraIntrinsics(), frustum_depth: float = 0.3) -> Path:
+    """Write one frame of the animation's scene as a PNG at ``path`` (default: the middle of
+    the flight) and return the path: quadrotor arms, cable (green taut, orange slack), payload,
+    the camera's viewing frustum, the reference (blue) and the flown payload path (grey).
+
+    Drawn with matplotlib's object API, so it never touches the pyplot backend."""
+    from matplotlib.figure import Figure
+
+    if not isinstance(record, Record):
+        raise ValueError(f"record must be an eshpc Record, got {type(record).__name__}")
+    if len(record) < 1:
+        raise ValueError("record is empty: nothing to draw")
+    if params is None:
+        params = SystemParams.from_dict(record.metadata["plant_params"]) if "plant_params" in record.metadata \
+            else SystemParams()
+    t0, t1 = float(record.t[0]), float(record.t[-1])
+    time = 0.5 * (t0 + t1) if time is None else float(time)
+    if not t0 <= time <= t1:
+        raise ValueError(f"time must lie in the record's span [{t0:.3f}, {t1:.3f}] s, got {time}")
+    k = int(np.clip(np.searchsorted(record.t, time), 0, len(record) - 1))
+    x = record.x[k]
+    R, xQ, xL = rotation_matrix(x[X.q]), x[X.xQ], x[X.xL]
+
+    fig = Figure(figsize=(6.0, 4.5), dpi=120)
+    ax = fig.add_subplot(projection="3d")
+    if reference is not None:
+        ref = np.asarray(reference, dtype=float)
+        ax.plot(ref[:, 0], ref[:, 1], ref[:, 2], color="#1f77b4", lw=1.0, label="payload reference")
+    ax.plot(*record.x[:, X.xL].T, color="#aaaaaa", lw=1.0, label="payload path")
+    arm = 0.12
+    for ang in np.deg2rad([45, 225, 135, 315]).reshape(2, 2):
+        ends = np.array([xQ + R @ (arm * np.array([np.cos(a), np.sin(a), 0.0])) for a in ang])
+        ax.plot(*ends.T, color="#303040", lw=2.5)
+    taut = bool(record.s[k])
+    ax.plot(*np.array([xQ, xL]).T, color="#2ca02c" if taut else "#ff7f0e", lw=1.5,
+            label="cable (taut)" if taut else "cable (slack)")
+    ax.scatter(*xL, color="#d62728", s=30, label="payload")
+    R_QC = rotation_matrix(params.camera_quaternion)
+    apex = xQ + R @ np.asarray(params.camera_position, dtype=float)
+    w, h = intrinsics.width, intrinsics.height
+    corners = np.array([apex + R @ (R_QC @ (frustum_depth * np.array(
+        [(u - intrinsics.cx) / intrinsics.fx, (v - intrinsics.cy) / intrinsics.fy, 1.0])))
+        for u, v in ((0, 0), (w, 0), (w, h), (0, h))])
+    for corner in corners:
+        ax.plot(*np.array([apex, corner]).T, color="#9467bd", lw=0.6)
+    ax.plot(*np.vstack([corners, corners[:1]]).T, color="#9467bd", lw=0.6, label="camera view")
+    pts = np.vstack([record.x[:, X.xL], record.x[:, X.xQ], corners]
+                    + ([np.asarray(reference)] if reference is not None else []))
+    lo, hi = pts.min(axis=0) - 0.15, pts.max(axis=0) + 0.15
+    ax.set_xlim(lo[0], hi[0]); ax.set_ylim(lo[1], hi[1]); ax.set_zlim(lo[2], hi[2])
+    ax.set_box_aspect(hi - lo)
+    ax.set_xlabel("x [m]"); ax.set_ylabel("y [m]"); ax.set_zlabel("z [m]")
+    ax.set_title(f"still frame at t = {record.t[k]:.2f} s (the animation is in the HTML book)", fontsize=9)
+    ax.legend(fontsize=7, loc="upper left")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, metadata={"Software": None})
     return path

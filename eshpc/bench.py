@@ -13,10 +13,14 @@ import subprocess
 import sys
 import tempfile
 import time
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .provenance import environment_info
+
+if TYPE_CHECKING:
+    from typing import Any
 
 __all__ = ["run_bench", "format_bench"]
 
@@ -72,7 +76,7 @@ def _qp_solvers(n: int) -> dict:
     qps = []
     orig = c.solver.solve
 
-    def spy(*a):
+    def spy(*a: Any) -> np.ndarray:
         u = orig(*a)
         qps.append(c.solver.last_qp)
         return u
@@ -151,6 +155,7 @@ def run_bench(quick: bool = False, progress: bool = True) -> dict:
 
 
 def format_bench(r: dict) -> str:
+    """The result of :func:`run_bench` as a plain-text report."""
     lines = [f"machine: {r['machine']['platform']}, {r['machine']['cpus']} CPUs; budget {r['budget_ms']:.2f} ms (150 Hz); run it on an otherwise idle machine",
              f"flight: {r['flight']}",
              f"first build (empty cache): {r['first_build_s']:.1f} s; cached start: {r['cached_start_s']:.1f} s", "",

@@ -15,6 +15,7 @@ for the translations and J e_w-dot = -k_R e_R - k_w e_w for the attitude.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -22,6 +23,9 @@ from .lyapunov import ClfGains
 from .params import SystemParams
 from .so3 import exp_so3 as expm_so3  # re-exported: pages import it from here
 from .so3 import exp_so3_minus_identity as expm_so3_minus_identity
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 __all__ = ["BoundReport", "check_inequality", "random_rotations", "error_vectors", "psi", "attitude_error",
            "V_translational", "V_rotational", "quad_form", "run_all_checks", "expm_so3"]
@@ -42,14 +46,15 @@ class BoundReport:
     worst_relative_excess: float = 0.0  # max (lhs - rhs) / |rhs|: <= 0 where it holds
 
     def row(self) -> dict:
+        """The report as one row of a results table (formatted numbers)."""
         return {"check": self.name, "statement": self.statement, "samples": self.n,
                 "holds": "yes" if self.holds else "NO", "worst lhs/rhs": f"{self.worst_ratio:.4g}",
                 "worst (lhs-rhs)/|rhs|": f"{self.worst_relative_excess:.3g}",
                 "worst lhs-rhs": f"{self.worst_excess:.3g}", "domain": self.domain}
 
 
-def check_inequality(name: str, statement: str, lhs, rhs, samples: dict | None = None, domain: str = "",
-                     rtol: float = 1e-9) -> BoundReport:
+def check_inequality(name: str, statement: str, lhs: ArrayLike, rhs: ArrayLike, samples: dict | None = None,
+                     domain: str = "", rtol: float = 1e-9) -> BoundReport:
     """Check lhs <= rhs elementwise (to a relative round-off tolerance ``rtol``)."""
     lhs = np.asarray(lhs, float)
     rhs = np.asarray(rhs, float)
@@ -90,7 +95,8 @@ def random_rotations(n: int, rng: np.random.Generator) -> np.ndarray:
     return out
 
 
-def error_vectors(n: int, rng: np.random.Generator, low: float = -6, high: float = 2):
+def error_vectors(n: int, rng: np.random.Generator, low: float = -6, high: float = 2
+                  ) -> tuple[np.ndarray, np.ndarray]:
     """Pairs (a, b) of 3-vectors with log-uniform sizes in [10^low, 10^high] and
     directions random, aligned or opposed (Cauchy-Schwarz's equality cases)."""
     a = rng.normal(size=(n, 3))
@@ -115,28 +121,31 @@ def random_inertias(n: int, rng: np.random.Generator, lo: float = 0.001, hi: flo
 
 # -- the paper's functions, in numpy -----------------------------------------------
 
-def psi(R, Rd) -> float:
-    """Psi(R, R_d) = 1/2 tr(I - R_d^T R), evaluated as |R - R_d|_F^2 / 4 (the same number
+def psi(R: np.ndarray, Rd: np.ndarray) -> float:
+    """Psi(R, R_d) = 1/2 tr(I - R_d^T R), evaluated as ``|R - R_d|_F^2 / 4`` (the same number
     for rotations, without the cancellation of 3 - tr at small errors)."""
     D = R - Rd
     return 0.25 * float(np.sum(D * D))
 
 
-def attitude_error(R, Rd) -> np.ndarray:
+def attitude_error(R: np.ndarray, Rd: np.ndarray) -> np.ndarray:
     """e_R = 1/2 (R_d^T R - R^T R_d)^vee."""
     M = 0.5 * (Rd.T @ R - R.T @ Rd)
     return np.array([M[2, 1], M[0, 2], M[1, 0]])
 
 
-def V_translational(k, m, c, e_x, e_v) -> float:
+def V_translational(k: float, m: float, c: float, e_x: np.ndarray, e_v: np.ndarray) -> float:
+    """V = 1/2 k e_x . e_x + 1/2 m e_v . e_v + c e_x . e_v, a translational ES-CLF block."""
     return 0.5 * k * e_x @ e_x + 0.5 * m * e_v @ e_v + c * e_x @ e_v
 
 
-def V_rotational(k_R, c2, J, R, Rd, e_w) -> float:
+def V_rotational(k_R: float, c2: float, J: np.ndarray, R: np.ndarray, Rd: np.ndarray, e_w: np.ndarray) -> float:
+    """V_q = k_R Psi(R, R_d) + 1/2 e_w . J e_w + c_2 e_R . e_w, the rotational ES-CLF block."""
     return k_R * psi(R, Rd) + 0.5 * e_w @ J @ e_w + c2 * attitude_error(R, Rd) @ e_w
 
 
-def quad_form(M, a, b) -> float:
+def quad_form(M: np.ndarray, a: float, b: float) -> float:
+    """[a, b] M [a, b]^T: the quadratic form of the symmetric 2x2 matrix M at (a, b)."""
     return M[0, 0] * a * a + 2 * M[0, 1] * a * b + M[1, 1] * b * b
 
 
@@ -235,7 +244,7 @@ def run_all_checks(gains: ClfGains, params: SystemParams, matrices: dict, n: int
         D0 = a - b
         rest0 = 0.5 * w @ J @ w + g.c_2 * eRv @ w
 
-        def dV(t):
+        def dV(t: float) -> float:
             # V(t) - V(0), with the Psi part formed from increments: near 180 deg Psi ~ 2
             # and a plain difference of V would lose the derivative to round-off
             dR = a @ expm_so3_minus_identity(t * omega + 0.5 * t * t * omega_dot)

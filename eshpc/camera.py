@@ -13,8 +13,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 __all__ = ["CameraIntrinsics", "project", "render_payload_image"]
 
@@ -30,7 +34,7 @@ class CameraIntrinsics:
     cx: float = 640.0
     cy: float = 360.0
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         for name in ("width", "height"):
             v = getattr(self, name)
             if not (isinstance(v, int) and v > 0):
@@ -51,7 +55,7 @@ class CameraIntrinsics:
                 math.degrees(2 * math.atan(self.height / 2 / self.fy)))
 
 
-def project(intrinsics: CameraIntrinsics, p_c) -> tuple[np.ndarray, bool]:
+def project(intrinsics: CameraIntrinsics, p_c: ArrayLike) -> tuple[np.ndarray, bool]:
     """Pixel (u, v) of a camera-frame point and whether it lies in the image
     (in front of the camera and inside [0, width) x [0, height))."""
     p = np.asarray(p_c, dtype=float).reshape(3)
@@ -62,7 +66,8 @@ def project(intrinsics: CameraIntrinsics, p_c) -> tuple[np.ndarray, bool]:
     return uv, inside
 
 
-def render_payload_image(intrinsics: CameraIntrinsics, p_c, radius: float = 0.03, scale: int = 4) -> np.ndarray:
+def render_payload_image(intrinsics: CameraIntrinsics, p_c: ArrayLike, radius: float = 0.03,
+                         scale: int = 4) -> np.ndarray:
     """A synthetic grey-level image (height/scale x width/scale) of the payload, a sphere of
     ``radius`` [m] at camera-frame position ``p_c``, seen by the downward camera: floor
     texture at mid grey, the payload a dark shaded disk of its projected size. Returns

@@ -21,7 +21,8 @@ _E3 = np.array([0.0, 0.0, 1.0])
 
 
 def random_taut_states(params: SystemParams, n: int, rng: np.random.Generator,
-                       speed: float = 3.0, rate: float = 6.0, thrust_factor: float = 2.5):
+                       speed: float = 3.0, rate: float = 6.0, thrust_factor: float = 2.5
+                       ) -> tuple[np.ndarray, np.ndarray]:
     """n random taut states (uniform attitude and cable direction on their spheres,
     Gaussian velocities and body rates) and inputs (thrust in [0, thrust_factor m g])."""
     xs, us = [], []
@@ -69,7 +70,7 @@ def work_energy_balance(record: Record, params: SystemParams) -> dict:
     x, u = record.x, record.u
     E = np.array([energy(params, r[X.xL], r[X.vL], r[X.xQ], r[X.vQ], r[X.omega]) for r in x])
 
-    def power(k_state, k_input):
+    def power(k_state: int, k_input: int) -> float:
         r, c = x[k_state], u[k_input]
         return c[U.f] * (rotation_matrix(r[X.q]) @ _E3) @ r[X.vQ] + c[U.tau] @ r[X.omega]
 
@@ -85,7 +86,7 @@ def impact_balance(before: np.ndarray, after: np.ndarray, params: SystemParams) 
     p0 = momentum(params, before[X.vL], before[X.vQ])
     p1 = momentum(params, after[X.vL], after[X.vQ])
 
-    def kin(x):
+    def kin(x: np.ndarray) -> float:
         return 0.5 * params.m_L * x[X.vL] @ x[X.vL] + 0.5 * params.m_Q * x[X.vQ] @ x[X.vQ]
 
     xi = (before[X.xL] - before[X.xQ]) / np.linalg.norm(before[X.xL] - before[X.xQ])

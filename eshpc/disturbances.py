@@ -58,7 +58,7 @@ class StepForce:
     duration: float = 0.5
     target: str = "payload"
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         object.__setattr__(self, "magnitude", _finite("StepForce.magnitude", self.magnitude, nonneg=True))
         object.__setattr__(self, "direction", _unit("StepForce.direction", self.direction))
         object.__setattr__(self, "start", _finite("StepForce.start", self.start, nonneg=True))
@@ -67,6 +67,7 @@ class StepForce:
             raise ValueError(f"StepForce.target must be 'payload' or 'quadrotor', got {self.target!r}")
 
     def active(self, t: float) -> bool:
+        """Whether the force acts at time t."""
         return self.start <= t < self.start + self.duration
 
     def w(self, t: float) -> np.ndarray:
@@ -78,6 +79,7 @@ class StepForce:
         return out
 
     def to_dict(self) -> dict:
+        """The force as a JSON-serialisable dict (inverse: :func:`disturbance_from_dict`)."""
         return {"kind": "step_force", "magnitude": self.magnitude, "direction": self.direction.tolist(),
                 "start": self.start, "duration": self.duration, "target": self.target}
 
@@ -92,22 +94,25 @@ class StepMoment:
     start: float = 2.0
     duration: float = 0.5
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         object.__setattr__(self, "magnitude", _finite("StepMoment.magnitude", self.magnitude, nonneg=True))
         object.__setattr__(self, "axis", _unit("StepMoment.axis", self.axis))
         object.__setattr__(self, "start", _finite("StepMoment.start", self.start, nonneg=True))
         object.__setattr__(self, "duration", _finite("StepMoment.duration", self.duration, positive=True))
 
     def active(self, t: float) -> bool:
+        """Whether the moment acts at time t."""
         return self.start <= t < self.start + self.duration
 
     def w(self, t: float) -> np.ndarray:
+        """Contribution to w = [F_L, F_Q, tau_ext] at time t."""
         out = np.zeros(9)
         if self.active(t):
             out[6:9] = self.magnitude * self.axis
         return out
 
     def to_dict(self) -> dict:
+        """The moment as a JSON-serialisable dict (inverse: :func:`disturbance_from_dict`)."""
         return {"kind": "step_moment", "magnitude": self.magnitude, "axis": self.axis.tolist(),
                 "start": self.start, "duration": self.duration}
 
@@ -137,7 +142,7 @@ class PayloadMotion:
     release_time: float | None = None
     _offsets: np.ndarray = field(init=False, repr=False, compare=False)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         off = np.asarray(self.offsets, dtype=float)
         if off.ndim != 2 or off.shape[1] != 3 or off.shape[0] < 1 or not np.all(np.isfinite(off)):
             raise ValueError(f"PayloadMotion.offsets must be a non-empty list of finite 3-vectors, got {self.offsets!r}")
@@ -152,6 +157,7 @@ class PayloadMotion:
         object.__setattr__(self, "release_time", rel)
 
     def held(self, t: float) -> bool:
+        """Whether the gripper holds the payload at time t."""
         return self.grasp_time <= t < self.release_time
 
     def offset(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -172,12 +178,13 @@ class PayloadMotion:
         return a + p * d, v * d / self.segment_time, acc * d / self.segment_time**2
 
     def to_dict(self) -> dict:
+        """The gripper's motion as a JSON-serialisable dict (inverse: :func:`disturbance_from_dict`)."""
         return {"kind": "payload_motion", "offsets": self._offsets[1:].tolist(),
                 "grasp_time": self.grasp_time, "segment_time": self.segment_time,
                 "hold_time": self.hold_time, "release_time": self.release_time}
 
 
-def disturbance_from_dict(d: dict):
+def disturbance_from_dict(d: dict) -> StepForce | StepMoment | PayloadMotion:
     """Rebuild a disturbance saved with ``to_dict`` (used when loading records)."""
     if not isinstance(d, dict) or "kind" not in d:
         raise ValueError(f"not a disturbance description: {d!r}")

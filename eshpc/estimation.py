@@ -10,7 +10,7 @@
 * :class:`QuadrotorUKF` - filterpy's unscented Kalman filter on [p, v, phi, b_g, b_a]
   (phi the attitude as a rotation vector, gyro and accelerometer biases), predicted with
   the IMU and corrected by VIO.
-* :class:`ModeDetector` - s = 0 if |x_L - x_Q| < l - eps (eps = 0.05 m, eq.
+* :class:`ModeDetector` - s = 0 if ``|x_L - x_Q| < l - eps`` (eps = 0.05 m, eq.
   slack_taut_condition_2) on the estimated positions, after a first-order low-pass filter,
   with hysteresis so that it does not chatter at the threshold.
 * :class:`StateEstimator` - the chain, producing the 22-state estimate and the mode the
@@ -19,6 +19,8 @@
 """
 
 from __future__ import annotations
+
+from typing import TYPE_CHECKING
 
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter, MerweScaledSigmaPoints, UnscentedKalmanFilter
@@ -32,6 +34,14 @@ from .so3 import hat_np as _hat
 from .so3 import log_so3 as _log_so3
 from .so3 import rot_to_quat
 from .state import NX, X
+
+if TYPE_CHECKING:
+    from collections.abc import Callable
+    from typing import Any
+
+    from numpy.typing import ArrayLike
+
+    from .sensors import SensorConfig, VioSample
 
 __all__ = ["PayloadEKF", "QuadrotorUKF", "ModeDetector", "StateEstimator"]
 
@@ -50,10 +60,12 @@ class ModeDetector:
         self.reset()
 
     def reset(self, s: int = 1) -> None:
+        """Start in mode ``s`` with an empty filter."""
         self.d = None
         self.s = int(s)
 
     def update(self, distance: float, dt: float) -> int:
+        """The mode (1 taut, 0 slack) after filtering the new ``distance`` [m], ``dt`` [s] after the last."""
         a = 1.0 if self.tau == 0 or self.d is None else min(1.0, dt / self.tau)
         self.d = distance if self.d is None else self.d + a * (distance - self.d)
         if self.s == 1 and self.d < self.l - self.eps:
@@ -83,7 +95,8 @@ class PayloadEKF:
         self.rejections = 0
         self._in_a_row = 0
 
-    def reset(self, xi, xi_dot) -> None:
+    def reset(self, xi: ArrayLike, xi_dot: ArrayLike) -> None:
+        """Start from the cable direction ``xi`` and its rate ``xi_dot`` with the initial covariance."""
         self.ekf.x = np.concatenate([xi, xi_dot]).astype(float)
         self.ekf.P = np.eye(6) * self.p0
         self._last_meas = None
@@ -93,11 +106,13 @@ class PayloadEKF:
         self._in_a_row = 0
 
     @property
-    def xi(self):
+    def xi(self) -> np.ndarray:
+        """Estimated cable direction xi (3,)."""
         return self.ekf.x[0:3]
 
     @property
-    def xi_dot(self):
+    def xi_dot(self) -> np.ndarray:
+        """Estimated cable direction rate xi_dot (3,) [1/s]."""
         return self.ekf.x[3:6]
 
     def _accel(self, x, f, R, s):
@@ -128,7 +143,8 @@ class PayloadEKF:
         a = self._accel(x, f, R, s)
         return np.concatenate([x[0:3] + dt * x[3:6] + 0.5 * dt * dt * a, x[3:6] + dt * a])
 
-    def predict(self, f: float, q, dt: float, s: int) -> None:
+    def predict(self, f: float, q: ArrayLike, dt: float, s: int) -> None:
+        """Propagate over ``dt`` with thrust ``f`` and attitude ``q`` in mode ``s``."""
         self._last_f = f
         R = rotation_matrix(q)
         x = self.ekf.x
@@ -155,9 +171,12 @@ class PayloadEKF:
         H[3:6, 3:6] = l * R.T
         return H
 
-    def update(self, sample: CameraSample, R_pos, q, omega, s: int, P_att=None):
+    def update(self, sample: CameraSample, R_pos: np.ndarray, q: ArrayLike, omega: np.ndarray, s: int,
+               P_att: np.ndarray | None = None) -> float | None:
         """Fuse one detection: body-frame payload position from the camera, and its rate by
-        difference with the previous detection. Returns the normalised innovation squared."""
+        difference with the previous detection. Returns the normalised innovation squared, or
+        None when there is no previous detection within 0.2 s to take the rate from (the first
+        detection, or the first after a gap): that one is only stored, not fused."""
         p = self.params
         R = rotation_matrix(q)
         R_QC = rotation_matrix(p.camera_quaternion)
@@ -211,18 +230,18 @@ class _BatchedUKF(UnscentedKalmanFilter):
     """filterpy's UKF with the sigma points propagated in one vectorised call (the stock
     loop calls fx once per point, which dominated a flight's cost)."""
 
-    def __init__(self, fx_batch, **kw):
+    def __init__(self, fx_batch: Callable[[np.ndarray, float], np.ndarray], **kw: Any):
         super().__init__(fx=lambda x, dt: fx_batch(np.asarray(x, float)[None, :], dt)[0], **kw)
         self._fx_batch = fx_batch
 
-    def compute_process_sigmas(self, dt, fx=None, **fx_args):
+    def compute_process_sigmas(self, dt: float, fx: Callable | None = None, **fx_args: Any) -> None:
         self.sigmas_f = self._fx_batch(self.points_fn.sigma_points(self.x, self.P), dt)
 
 
 class QuadrotorUKF:
     """IMU-driven UKF on [p, v, phi, b_g, b_a] corrected by VIO [p, v, phi]."""
 
-    def __init__(self, params: SystemParams, sensor_config):
+    def __init__(self, params: SystemParams, sensor_config: SensorConfig):
         self.params = params
         c = sensor_config
         pts = MerweScaledSigmaPoints(15, alpha=0.1, beta=2.0, kappa=0.0)
@@ -231,7 +250,8 @@ class QuadrotorUKF:
         self.cfg = c
         self._imu = None
 
-    def reset(self, p, v, q) -> None:
+    def reset(self, p: ArrayLike, v: ArrayLike, q: ArrayLike) -> None:
+        """Start from position ``p``, velocity ``v`` and attitude ``q`` with zero biases."""
         u = self.ukf
         u.x = np.concatenate([p, v, _log_so3(rotation_matrix(q)), np.zeros(6)])
         c = self.cfg
@@ -265,7 +285,8 @@ class QuadrotorUKF:
             r[6:9] = _log_so3(expm_so3(b[6:9]).T @ expm_so3(a[6:9]))
         return r
 
-    def predict(self, gyro, accel, dt) -> None:
+    def predict(self, gyro: ArrayLike, accel: ArrayLike, dt: float) -> None:
+        """Propagate over ``dt`` with the (averaged) gyro and accelerometer readings."""
         c = self.cfg
         self._imu = (np.asarray(gyro), np.asarray(accel))
         qd = np.concatenate([np.full(3, (c.accel_noise * dt) ** 2 * 0.25 * dt ** 2 + 1e-12),
@@ -274,11 +295,13 @@ class QuadrotorUKF:
         self.ukf.Q = np.diag(qd) * 4.0
         self.ukf.predict(dt=dt)
 
-    def update(self, vio) -> None:
+    def update(self, vio: VioSample) -> None:
+        """Correct with one VIO sample."""
         z = np.concatenate([vio.position, vio.velocity, _log_so3(rotation_matrix(vio.quaternion))])
         self.ukf.update(z)
 
-    def estimate(self):
+    def estimate(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The estimated (position, velocity, attitude quaternion) of the quadrotor."""
         x = self.ukf.x
         return x[0:3], x[3:6], rot_to_quat(expm_so3(x[6:9]))
 
@@ -305,6 +328,7 @@ class StateEstimator:
         self.diagnostics: dict[str, float] = {}
 
     def reset(self, x0: np.ndarray, s0: int = 1) -> None:
+        """Start every filter from the state ``x0`` and the detector in mode ``s0`` (before a flight)."""
         self.sensors.reset()
         self.ukf.reset(x0[X.xQ], x0[X.vQ], x0[X.q])
         d = x0[X.xL] - x0[X.xQ]
@@ -320,7 +344,8 @@ class StateEstimator:
         if not self.ideal:
             self._imu_buf.append(self.sensors.imu(t, x, xdot))
 
-    def step(self, t: float, x: np.ndarray, xdot: np.ndarray, u: np.ndarray, s_true: int):
+    def step(self, t: float, x: np.ndarray, xdot: np.ndarray, u: np.ndarray, s_true: int) -> tuple[np.ndarray, int]:
+        """The estimate (x_hat[22], s_hat) at ``t`` after this control period's measurements."""
         if self.ideal:
             self.diagnostics = {"s_hat": float(s_true), "visible": 1.0, "camera_frame": 1.0}
             return x.copy(), int(s_true)

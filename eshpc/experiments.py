@@ -21,6 +21,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -37,6 +38,11 @@ from .provenance import environment_info
 from .record import Record
 from .state import X
 from .trajectories import Hover, Lissajous, PointToPoint, StraightLine
+
+if TYPE_CHECKING:
+    from collections.abc import Iterable, Sequence
+
+    from numpy.typing import ArrayLike
 
 __all__ = ["Flight", "Experiment", "lissajous_disturbance", "line_with_pushes", "infeasible_step",
            "payload_manipulation", "symmetric_barrier", "camera_images", "heading_deg",
@@ -96,7 +102,7 @@ class Experiment:
                          "QP fallbacks": s["solver_failures"], "median step [ms]": round(s["median_step_ms"], 2)})
         return rows
 
-    def save(self, directory) -> Path:
+    def save(self, directory: Path | str) -> Path:
         """Write each flight's record (``<name>_<flight>.npz``) and a JSON summary with the
         settings and provenance; returns the JSON path."""
         d = Path(directory)
@@ -118,7 +124,8 @@ def symmetric_barrier(params: SystemParams = SystemParams()) -> PerceptionBarrie
     return PerceptionBarrier(r_max=b.r_max, kappa_x=1.0, kappa_y=1.0, alpha=b.alpha)
 
 
-def camera_images(record: Record, times, intrinsics: CameraIntrinsics = CameraIntrinsics(), scale: int = 4):
+def camera_images(record: Record, times: ArrayLike, intrinsics: CameraIntrinsics = CameraIntrinsics(),
+                  scale: int = 4) -> list[np.ndarray]:
     """Simulated onboard camera images of the payload at ``times`` [s] (true positions)."""
     idx = np.clip(np.searchsorted(record.t, np.asarray(times, float)), 0, len(record) - 1)
     return [render_payload_image(intrinsics, record.x[k, X.xLC], scale=scale) for k in idx]
@@ -144,7 +151,8 @@ def _check_state(state):
 
 def lissajous_disturbance(*, speed: float = 2.4, magnitude: float = 0.6, push_duration: float = 0.5,
                           duration: float | None = None, start: float | None = None, state: str = "estimated",
-                          controllers=("es-hpc-mpc", "baseline"), seed: int = 0, progress: bool = False) -> Experiment:
+                          controllers: Sequence[str] = ("es-hpc-mpc", "baseline"), seed: int = 0,
+                          progress: bool = False) -> Experiment:
     """Section VI-B's figure: both controllers on a Lissajous with peak speed ``speed`` and a
     ``magnitude`` N step force on the payload along world +x from ``start`` for
     ``push_duration`` s (defaults: a 12 s flight, force at 6 s; FAST: 7 s, force at 3 s)."""
@@ -162,8 +170,9 @@ def lissajous_disturbance(*, speed: float = 2.4, magnitude: float = 0.6, push_du
                       [(start, start + push_duration, f"{magnitude} N push")])
 
 
-def line_with_pushes(*, max_speed: float = 2.0, push_times=None, push_force: float = 1.6, push_duration: float = 0.15,
-                     state: str = "estimated", controllers=("es-hpc-mpc", "baseline"), seed: int = 0,
+def line_with_pushes(*, max_speed: float = 2.0, push_times: Iterable[float] | None = None, push_force: float = 1.6,
+                     push_duration: float = 0.15, state: str = "estimated",
+                     controllers: Sequence[str] = ("es-hpc-mpc", "baseline"), seed: int = 0,
                      progress: bool = False) -> Experiment:
     """Section VI-C1: a straight line along world x accelerating to ``max_speed`` m/s, with
     upward pushes of ``push_force`` N on the payload for ``push_duration`` s at ``push_times``
@@ -205,8 +214,9 @@ def infeasible_step(*, distance: float = 1.5, move_time: float = 1.5, state: str
                       [(1.0, 1.0 + move_time, "move")])
 
 
-def payload_manipulation(*, offsets=None, state: str = "estimated", controllers=("es-hpc-mpc", "baseline"),
-                         seed: int = 0, progress: bool = False) -> Experiment:
+def payload_manipulation(*, offsets: Sequence[Sequence[float]] | None = None, state: str = "estimated",
+                         controllers: Sequence[str] = ("es-hpc-mpc", "baseline"), seed: int = 0,
+                         progress: bool = False) -> Experiment:
     """Section VI-C3: hover at (0, 0, 1) m while a gripper grasps the payload at t = 1 s and
     moves it (minimum-jerk segments of 1.5 s, 1 s pauses) up by 0.25 m (the cable goes
     slack), then +0.3 m in x, +0.3 m in y, and back, and releases it."""
@@ -249,6 +259,7 @@ def swing_angle_deg(record: Record) -> np.ndarray:
     return np.degrees(np.arctan2(np.linalg.norm(d[:, :2], axis=1), -d[:, 2]))
 
 
+#: experiment name -> the function that runs it (``python -m eshpc experiment NAME``)
 EXPERIMENTS = {"lissajous_disturbance": lissajous_disturbance, "line_with_pushes": line_with_pushes,
                "infeasible_step": infeasible_step, "payload_manipulation": payload_manipulation,
                "hover_push": hover_push}
@@ -320,7 +331,7 @@ def robot_verdicts(line: Experiment | None = None, step: Experiment | None = Non
                     "test": "min h >= 0 while the payload is moved", "result": f"min h = {h.min():.4f}",
                     "verdict": _v(h.min() >= 0, _visible_share(es) == 1.0)})
         if "baseline" in manip.flights:
-            def follow(f):
+            def follow(f: Flight) -> float:
                 held = (f.record.t > manip.windows[0][0]) & (f.record.t < manip.windows[0][1])
                 off = np.linalg.norm((f.record.x[:, X.xQ] - f.record.x[:, X.xL])[:, :2], axis=1)
                 return float(np.sqrt(np.mean(off[held] ** 2)))

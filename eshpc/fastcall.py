@@ -8,8 +8,13 @@ the evaluation. The plant makes four such calls per 2 ms step.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import casadi as ca
 import numpy as np
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 __all__ = ["NumpyFunction"]
 
@@ -35,7 +40,7 @@ class NumpyFunction:
         for i, a in enumerate(self._out):
             self._buf.set_res(i, memoryview(a))
 
-    def __call__(self, *args):
+    def __call__(self, *args: ArrayLike) -> np.ndarray | tuple[np.ndarray, ...]:
         if len(args) != len(self._in):
             raise TypeError(f"{self.f.name()} takes {len(self._in)} arguments, got {len(args)}")
         for dst, a in zip(self._in, args):

@@ -7,12 +7,22 @@ returns a matplotlib Figure; the chapters show them and :func:`write_figures` (t
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import matplotlib.pyplot as plt
 import numpy as np
 
 from .experiments import Experiment, camera_images
 from .plotting import shade_slack
 from .state import X
+
+if TYPE_CHECKING:
+    from collections.abc import Iterable, Sequence
+    from pathlib import Path
+    from typing import Any
+
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
 
 __all__ = ["lissajous_disturbance_figure", "line_with_pushes_figure", "infeasible_step_figure",
            "payload_manipulation_figure", "camera_strip_figure", "table1_figure", "hover_push_figure",
@@ -32,7 +42,7 @@ def _windows(ax, exp: Experiment, label=True):
         ax.axvspan(a, b, color=WINDOW, alpha=0.35, lw=0, label=name if (label and i == 0) else None)
 
 
-def lissajous_disturbance_figure(exp: Experiment):
+def lissajous_disturbance_figure(exp: Experiment) -> Figure:
     """(a) top view of each controller against the reference, (b) ES-CLF V, (c) payload
     position error, (d) barrier h; the force window shaded."""
     fig = plt.figure(figsize=(11, 7), layout="constrained")
@@ -76,7 +86,8 @@ def lissajous_disturbance_figure(exp: Experiment):
     return fig
 
 
-def camera_strip_figure(exp: Experiment, key: str, times, title: str | None = None, ax_row=None):
+def camera_strip_figure(exp: Experiment, key: str, times: Sequence[float], title: str | None = None,
+                        ax_row: Sequence[Axes] | np.ndarray | None = None) -> Figure:
     """Simulated onboard camera images of flight ``key`` at ``times`` [s], with the safe
     ellipse (h = 0) drawn at the hover depth."""
     from .perception import safe_ellipse_pixels
@@ -122,7 +133,7 @@ def _panels_with_strip(figsize, heights):
     return fig, axs, [fig.add_subplot(gs[4, i]) for i in range(4)]
 
 
-def line_with_pushes_figure(exp: Experiment, image_key: str = "es-hpc-mpc"):
+def line_with_pushes_figure(exp: Experiment, image_key: str = "es-hpc-mpc") -> Figure:
     """(b) ES-CLF, (c) payload velocity and position errors, (d) h, (e) camera images;
     pushes shaded yellow, slack intervals orange."""
     fig, (ax_v, ax_ev, ax_ex, ax_h), row = _panels_with_strip((11, 9), [1, 1, 1, 1, 0.9])
@@ -154,7 +165,7 @@ def line_with_pushes_figure(exp: Experiment, image_key: str = "es-hpc-mpc"):
     return fig
 
 
-def infeasible_step_figure(exp: Experiment):
+def infeasible_step_figure(exp: Experiment) -> Figure:
     """(b) ES-CLF, (c) payload position error, (d) angular velocity (omega_z bold),
     (e) h, for the aspect-ratio K, the symmetric K and the baseline; (f) camera images
     at the lowest h of the aspect-ratio flight."""
@@ -194,8 +205,8 @@ def infeasible_step_figure(exp: Experiment):
     return fig
 
 
-def payload_manipulation_figure(exp: Experiment):
-    """(b) payload and quadrotor positions per axis, (c) h; the held interval shaded."""
+def payload_manipulation_figure(exp: Experiment) -> Figure:
+    """Panels (b) payload and quadrotor positions per axis and (c) h; the held interval shaded."""
     fig, axs = plt.subplots(4, 1, figsize=(10, 9), sharex=True, layout="constrained")
     for key, f in exp.flights.items():
         c = _color(key, f)
@@ -222,7 +233,7 @@ def payload_manipulation_figure(exp: Experiment):
     return fig
 
 
-def hover_push_figure(exp: Experiment):
+def hover_push_figure(exp: Experiment) -> Figure:
     """Cable angle from the vertical, camera angle to the payload (h) and quadrotor tilt
     after the push, per controller."""
     from .experiments import swing_angle_deg
@@ -247,7 +258,7 @@ def hover_push_figure(exp: Experiment):
     return fig
 
 
-def table1_figure(rows):
+def table1_figure(rows: Iterable[dict[str, Any]]) -> Figure:
     """Table I as bars: payload RMSE (mean +- std over trials) per scenario and controller,
     this reproduction beside the paper's, and the violation rates."""
     from .table1 import PAPER_TABLE1, SCENARIOS
@@ -286,13 +297,15 @@ def table1_figure(rows):
     return fig
 
 
+#: figure name -> the function that draws it from its experiment (``python -m eshpc figures --only``)
 FIGURES = {"lissajous_disturbance": lissajous_disturbance_figure, "line_with_pushes": line_with_pushes_figure,
            "infeasible_step": infeasible_step_figure, "payload_manipulation": payload_manipulation_figure,
            "hover_push": hover_push_figure}
 
 
-def write_figures(directory="figures", names=None, *, state: str = "estimated", table1_rows=None,
-                  records_dir=None, progress: bool = True) -> list:
+def write_figures(directory: Path | str = "figures", names: Iterable[str] | None = None, *, state: str = "estimated",
+                  table1_rows: Iterable[dict[str, Any]] | None = None, records_dir: Path | str | None = None,
+                  progress: bool = True) -> list[Path]:
     """Run the experiments ``names`` (default: all) and save each figure of record to
     ``directory`` as PNG and SVG; with ``table1_rows`` (aggregated Table I rows) also the
     Table I figure. ``records_dir`` also keeps each experiment's records and JSON summary.
@@ -326,7 +339,7 @@ def write_figures(directory="figures", names=None, *, state: str = "estimated", 
 OUTCOME_COLORS = {"ok": "#2ca02c", "left view": "#f2d94e", "diverged": "#ff7f0e", "crashed": "#d62728"}
 
 
-def fault_figure(results):
+def fault_figure(results: Sequence[dict[str, Any]]) -> Figure:
     """One panel per injected fault: true payload error and payload-estimate error; the
     fault starts at t = 3 s (the window is shaded where it has an end)."""
     from .robustness import FAULTS
@@ -363,7 +376,7 @@ def fault_figure(results):
     return fig
 
 
-def limit_map_figure(rows):
+def limit_map_figure(rows: Sequence[dict[str, Any]]) -> Figure:
     """Outcome of every (disturbance, magnitude) per controller and payload-mass factor."""
     from matplotlib.colors import ListedColormap
     from matplotlib.patches import Patch
@@ -399,7 +412,7 @@ def limit_map_figure(rows):
     return fig
 
 
-def detector_chatter_figure(r):
+def detector_chatter_figure(r: dict[str, Any]) -> Figure:
     """A cable length hovering at the detector's threshold, and the three mode signals."""
     fig, (a0, a1) = plt.subplots(2, 1, figsize=(10, 5), sharex=True, layout="constrained")
     a0.plot(r["t"], 100 * r["distance"], color="0.5", lw=0.6, label=r"$\|x_L - x_Q\|$ (measured)")

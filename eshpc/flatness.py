@@ -1,6 +1,8 @@
 """Differential flatness of the quadrotor with a taut cable (Sreenath, Lee and Kumar,
 CDC 2013): the payload position x_L(t) and the yaw psi(t) determine everything else.
 
+::
+
     a        = x_L'' + g e3
     xi       = -a / |a|,               tension T = m_L |a|
     x_Q      = x_L - l xi              (and its derivatives v_Q, a_Q)
@@ -15,6 +17,7 @@ trajectory's expression, so they are exact (x_L is needed up to its 6th derivati
 from __future__ import annotations
 
 import functools
+from typing import TYPE_CHECKING
 
 import casadi as ca
 import numpy as np
@@ -23,6 +26,9 @@ from .params import SystemParams
 from .so3 import rot_to_quat, vee
 from .state import NX, X
 from .trajectories import Trajectory
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 __all__ = ["FlatReference", "flat_reference"]
 
@@ -50,6 +56,7 @@ class FlatReference:
         self._last_q = None
 
     def at(self, t: float) -> dict:
+        """The reference at time ``t``: a dict of numpy arrays and numbers (see the class docstring)."""
         out = self._fn(t=float(t))
         r = {k: np.asarray(v).reshape(-1) for k, v in out.items()}
         r["R_d"] = np.asarray(out["R_d"]).reshape(3, 3, order="F")  # CasADi is column-major
@@ -64,7 +71,7 @@ class FlatReference:
         r["u"] = np.concatenate([[r["f"]], r["tau_d"]])
         return r
 
-    def table(self, times) -> dict:
+    def table(self, times: ArrayLike) -> dict:
         """The reference at many times in one vectorised call: arrays r (K, 19) laid out like
         the state's first 19 entries, r_dot (K, 19), u (K, 4) and x_LC (K, 3)."""
         from .model import payload_in_camera
@@ -91,12 +98,13 @@ class FlatReference:
         xlc = np.asarray(cam(x22.T)).T
         return {"t": times, "r": r, "r_dot": r_dot, "u": u, "x_LC": xlc}
 
-    def payload_positions(self, times) -> np.ndarray:
+    def payload_positions(self, times: ArrayLike) -> np.ndarray:
         """Reference payload positions x_L (K, 3) at many times in one call."""
         times = np.asarray(times, dtype=float).reshape(-1)
         return np.asarray(_position_function(self.trajectory).map(len(times), "serial")(times[None, :])).T
 
     def state(self, t: float, r: dict | None = None) -> np.ndarray:
+        """The 22-dimensional reference state at ``t`` (``r``: a result of :meth:`at` to reuse)."""
         from .model import payload_in_camera
 
         r = self.at(t) if r is None else r

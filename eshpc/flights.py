@@ -8,6 +8,8 @@ the same time. Magnitude, duration and start can be overridden.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from .analysis import cbf_series, payload_rmse
@@ -20,15 +22,28 @@ from .plant import Plant
 from .runner import simulate
 from .trajectories import Hover, Lissajous, PointToPoint, StraightLine, Trajectory
 
+if TYPE_CHECKING:
+    from collections.abc import Callable, Iterable
+    from typing import Any
+
+    from .flatness import FlatReference
+    from .mpc.controllers import MpcController
+    from .record import Record
+    from .sensors import SensorConfig
+
 __all__ = ["CONTROLLERS", "TRAJECTORY_NAMES", "DISTURBANCES", "make_trajectory", "make_controller", "fly",
            "summarize"]
 
+#: controller names :func:`fly` knows
 CONTROLLERS = ("es-hpc-mpc", "baseline", "geometric")
+#: trajectory names :func:`fly` knows (or pass a :class:`~eshpc.trajectories.Trajectory`)
 TRAJECTORY_NAMES = ("lissajous", "line", "step", "hover")
+#: disturbance names :func:`fly` knows (or pass a list of StepForce / StepMoment)
 DISTURBANCES = ("none", "force", "moment")
 
 
-def make_trajectory(name: str, speed: float | None = None, duration: float | None = None):
+def make_trajectory(name: str, speed: float | None = None, duration: float | None = None) -> Trajectory:
+    """The trajectory named ``name`` (``TRAJECTORY_NAMES``); ``speed`` and ``duration`` override its defaults."""
     if name not in TRAJECTORY_NAMES:
         raise ValueError(f"unknown trajectory {name!r}; valid: {', '.join(TRAJECTORY_NAMES)}")
     kw = {} if duration is None else {"duration": duration}
@@ -42,7 +57,9 @@ def make_trajectory(name: str, speed: float | None = None, duration: float | Non
     return Hover(**kw)
 
 
-def make_controller(name: str, params: SystemParams, reference, **kw):
+def make_controller(name: str, params: SystemParams, reference: FlatReference,
+                    **kw: Any) -> GeometricPayloadController | MpcController:
+    """The controller named ``name`` (one of ``CONTROLLERS``) tracking ``reference``; ``kw`` go to the MPC."""
     if name not in CONTROLLERS:
         raise ValueError(f"unknown controller {name!r}; valid: {', '.join(CONTROLLERS)}")
     if name == "geometric":
@@ -52,7 +69,9 @@ def make_controller(name: str, params: SystemParams, reference, **kw):
     return (EsHpcMpc if name == "es-hpc-mpc" else BaselineMpc)(params, reference, **kw)
 
 
-def disturbances_for(name: str, magnitude: float | None = None, duration: float = 0.5, start: float = 4.0):
+def disturbances_for(name: str, magnitude: float | None = None, duration: float = 0.5,
+                     start: float = 4.0) -> list[StepForce | StepMoment]:
+    """The disturbance named ``name`` (one of ``DISTURBANCES``) as a list of steps (empty for ``none``)."""
     if name not in DISTURBANCES:
         raise ValueError(f"unknown disturbance {name!r}; valid: {', '.join(DISTURBANCES)}")
     if name == "force":
@@ -62,25 +81,29 @@ def disturbances_for(name: str, magnitude: float | None = None, duration: float 
     return []
 
 
-def fly(controller: str = "es-hpc-mpc", trajectory="lissajous", *, speed: float | None = None,
-        disturbance="none", magnitude: float | None = None, disturbance_duration: float = 0.5,
-        disturbance_start: float = 4.0, mass_factor: float = 1.0, duration: float | None = None,
-        seed: int = 0, params: SystemParams = SystemParams(), progress: bool = False, controller_options=None,
-        state: str = "ideal", payload_motion: PayloadMotion | None = None, sensor_config=None,
-        estimator_options: dict | None = None, controller_hook=None):
+def fly(controller: str = "es-hpc-mpc", trajectory: str | Trajectory = "lissajous", *, speed: float | None = None,
+        disturbance: str | Iterable[StepForce | StepMoment] = "none", magnitude: float | None = None,
+        disturbance_duration: float = 0.5, disturbance_start: float = 4.0, mass_factor: float = 1.0,
+        duration: float | None = None, seed: int = 0, params: SystemParams = SystemParams(), progress: bool = False,
+        controller_options: dict | None = None, state: str = "ideal", payload_motion: PayloadMotion | None = None,
+        sensor_config: SensorConfig | None = None, estimator_options: dict | None = None,
+        controller_hook: Callable[[GeometricPayloadController | MpcController], object] | None = None
+        ) -> tuple[Record, FlatReference]:
     """One closed-loop flight; returns (record, reference).
 
-    trajectory : a name from ``TRAJECTORY_NAMES`` (with ``speed``, ``duration``) or a
-        :class:`~eshpc.trajectories.Trajectory`.
-    disturbance : a name from ``DISTURBANCES`` (with ``magnitude``, ``disturbance_duration``,
-        ``disturbance_start``) or a list of :class:`StepForce` / :class:`StepMoment`.
-    payload_motion : a gripper moving the payload (:class:`PayloadMotion`), or None.
+    * trajectory : a name from ``TRAJECTORY_NAMES`` (with ``speed``, ``duration``) or a
+      :class:`~eshpc.trajectories.Trajectory`.
+    * disturbance : a name from ``DISTURBANCES`` (with ``magnitude``, ``disturbance_duration``,
+      ``disturbance_start``) or a list of :class:`StepForce` / :class:`StepMoment`.
+    * payload_motion : a gripper moving the payload (:class:`PayloadMotion`), or None.
+
     The controller's model uses ``params``; the plant's payload mass is ``mass_factor``
     times it. ``state='estimated'`` flies on the onboard estimator (sensors seeded with
     ``seed``, configured by ``sensor_config``; ``estimator_options`` go to
     :class:`~eshpc.estimation.StateEstimator`), ``'ideal'`` on the truth.
-    controller_hook : called with the controller before the flight (e.g. to inject solver
-        faults, :mod:`eshpc.robustness`)."""
+
+    * controller_hook : called with the controller before the flight (e.g. to inject solver
+      faults, :mod:`eshpc.robustness`)."""
     if state not in ("ideal", "estimated"):
         raise ValueError(f"state must be 'ideal' or 'estimated', got {state!r}")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
@@ -117,7 +140,7 @@ def fly(controller: str = "es-hpc-mpc", trajectory="lissajous", *, speed: float 
     return rec, ref
 
 
-def summarize(record, reference, params: SystemParams = SystemParams()) -> dict:
+def summarize(record: Record, reference: FlatReference, params: SystemParams = SystemParams()) -> dict:
     """The numbers a flight is judged by."""
     cb = cbf_series(record, params, default_barrier(params))
     steps = np.asarray(record.controller.get("step_ms", [np.nan]))[1:]  # the first call builds the plan

@@ -3,7 +3,7 @@
 Taut (s = 1): the payload position loop, cable direction loop and attitude loop of
 Sreenath, Lee and Kumar (CDC 2013), with the desired cable direction's derivatives taken
 from the flat reference (the usual practical simplification; the paper's proof uses the
-derivatives of the feedback-corrected direction):
+derivatives of the feedback-corrected direction)::
 
     A    = -k_x e_xL - k_v e_vL + (m_Q + m_L)(a_L,d + g e3) + m_Q l |xi_dot|^2 xi
     xi_c = -A / |A|
@@ -11,6 +11,9 @@ derivatives of the feedback-corrected direction):
 
 (the cable loop is written with xi_dot rather than Sreenath's cable angular velocity;
 P_xi = I - xi xi^T projects onto the plane normal to the cable)
+
+::
+
     f    = F . R e3,   attitude: Lee, Leok, McClamroch (2010) towards b3 = F / |F|
 
 Slack (s = 0): the quadrotor alone tracks the flat reference's x_Q, v_Q, a_Q with its own
@@ -21,6 +24,7 @@ until the cable catches it.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -29,6 +33,9 @@ from .params import SystemParams
 from .se3_control import _R, _vee  # one numpy rotation helper for both geometric controllers
 from .so3 import hat_np as _hat
 from .state import NU, U, X
+
+if TYPE_CHECKING:
+    from .lyapunov import ClfGains
 
 __all__ = ["GeometricGains", "GeometricPayloadController", "clf_gains_for"]
 
@@ -50,13 +57,13 @@ class GeometricGains:
     w_quad: float = 3.0
     z_quad: float = 0.9
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         for k, v in asdict(self).items():
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
                 raise ValueError(f"GeometricGains.{k} must be a positive number, got {v!r}")
 
 
-def clf_gains_for(gains: GeometricGains, params: SystemParams, fraction: float = 0.5):
+def clf_gains_for(gains: GeometricGains, params: SystemParams, fraction: float = 0.5) -> ClfGains:
     """ES-CLF gains matching this controller's ideal loops: the slack-mode quadrotor loop
     (k_q = m_Q w_quad^2, ...), the attitude loop (k_R = lambda w_att^2, ...) and the payload
     loop as the payload sees it (k_l = m_L w_load^2, ...)."""
@@ -89,9 +96,11 @@ class GeometricPayloadController:
         self.diagnostics: dict[str, float] = {}
 
     def reset(self) -> None:
+        """Clear the diagnostics (before a flight)."""
         self.diagnostics = {}
 
     def config(self) -> dict:
+        """The gains, trajectory and thrust limit as a JSON-serialisable dict (recorded with a flight)."""
         return {"gains": asdict(self.gains), "trajectory": self.reference.trajectory.config(),
                 "max_thrust": self.max_thrust}
 

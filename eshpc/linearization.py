@@ -1,7 +1,7 @@
 """Linear analysis with python-control: the hover linearisation of the taut system and
 the ideal error loops behind the W matrices.
 
-The 22-state model has redundant coordinates (|q| = 1, |x_L - x_Q| = l, x_L^C is a
+The 22-state model has redundant coordinates (``|q| = 1``, ``|x_L - x_Q| = l``, x_L^C is a
 function of the rest), so it is linearised in the minimal chart
 
     z = (x_Q, v_Q, cable angles a, b and their rates, attitude angles phi, omega),  16 states,
@@ -12,6 +12,8 @@ q = exp(phi / 2) as a quaternion.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import casadi as ca
 import numpy as np
 
@@ -19,8 +21,13 @@ from .model import camera_position_expr, dynamics_expr
 from .params import SystemParams
 from .state import NU, X
 
+if TYPE_CHECKING:
+    import control
+    from numpy.typing import ArrayLike
+
 __all__ = ["hover_linearization", "MINIMAL_STATE_NAMES", "pd_error_system"]
 
+#: names of the 16 minimal coordinates of :func:`hover_linearization`, in order
 MINIMAL_STATE_NAMES = ["x_Q", "y_Q", "z_Q", "vx_Q", "vy_Q", "vz_Q", "a", "b", "a_dot", "b_dot",
                        "phi_x", "phi_y", "phi_z", "omega_x", "omega_y", "omega_z"]
 
@@ -39,7 +46,8 @@ def _chart(params: SystemParams, z, position):
     return x
 
 
-def hover_linearization(params: SystemParams = SystemParams(), position=(0.0, 0.0, 1.0)):
+def hover_linearization(params: SystemParams = SystemParams(), position: ArrayLike = (0.0, 0.0, 1.0)
+                        ) -> tuple[np.ndarray, np.ndarray]:
     """(A, B) of the taut system at hover in the 16-state minimal chart, inputs
     u - u_hover = (f - (m_Q + m_L) g, tau)."""
     z = ca.SX.sym("z", 16)
@@ -59,7 +67,7 @@ def hover_linearization(params: SystemParams = SystemParams(), position=(0.0, 0.
     return P @ Ax @ Gm, P @ Bu
 
 
-def pd_error_system(k: float, kv: float, m: float):
+def pd_error_system(k: float, kv: float, m: float) -> control.StateSpace:
     """State-space model of one axis of the ideal loop m e'' = -k e - kv e' (python-control)."""
     import control
 

@@ -1,13 +1,15 @@
 """The hybrid ES-CLF of the paper's Section IV-B to IV-E.
 
+::
+
     V(x, x_ref, s) = V_xQ + V_q + s V_xL                          (eq. lyapunov_translation)
     V_xQ = 1/2 k_q |e_xQ|^2 + 1/2 m_Q |e_vQ|^2 + c_1 e_xQ . e_vQ   (eq. lyapunov_translation_quad)
     V_q  = k_R Psi(R, R_d) + 1/2 e_w . J e_w + c_2 e_R . e_w       (eq. lyapunov_rotational_quad)
     V_xL = 1/2 k_l |e_xL|^2 + 1/2 m_L |e_vL|^2 + c_3 e_xL . e_vL   (eq. lyapunov_translation_load)
 
 with e_R = 1/2 (R_d^T R - R^T R_d)^vee, e_w = omega - R^T R_d omega_d,
-Psi = 1/2 tr(I - R_d^T R), and the decay condition V-dot <= -|z|^2_W
-(eq. lyapunov_inequality_dot), z = (|e_xQ|, |e_vQ|, |e_R|, |e_w|, |e_xL|, |e_vL|).
+Psi = 1/2 tr(I - R_d^T R), and the decay condition V-dot <= ``-|z|^2_W``
+(eq. lyapunov_inequality_dot), ``z = (|e_xQ|, |e_vQ|, |e_R|, |e_w|, |e_xL|, |e_vL|)``.
 
 The reference is a 19-vector r laid out like the first 19 entries of the state,
 r = [x_L,d, v_L,d, x_Q,d, v_Q,d, q_d, omega_d], and V-dot is the Lie derivative
@@ -36,7 +38,7 @@ __all__ = ["ClfGains", "derive_gains", "matched_gains", "bound_matrices", "paper
            "clf_expressions", "clf_functions", "NR", "PSI_MAX"]
 
 NR = 19  #: size of the reference vector r
-#: largest Psi on which the rotational upper bound Psi <= 2 |e_R|^2 holds (120 deg of error)
+#: largest Psi on which the rotational upper bound ``Psi <= 2 |e_R|^2`` holds (120 deg of error)
 PSI_MAX = 1.5
 
 
@@ -59,12 +61,13 @@ class ClfGains:
     k_omega: float = 0.375
     k_vl: float = 2.35
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         for name, v in asdict(self).items():
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"ClfGains.{name} must be a positive number, got {v!r}")
 
     def to_dict(self) -> dict:
+        """The gains as a dict (JSON-serialisable)."""
         return asdict(self)
 
 
@@ -86,7 +89,7 @@ def derive_gains(params: SystemParams = SystemParams(), c_1: float = 1.0, c_2: f
         raise ValueError(f"margin must be > 1 to leave the matrices strictly positive definite, got {margin!r}")
     lm, lM = params.inertia_eigenvalues
 
-    def translational(m, c):
+    def translational(m: float, c: float) -> tuple[float, float]:
         kv = c + 0.35
         return margin * max(c * c / m, c * kv * kv / (4 * m * (kv - c))), kv
 
@@ -107,7 +110,7 @@ def matched_gains(k_q: float, k_vq: float, k_R: float, k_omega: float, k_l: floa
         raise ValueError(f"fraction must lie in (0, 1), got {fraction!r}")
     lm, lM = params.inertia_eigenvalues
 
-    def cross(k, kv, m):
+    def cross(k: float, kv: float, m: float) -> float:
         return fraction * min(4 * m * k * kv / (kv * kv + 4 * m * k), math.sqrt(k * m), kv)
 
     c2_max = min(4 * k_R * k_omega * lm * lm / (lM * k_omega**2 + 4 * k_R * lm * lm), math.sqrt(k_R * lm), k_omega)
@@ -145,13 +148,13 @@ def bound_matrices(gains: ClfGains = ClfGains(), params: SystemParams = SystemPa
     V_b-dot <= -z_b^T W_b z_b. Differences from the paper (shown with counterexamples in
     the chapter *Stability across hybrid modes*):
 
-    * Q2_lower: Psi >= |e_R|^2 / 2 (Lee 2012), not |e_R|^2, so its (1,1) entry is k_R,
+    * Q2_lower: ``Psi >= |e_R|^2 / 2`` (Lee 2012), not ``|e_R|^2``, so its (1,1) entry is k_R,
       not 2 k_R.
-    * Q2_upper: Psi <= |e_R|^2 / (2 - psi_max) holds only for Psi <= psi_max < 2; with
+    * Q2_upper: ``Psi <= |e_R|^2 / (2 - psi_max)`` holds only for Psi <= psi_max < 2; with
       psi_max = 1.5 this is the paper's 4 k_R entry, valid up to a 120 deg attitude error.
     * W2: the (1,1) entry is c_2 k_R / lambda_M (lambda_m over-states the decay when J is
       not isotropic), the off-diagonal is -c_2 k_omega / (2 lambda_m) (the cross term can
-      have either sign), and the (2,2) entry k_omega - c_2 (e_R-dot = C e_w with |C| <= 1
+      have either sign), and the (2,2) entry k_omega - c_2 (e_R-dot = C e_w with ``|C| <= 1``
       near zero error, not 1/2) (Lee, Leok, McClamroch 2010).
 
     Gains for which any of them is not positive definite raise ``ValueError`` naming
@@ -195,8 +198,9 @@ def _snorm(v, eps):
     return ca.sqrt(ca.dot(v, v) + eps * eps) - eps if eps > 0 else ca.norm_2(v)
 
 
-def clf_expressions(params: SystemParams, gains: ClfGains, x, r, s, eps: float = 0.0) -> dict:
-    """Errors, Psi, the three V blocks, V, z and |z|^2_W as CasADi expressions of the
+def clf_expressions(params: SystemParams, gains: ClfGains, x: ca.SX | ca.MX, r: ca.SX | ca.MX,
+                    s: ca.SX | ca.MX | float, eps: float = 0.0) -> dict:
+    """Errors, Psi, the three V blocks, V, z and ``|z|^2_W`` as CasADi expressions of the
     state x (22), the reference r (19) and the mode s."""
     g = gains
     W = bound_matrices(gains, params)
@@ -217,7 +221,7 @@ def clf_expressions(params: SystemParams, gains: ClfGains, x, r, s, eps: float =
         + g.c_3 * ca.dot(e["e_xL"], e["e_vL"])
     z = ca.vertcat(*[_snorm(e[k], eps) for k in ("e_xQ", "e_vQ", "e_R", "e_w", "e_xL", "e_vL")])
 
-    def quad(M, a, b):
+    def quad(M: np.ndarray, a: ca.SX | ca.MX, b: ca.SX | ca.MX) -> ca.SX | ca.MX:
         return M[0, 0] * a * a + 2 * M[0, 1] * a * b + M[1, 1] * b * b
 
     zWz = quad(W["W1"], z[0], z[1]) + quad(W["W2"], z[2], z[3]) + s * quad(W["W3"], z[4], z[5])
@@ -231,7 +235,7 @@ def clf_functions(params: SystemParams = SystemParams(), gains: ClfGains = ClfGa
     """CasADi Functions of the ES-CLF:
 
     * ``V(x, r, s)``, ``blocks(x, r) -> (V_xQ, V_q, V_xL, Psi)``, ``z(x, r)``,
-      ``zWz(x, r, s)`` = |z|^2_W,
+      ``zWz(x, r, s)`` = ``|z|^2_W``,
     * ``Vdot(x, u, r, r_dot, s)``: the Lie derivative through the hybrid model,
     * ``blocks_dot(x, u, r, r_dot, s)``: each block's Lie derivative and its decay bound
       -z_b^T W_b z_b,
@@ -249,14 +253,14 @@ def clf_functions(params: SystemParams = SystemParams(), gains: ClfGains = ClfGa
     xdot = dynamics_expr(params, x, u, s)
     V = ex["V"]
 
-    def lie(expr):
+    def lie(expr: ca.SX) -> ca.SX:
         return ca.mtimes(ca.jacobian(expr, x), xdot) + ca.mtimes(ca.jacobian(expr, r), rdot)
 
     Vdot = lie(V)
     W = bound_matrices(gains, params)
     z = ex["z"]
 
-    def zWz(M, a, b):
+    def zWz(M: np.ndarray, a: ca.SX, b: ca.SX) -> ca.SX:
         return M[0, 0] * a * a + 2 * M[0, 1] * a * b + M[1, 1] * b * b
 
     block_dots = [lie(ex["V_xQ"]), lie(ex["V_q"]), lie(ex["V_xL"])]

@@ -16,12 +16,16 @@ uses them for the disturbance experiments of Section VI.
 from __future__ import annotations
 
 import functools
+from typing import TYPE_CHECKING
 
 import casadi as ca
 
 from .params import SystemParams
 from .so3 import hamilton_plus, hat, quat_to_rot
 from .state import NU, NX, U, X
+
+if TYPE_CHECKING:
+    from typing import Any
 
 __all__ = [
     "dynamics_expr",
@@ -51,12 +55,13 @@ def _parts(params: SystemParams, x, u):
     return R, xi, xi_dot, thrust_w
 
 
-def tension_expr(params: SystemParams, x, u, F_L=0, F_Q=0):
+def tension_expr(params: SystemParams, x: ca.SX | ca.MX, u: ca.SX | ca.MX, F_L: ca.SX | ca.MX | ca.DM | float = 0,
+                 F_Q: ca.SX | ca.MX | ca.DM | float = 0) -> ca.SX | ca.MX:
     """Cable tension f_c (paper eq. for f_c, generalised to external forces).
 
-    f_c = m_L m_Q / (m_L + m_Q) (l |xi_dot|^2 + xi.F_L / m_L - xi.(f R e3 + F_Q) / m_Q),
+    f_c = m_L m_Q / (m_L + m_Q) (l ``|xi_dot|^2`` + xi.F_L / m_L - xi.(f R e3 + F_Q) / m_Q),
     which for F_L = F_Q = 0 is the paper's
-    f_c = m_L / (m_L + m_Q) (l m_Q |xi_dot|^2 - xi.(R e3 f)).
+    f_c = m_L / (m_L + m_Q) (l m_Q ``|xi_dot|^2`` - xi.(R e3 f)).
     """
     _, xi, xi_dot, thrust_w = _parts(params, x, u)
     F_L = ca.DM.zeros(3) if isinstance(F_L, (int, float)) else F_L
@@ -69,7 +74,7 @@ def tension_expr(params: SystemParams, x, u, F_L=0, F_Q=0):
     )
 
 
-def camera_position_expr(params: SystemParams, x):
+def camera_position_expr(params: SystemParams, x: ca.SX | ca.MX) -> ca.SX | ca.MX:
     """x_L^C = R(q_CW) (x_L - x_Q) - R(q_CQ) x^Q_C  (paper eq. loadpos_in_cam_fram)."""
     R = quat_to_rot(x[X.q])
     R_QC = quat_to_rot(ca.DM(params.camera_quaternion))
@@ -108,7 +113,8 @@ def _split_w(w):
     return w[0:3], w[3:6], w[6:9]
 
 
-def dynamics_expr(params: SystemParams, x, u, s, w=None):
+def dynamics_expr(params: SystemParams, x: ca.SX | ca.MX, u: ca.SX | ca.MX, s: ca.SX | ca.MX | float,
+                  w: ca.SX | ca.MX | None = None) -> ca.SX | ca.MX:
     """x_dot of the hybrid system (paper eqs. hybrid_system_dynamics to
     hybrid_dynamics_control_affine) as a CasADi expression.
 
@@ -132,7 +138,7 @@ def _checked(fn):
     """Reject anything but a SystemParams with a message that says so (not an AttributeError
     from deep inside the expression graph)."""
     @functools.wraps(fn)
-    def wrapper(params: SystemParams = SystemParams(), *args, **kw):
+    def wrapper(params: SystemParams = SystemParams(), *args: Any, **kw: Any) -> Any:
         if not isinstance(params, SystemParams):
             raise ValueError(f"{fn.__name__}: params must be an eshpc.SystemParams, got {type(params).__name__}")
         return fn(params, *args, **kw)
@@ -204,10 +210,11 @@ def plant_dynamics(params: SystemParams = SystemParams()) -> ca.Function:
     )
 
 
-def held_payload_tension_expr(params: SystemParams, x, u, a_L, F_Q):
+def held_payload_tension_expr(params: SystemParams, x: ca.SX | ca.MX, u: ca.SX | ca.MX, a_L: ca.SX | ca.MX,
+                              F_Q: ca.SX | ca.MX) -> ca.SX | ca.MX:
     """Tension when the payload's motion is prescribed (held by a gripper, i.e. the
-    infinite-payload-mass limit): from xi.(a_L - a_Q) = -l |xi_dot|^2,
-    f_c = m_Q (xi.a_L + l |xi_dot|^2 + g xi.e3) - xi.(f R e3 + F_Q)."""
+    infinite-payload-mass limit): from xi.(a_L - a_Q) = -l ``|xi_dot|^2``,
+    f_c = m_Q (xi.a_L + l ``|xi_dot|^2`` + g xi.e3) - xi.(f R e3 + F_Q)."""
     _, xi, xi_dot, thrust_w = _parts(params, x, u)
     return params.m_Q * (
         ca.dot(xi, a_L) + params.l * ca.dot(xi_dot, xi_dot) + params.g * xi[2]

@@ -4,6 +4,14 @@ progress bar, results returned in the order of the inputs."""
 from __future__ import annotations
 
 import os
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from collections.abc import Callable, Iterable
+    from typing import TypeVar
+
+    T = TypeVar("T")
+    R = TypeVar("R")
 
 __all__ = ["map_flights"]
 
@@ -13,7 +21,8 @@ def _indexed(arg):
     return i, fn(item)
 
 
-def map_flights(fn, items, *, jobs: int = 1, progress: bool = False, desc: str | None = None) -> list:
+def map_flights(fn: Callable[[T], R], items: Iterable[T], *, jobs: int = 1, progress: bool = False,
+                desc: str | None = None) -> list[R]:
     """``[fn(item) for item in items]``, in parallel over ``jobs`` forked processes (results
     arrive as they finish, for the progress bar, and are returned in input order). ``fn``
     must be a module-level function and must not raise for a flight that goes wrong."""

@@ -48,15 +48,15 @@ class SystemParams:
 
     Field names follow the paper's symbols (Section III, Table II):
 
-    m_Q : quadrotor mass [kg] (Table II: 0.715)
-    m_L : payload mass [kg] (Table II: 0.103)
-    l : cable length [m] (Table II: 0.481)
-    J : 3x3 inertia matrix of the quadrotor in its body frame [kg m^2] (Table II: 0.002 I3)
-    g : gravity [m/s^2] (9.81)
-    camera_position : camera origin in the quadrotor frame, x^Q_C [m]
-    camera_quaternion : rotation quadrotor -> camera, q_QC = (w, x, y, z), unit norm.
-        The default (0, -1/sqrt2, 1/sqrt2, 0) makes the camera look straight down:
-        camera x = -body y, camera y = -body x, camera z = -body z.
+    * m_Q : quadrotor mass [kg] (Table II: 0.715)
+    * m_L : payload mass [kg] (Table II: 0.103)
+    * l : cable length [m] (Table II: 0.481)
+    * J : 3x3 inertia matrix of the quadrotor in its body frame [kg m^2] (Table II: 0.002 I3)
+    * g : gravity [m/s^2] (9.81)
+    * camera_position : camera origin in the quadrotor frame, x^Q_C [m]
+    * camera_quaternion : rotation quadrotor -> camera, q_QC = (w, x, y, z), unit norm.
+      The default (0, -1/sqrt2, 1/sqrt2, 0) makes the camera look straight down:
+      camera x = -body y, camera y = -body x, camera z = -body z.
 
     Every field is validated; a bad value raises ``ValueError`` naming the field.
     Instances are immutable; use :meth:`replace` to derive a variant

@@ -23,6 +23,7 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import casadi as ca
 import numpy as np
@@ -31,6 +32,11 @@ from .camera import CameraIntrinsics, project
 from .model import dynamics_expr
 from .params import SystemParams
 from .state import NU, NX, X
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
+
+    from numpy.typing import ArrayLike
 
 __all__ = ["PerceptionBarrier", "default_barrier", "barrier_functions", "h_numpy", "visibility_regions",
            "safe_ellipse_pixels"]
@@ -46,7 +52,7 @@ class PerceptionBarrier:
     kappa_y: float = 1.0
     alpha: float = 1.0
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         for k in ("r_max", "kappa_x", "kappa_y", "alpha"):
             v = getattr(self, k)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
@@ -54,6 +60,7 @@ class PerceptionBarrier:
 
     @property
     def K(self) -> np.ndarray:
+        """The weight matrix K = diag(kappa_x, kappa_y, 0)."""
         return np.diag([self.kappa_x, self.kappa_y, 0.0])
 
     @property
@@ -62,13 +69,14 @@ class PerceptionBarrier:
         return self.r_max / math.sqrt(self.kappa_x), self.r_max / math.sqrt(self.kappa_y)
 
     def to_dict(self) -> dict:
+        """The barrier's parameters as a JSON-serialisable dict."""
         return {"r_max": self.r_max, "kappa_x": self.kappa_x, "kappa_y": self.kappa_y, "alpha": self.alpha}
 
 
 def default_barrier(params: SystemParams = SystemParams(), intrinsics: CameraIntrinsics = CameraIntrinsics(),
                     margin: float = 0.8, alpha: float = 1.0) -> PerceptionBarrier:
     """The barrier for the 1280 x 720 camera: aspect-ratio K, r_max at ``margin`` of the
-    image's short half-extent at the hover depth l - |x^Q_C,z|."""
+    image's short half-extent at the hover depth ``l - |x^Q_C,z|``."""
     if not 0 < margin <= 1:
         raise ValueError(f"margin must lie in (0, 1], got {margin!r}")
     depth = params.l - abs(float(params.camera_position[2]))
@@ -78,7 +86,7 @@ def default_barrier(params: SystemParams = SystemParams(), intrinsics: CameraInt
     return PerceptionBarrier(r_max=margin * half_y, kappa_x=kappa_x, kappa_y=1.0, alpha=alpha)
 
 
-def h_numpy(barrier: PerceptionBarrier, x_c) -> np.ndarray:
+def h_numpy(barrier: PerceptionBarrier, x_c: ArrayLike) -> np.ndarray:
     """h for camera-frame positions (..., 3)."""
     x_c = np.asarray(x_c, float)
     return barrier.r_max**2 - barrier.kappa_x * x_c[..., 0] ** 2 - barrier.kappa_y * x_c[..., 1] ** 2
@@ -103,7 +111,8 @@ def barrier_functions(params: SystemParams, barrier: PerceptionBarrier) -> dict:
 
 
 def visibility_regions(barrier: PerceptionBarrier, intrinsics: CameraIntrinsics = CameraIntrinsics(),
-                       depths=(0.2, 0.48), lateral: float = 0.8, n: int = 200_000, seed: int = 0) -> dict:
+                       depths: Sequence[float] = (0.2, 0.48), lateral: float = 0.8, n: int = 200_000,
+                       seed: int = 0) -> dict:
     """Share of camera-frame positions (uniform in a box of +-``lateral`` m and ``depths``)
     that are visible, safe (h >= 0), visible but unsafe and safe but invisible."""
     rng = np.random.default_rng(seed)

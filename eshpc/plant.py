@@ -10,7 +10,7 @@ RK4 on the paper's hybrid model (:mod:`eshpc.model`) with real mode switching:
   (the collision model of the group's simulator RotorTM, see REFERENCE).
 
 After every step the quaternion is renormalised and, in taut mode, positions and
-velocities are projected back onto |x_L - x_Q| = l and xi . (v_L - v_Q) = 0 with
+velocities are projected back onto ``|x_L - x_Q| = l`` and xi . (v_L - v_Q) = 0 with
 the mass metric (which keeps the centre of mass and the linear momentum), so
 neither constraint drifts on long runs. The x_L^C entries of the state are
 re-derived from positions and attitude (eq. loadpos_in_cam_fram) for the same reason.
@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Iterable
+from typing import TYPE_CHECKING, Iterable
 
 import casadi as ca
 import numpy as np
@@ -32,6 +32,9 @@ from .model import (NW, held_payload_dynamics, held_payload_tension, payload_in_
                     plant_dynamics, tension_expr)
 from .params import SystemParams
 from .state import NX, NU, X, check_input, check_state
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 __all__ = ["Plant", "SimulationDiverged", "ImpactEvent", "inelastic_impact", "cable_tension_with_disturbance"]
 
@@ -51,6 +54,7 @@ class ImpactEvent:
     energy_loss: float
 
     def to_dict(self) -> dict:
+        """The impact as an event dict (``kind`` ``impact``), as stored in a record."""
         return {"kind": "impact", "t": self.t, "closing_speed": self.closing_speed,
                 "impulse": self.impulse, "energy_loss": self.energy_loss}
 
@@ -63,7 +67,7 @@ def cable_tension_with_disturbance(params: SystemParams) -> ca.Function:
     return ca.Function("tension_w", [x, u, w], [tension_expr(params, x, u, w[0:3], w[3:6])])
 
 
-def inelastic_impact(params: SystemParams, x, t: float = 0.0, *, held: bool = False
+def inelastic_impact(params: SystemParams, x: ArrayLike, t: float = 0.0, *, held: bool = False
                      ) -> tuple[np.ndarray, ImpactEvent]:
     """Perfectly inelastic slack -> taut impulse along xi (the RotorTM collision model).
 
@@ -103,18 +107,22 @@ class Plant:
 
     Parameters
     ----------
-    params : the plant's physical parameters (may differ from a controller's model,
+    params
+        the plant's physical parameters (may differ from a controller's model,
         e.g. ``params.replace(m_L=1.5 * params.m_L)`` for the mass-mismatch study).
-    rate_hz : integration rate (Table II: 500 Hz).
-    disturbances : :class:`StepForce` / :class:`StepMoment` objects.
-    payload_motion : optional :class:`PayloadMotion` (a gripper holding the payload).
+    rate_hz
+        integration rate (Table II: 500 Hz).
+    disturbances
+        :class:`StepForce` / :class:`StepMoment` objects.
+    payload_motion
+        optional :class:`PayloadMotion` (a gripper holding the payload).
     """
 
-    #: relative tolerance on |x_L - x_Q| = l when a state is declared taut
+    #: relative tolerance on ``|x_L - x_Q| = l`` when a state is declared taut
     TAUT_TOL = 1e-6
 
     def __init__(self, params: SystemParams = SystemParams(), *, rate_hz: float = 500.0,
-                 disturbances: Iterable = (), payload_motion: PayloadMotion | None = None):
+                 disturbances: Iterable[StepForce | StepMoment] = (), payload_motion: PayloadMotion | None = None):
         if not isinstance(params, SystemParams):
             raise ValueError(f"params must be a SystemParams, got {type(params).__name__}")
         try:
@@ -159,9 +167,10 @@ class Plant:
 
     @property
     def t(self) -> float:
+        """Current time [s]."""
         return self._t
 
-    def reset(self, x0, t0: float = 0.0, s0: int | None = None) -> None:
+    def reset(self, x0: ArrayLike, t0: float = 0.0, s0: int | None = None) -> None:
         """Set the state. ``s0=None`` infers the mode from the cable length; a cable
         longer than l is rejected. The x_L^C entries are recomputed from x0."""
         x = check_state(x0, "x0").copy()
@@ -187,7 +196,7 @@ class Plant:
             self._grasp_origin = x[X.xL].copy()
         self._x = self._finish(x, self._s, self._held(self._t))
 
-    def tension(self, u) -> float:
+    def tension(self, u: ArrayLike) -> float:
         """Cable tension [N] now under input u: the taut-mode constraint force, or 0
         when the cable is slack (or when taut-mode dynamics would need it to push)."""
         if self._s == 0:
@@ -198,7 +207,7 @@ class Plant:
         self._fc_cache = (self._t, u.tobytes(), fc)
         return max(fc, 0.0)
 
-    def xdot(self, u) -> np.ndarray:
+    def xdot(self, u: ArrayLike) -> np.ndarray:
         """The true state derivative now under input u (what an IMU feels)."""
         u = check_input(u, "u")
         w = self.w(self._t)
@@ -226,7 +235,7 @@ class Plant:
         return np.concatenate([a, w[3:9]])
 
     # -- one step --------------------------------------------------------------
-    def step(self, u, dt: float | None = None) -> _StepInfo:
+    def step(self, u: ArrayLike, dt: float | None = None) -> _StepInfo:
         """Advance by ``dt`` (default 1/rate_hz) under the input u held constant.
         Returns the tension at the step's start and any events (mode switches, impacts)."""
         if self._x is None:
@@ -300,7 +309,7 @@ class Plant:
 
     def _locate_impact(self, x, u, w, t, dt, held) -> float:
         """Bisection for the first time in (0, dt] at which the slack-mode flow reaches
-        |x_L - x_Q| = l (to ~1e-12 s)."""
+        ``|x_L - x_Q| = l`` (to ~1e-12 s)."""
         lo, hi = 0.0, dt
         l = self.params.l
         for _ in range(40):

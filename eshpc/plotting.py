@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import matplotlib.pyplot as plt
 import numpy as np
 
@@ -9,12 +11,18 @@ from .params import SystemParams
 from .record import Record
 from .state import X
 
+if TYPE_CHECKING:
+    from pathlib import Path
+
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
+
 __all__ = ["shade_slack", "plot_flight", "save_figure"]
 
 TAUT_COLOR, SLACK_COLOR = "#2ca02c", "#ff7f0e"
 
 
-def shade_slack(ax, record: Record, label: bool = True):
+def shade_slack(ax: Axes, record: Record, label: bool = True) -> None:
     """Shade the intervals where the cable was slack."""
     s = record.s
     t = record.t
@@ -24,7 +32,7 @@ def shade_slack(ax, record: Record, label: bool = True):
                    label="slack cable" if (label and i == 0) else None, lw=0)
 
 
-def plot_flight(record: Record, params: SystemParams, title: str = ""):
+def plot_flight(record: Record, params: SystemParams, title: str = "") -> Figure:
     """Four panels: heights, horizontal payload offset, cable length, tension."""
     fig, axs = plt.subplots(2, 2, figsize=(10, 6), sharex=True, layout="constrained")
     t, x = record.t, record.x
@@ -55,7 +63,7 @@ def plot_flight(record: Record, params: SystemParams, title: str = ""):
     return fig
 
 
-def save_figure(fig, name: str, directory=None):
+def save_figure(fig: Figure, name: str, directory: Path | str | None = None) -> Path:
     """Save ``fig`` as PNG and SVG under ``figures/`` (the figures of record)."""
     from pathlib import Path
 

@@ -11,6 +11,7 @@ from pathlib import Path
 
 __all__ = ["environment_info", "PACKAGES"]
 
+#: the packages whose versions every saved result records
 PACKAGES = ("eshpc", "casadi", "numpy", "scipy", "control", "filterpy", "matplotlib", "meshcat")
 
 

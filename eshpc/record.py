@@ -17,6 +17,7 @@ from .state import NU, NX
 
 __all__ = ["Record", "RecordFormatError", "FORMAT"]
 
+#: format tag written into every saved record; :meth:`Record.load` refuses any other
 FORMAT = "eshpc-record/1"
 _ARRAYS = {"t": 1, "x": NX, "u": NU, "s": 1, "tension": 1, "F_L": 3, "F_Q": 3, "tau_ext": 3}
 
@@ -48,7 +49,7 @@ class Record:
     events: list = field(default_factory=list)
     metadata: dict = field(default_factory=dict)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         n = None
         for name, width in _ARRAYS.items():
             a = np.asarray(getattr(self, name), dtype=np.int8 if name == "s" else float)
@@ -73,10 +74,11 @@ class Record:
         return self.t.shape[0]
 
     def impacts(self) -> list[dict]:
+        """The events of kind ``impact`` (slack -> taut) among ``events``."""
         return [e for e in self.events if e.get("kind") == "impact"]
 
     # -- persistence ---------------------------------------------------------
-    def save(self, path) -> Path:
+    def save(self, path: Path | str) -> Path:
         """Write ``path`` (``.npz`` appended if missing); returns the path."""
         path = Path(path)
         if path.suffix != ".npz":
@@ -95,7 +97,7 @@ class Record:
         return path
 
     @classmethod
-    def load(cls, path) -> "Record":
+    def load(cls, path: Path | str) -> "Record":
         """Read a record written by :meth:`save`; anything else raises
         :class:`RecordFormatError` saying what is wrong."""
         path = Path(path)

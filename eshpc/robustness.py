@@ -18,6 +18,7 @@ import math
 import os
 import time
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -30,11 +31,14 @@ from .sensors import SensorConfig
 from .state import X
 from .trajectories import Lissajous
 
+if TYPE_CHECKING:
+    from collections.abc import Iterable, Sequence
+
 __all__ = ["FAULTS", "fault_flights", "OUTCOMES", "limit_map", "classify", "long_flight", "run_specs",
            "detector_chatter"]
 
-#: name -> (sensor configuration, estimator options, solver fault) of each injected fault,
-#: all starting at t = 3 s
+#: name -> (sensor configuration, estimator options, solver fault) of each injected fault; the
+#: windowed faults start at t = 3 s, the spurious detections are on for the whole flight
 FAULTS = {
     "none": (SensorConfig(), {}, None),
     "camera blackout 0.5 s": (SensorConfig(blackouts=((3.0, 3.5),)), {}, None),
@@ -57,7 +61,7 @@ def _inject(controller, fault) -> None:
     kind, a, b = fault
     real = controller.solver.solve
 
-    def solve(x0, s, R, RD, UREF):
+    def solve(x0: np.ndarray, s: int, R: np.ndarray, RD: np.ndarray, UREF: np.ndarray) -> np.ndarray:
         if a <= controller._t_prev < b:  # the controller stamps the time before it solves
             if kind == "fail":
                 raise QpFailure("injected failure")
@@ -104,6 +108,7 @@ def _flight(spec: dict) -> dict:
     return out
 
 
+#: the outcome classes of a limit-map flight, in order of severity (rules in :func:`classify`)
 OUTCOMES = ("ok", "left view", "diverged", "crashed")
 
 
@@ -120,22 +125,23 @@ def classify(r: dict) -> str:
     return "ok"
 
 
-def run_specs(specs, jobs: int = 1, progress: bool = False) -> list[dict]:
+def run_specs(specs: Iterable[dict], jobs: int = 1, progress: bool = False) -> list[dict]:
     """Fly every spec (a dict: controller, duration, disturbances, mass_factor, state,
     sensor_config, estimator_options, solver_fault, seed), in parallel over ``jobs``."""
     from .parallel import map_flights
     from .table1 import _warm_cache
 
-    if not (isinstance(jobs, int) and jobs >= 1):
+    if isinstance(jobs, bool) or not (isinstance(jobs, int) and jobs >= 1):
         raise ValueError(f"jobs must be a whole number >= 1, got {jobs!r}")
     _warm_cache()
     return map_flights(_flight, specs, jobs=jobs, progress=progress)
 
 
-def fault_flights(*, faults=tuple(FAULTS), controller: str = "es-hpc-mpc", duration: float | None = None,
-                  jobs: int = 1, seed: int = 0) -> list[dict]:
-    """One flight per fault (Lissajous at 2.0 m/s, on the estimator, fault from t = 3 s);
-    each result keeps its ``record`` and ``reference`` for plotting."""
+def fault_flights(*, faults: Iterable[str] = tuple(FAULTS), controller: str = "es-hpc-mpc",
+                  duration: float | None = None, jobs: int = 1, seed: int = 0) -> list[dict]:
+    """One flight per fault (Lissajous at 2.0 m/s, on the estimator; windowed faults from
+    t = 3 s, spurious detections throughout); each result keeps its ``record`` and
+    ``reference`` for plotting."""
     duration = fast_or_full(6.0, 10.0) if duration is None else duration
     specs = []
     for name in faults:
@@ -151,8 +157,9 @@ def fault_flights(*, faults=tuple(FAULTS), controller: str = "es-hpc-mpc", durat
 _DIRS = {"+x": (1.0, 0.0, 0.0), "+y": (0.0, 1.0, 0.0), "+z": (0.0, 0.0, 1.0), "-z": (0.0, 0.0, -1.0)}
 
 
-def limit_map(*, controllers=("es-hpc-mpc", "baseline", "geometric"), forces=(0.6, 1.2, 1.8, 2.4),
-              directions=("+x", "+y", "+z", "-z"), moments=(0.04, 0.08, 0.16), mass_factors=(1.0, 1.5),
+def limit_map(*, controllers: Iterable[str] = ("es-hpc-mpc", "baseline", "geometric"),
+              forces: Sequence[float] = (0.6, 1.2, 1.8, 2.4), directions: Sequence[str] = ("+x", "+y", "+z", "-z"),
+              moments: Sequence[float] = (0.04, 0.08, 0.16), mass_factors: Sequence[float] = (1.0, 1.5),
               duration: float | None = None, state: str = "estimated", jobs: int = 1) -> list[dict]:
     """Every controller against payload forces (magnitude x direction, 0.5 s at t = 3 s) and
     quadrotor moments (about body x), at each payload-mass factor; Lissajous at 2.0 m/s."""
@@ -177,6 +184,8 @@ def limit_map(*, controllers=("es-hpc-mpc", "baseline", "geometric"), forces=(0.
 
 @dataclass
 class LongFlightResult:
+    """What :func:`long_flight` measured: drifts, step times early and late, memory, error and wall time."""
+
     controller: str
     duration_s: float
     max_taut_length_error_m: float

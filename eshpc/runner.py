@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Any, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -20,7 +20,12 @@ from .provenance import environment_info
 from .record import Record
 from .state import NU, U
 
-__all__ = ["Controller", "simulate", "hover_input"]
+if TYPE_CHECKING:
+    from collections.abc import Callable
+
+    from numpy.typing import ArrayLike
+
+__all__ = ["Controller", "Estimator", "simulate", "hover_input"]
 
 
 @runtime_checkable
@@ -31,7 +36,25 @@ class Controller(Protocol):
 
     def __call__(self, t: float, x: np.ndarray, s: int) -> np.ndarray: ...
 
-    def reset(self) -> None: ...
+    def reset(self) -> None:
+        """Prepare for a new flight (called before it starts)."""
+
+
+@runtime_checkable
+class Estimator(Protocol):
+    """What :func:`simulate` accepts as ``estimator``: ``reset(x0, s0)`` before the flight,
+    then, once per control period, ``step(t, x, xdot, u, s_true) -> (x_hat, s_hat)`` with the
+    true state and its derivative (to draw measurements from) and the last input. Optional:
+    a ``diagnostics`` dict (recorded with an ``est_`` prefix) and ``on_plant_step(t, x, xdot)``,
+    called at every plant step (the IMU rate). :class:`eshpc.estimation.StateEstimator` is the
+    paper's (Section V)."""
+
+    def reset(self, x0: np.ndarray, s0: int = 1) -> None:
+        """Start from the initial state ``x0`` and mode ``s0`` (before a flight)."""
+
+    def step(self, t: float, x: np.ndarray, xdot: np.ndarray, u: np.ndarray,
+             s_true: int) -> tuple[np.ndarray, int]:
+        """The estimate (x_hat[22], s_hat) at ``t`` from this control period's measurements."""
 
 
 def hover_input(params: SystemParams) -> np.ndarray:
@@ -51,10 +74,10 @@ def _rate(name: str, value: Any) -> int:
     return int(f)
 
 
-def simulate(controller, x0, duration: float, *, plant: Plant | None = None,
-             params: SystemParams = SystemParams(), control_rate_hz: int = 150,
+def simulate(controller: Controller | Callable[[float, np.ndarray, int], ArrayLike], x0: ArrayLike, duration: float,
+             *, plant: Plant | None = None, params: SystemParams = SystemParams(), control_rate_hz: int = 150,
              s0: int | None = None, seed: int | None = None, progress: bool = False,
-             metadata: dict | None = None, estimator=None) -> Record:
+             metadata: dict | None = None, estimator: Estimator | None = None) -> Record:
     """Fly ``controller`` on ``plant`` (default: a 500 Hz plant with ``params``) from
     ``x0`` for ``duration`` seconds and return the :class:`~eshpc.record.Record`.
 

@@ -2,17 +2,23 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from .model import payload_in_camera
 from .params import SystemParams
 from .state import NX, X
 
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
+
 __all__ = ["make_state", "hover_state", "swing_state", "drop_state"]
 
 
-def make_state(params: SystemParams, x_Q=(0.0, 0.0, 1.0), v_Q=(0.0, 0.0, 0.0), x_L=None, v_L=None,
-               q=(1.0, 0.0, 0.0, 0.0), omega=(0.0, 0.0, 0.0)) -> np.ndarray:
+def make_state(params: SystemParams, x_Q: ArrayLike = (0.0, 0.0, 1.0), v_Q: ArrayLike = (0.0, 0.0, 0.0),
+               x_L: ArrayLike | None = None, v_L: ArrayLike | None = None,
+               q: ArrayLike = (1.0, 0.0, 0.0, 0.0), omega: ArrayLike = (0.0, 0.0, 0.0)) -> np.ndarray:
     """A full 22-state with x_L^C filled in from positions and attitude. The payload
     defaults to hanging at rest a cable length below the quadrotor."""
     x = np.zeros(NX)
@@ -27,13 +33,13 @@ def make_state(params: SystemParams, x_Q=(0.0, 0.0, 1.0), v_Q=(0.0, 0.0, 0.0), x
     return x
 
 
-def hover_state(params: SystemParams = SystemParams(), position=(0.0, 0.0, 1.0)) -> np.ndarray:
+def hover_state(params: SystemParams = SystemParams(), position: ArrayLike = (0.0, 0.0, 1.0)) -> np.ndarray:
     """Quadrotor at ``position``, level, payload hanging below it, all at rest."""
     return make_state(params, x_Q=position)
 
 
 def swing_state(params: SystemParams = SystemParams(), angle_deg: float = 30.0,
-                position=(0.0, 0.0, 1.0)) -> np.ndarray:
+                position: ArrayLike = (0.0, 0.0, 1.0)) -> np.ndarray:
     """Payload displaced by ``angle_deg`` from the vertical in the x-z plane, taut, at rest."""
     a = np.deg2rad(angle_deg)
     xi = np.array([np.sin(a), 0.0, -np.cos(a)])
@@ -41,7 +47,7 @@ def swing_state(params: SystemParams = SystemParams(), angle_deg: float = 30.0,
 
 
 def drop_state(params: SystemParams = SystemParams(), drop: float = 0.3,
-               position=(0.0, 0.0, 1.0), offset_x: float = 0.05) -> np.ndarray:
+               position: ArrayLike = (0.0, 0.0, 1.0), offset_x: float = 0.05) -> np.ndarray:
     """Payload held ``drop`` metres above its hanging position (cable slack), at rest,
     slightly off-axis by ``offset_x`` so the catch also starts a swing."""
     if not 0.0 < drop < params.l:

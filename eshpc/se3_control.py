@@ -10,11 +10,15 @@ keeps swinging, which is what the payload-aware controllers of later chapters fi
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .params import SystemParams
 from .state import NU, X, U
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 __all__ = ["SE3Gains", "QuadrotorSE3Controller"]
 
@@ -40,7 +44,7 @@ class SE3Gains:
     k_R: float = 400.0
     k_omega: float = 40.0
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         for k in ("k_x", "k_v", "k_R", "k_omega"):
             v = getattr(self, k)
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
@@ -54,7 +58,7 @@ class QuadrotorSE3Controller:
 
     name = "se3-quadrotor"
 
-    def __init__(self, params: SystemParams = SystemParams(), position=(0.0, 0.0, 1.0),
+    def __init__(self, params: SystemParams = SystemParams(), position: ArrayLike = (0.0, 0.0, 1.0),
                  yaw: float = 0.0, gains: SE3Gains = SE3Gains()):
         self.params = params
         self.position = np.asarray(position, dtype=float).reshape(3)
@@ -63,9 +67,11 @@ class QuadrotorSE3Controller:
         self.diagnostics: dict[str, float] = {}
 
     def reset(self) -> None:
+        """Clear the diagnostics (before a flight)."""
         self.diagnostics = {}
 
     def config(self) -> dict:
+        """The set-point and gains as a JSON-serialisable dict (recorded with a flight)."""
         return {"position": self.position.tolist(), "yaw": self.yaw, "gains": vars(self.gains)}
 
     def __call__(self, t: float, x: np.ndarray, s: int) -> np.ndarray:

@@ -58,7 +58,7 @@ class SensorConfig:
     camera_outlier_rate: float = 0.0  # probability that a camera frame reports a spurious detection
     imu_bias_steps: tuple = ()  # ((t, (gyro step x3) [rad/s], (accel step x3) [m/s^2]), ...)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         for k, v in asdict(self).items():
             if k in ("blackouts", "vio_dropouts"):
                 for w in v:
@@ -83,11 +83,14 @@ class SensorConfig:
                 raise ValueError(f"SensorConfig.{k} must be < 1, got {getattr(self, k)!r}")
 
     def to_dict(self) -> dict:
+        """The configuration as a dict (JSON-serialisable)."""
         return asdict(self)
 
 
 @dataclass
 class ImuSample:
+    """One IMU sample: time [s], gyro [rad/s] and accelerometer [m/s^2] readings (body frame)."""
+
     t: float
     gyro: np.ndarray  # body rate + bias + noise [rad/s]
     accel: np.ndarray  # specific force in the body frame + bias + noise [m/s^2]
@@ -95,6 +98,8 @@ class ImuSample:
 
 @dataclass
 class VioSample:
+    """One VIO sample: time [s], quadrotor position [m] and velocity [m/s] (world frame), attitude quaternion."""
+
     t: float
     position: np.ndarray
     velocity: np.ndarray
@@ -103,6 +108,9 @@ class VioSample:
 
 @dataclass
 class CameraSample:
+    """One payload detection: time [s] (capture plus latency), pixel centre and apparent radius
+    [px], and the reconstructed camera-frame position [m]."""
+
     t: float
     pixel: np.ndarray  # (u, v) [px]
     radius_px: float
@@ -132,6 +140,7 @@ class Sensors:
         self.reset()
 
     def reset(self) -> None:
+        """Reseed the generator and redraw the biases: the same measurements again."""
         c = self.config
         self.rng = np.random.default_rng(self.seed)
         self.b_g = self.rng.normal(0, c.gyro_bias, 3)

@@ -6,14 +6,19 @@ v^W = R(q) v^Q (the paper's "quaternion-to-rotation operator").
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import casadi as ca
 import numpy as np
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 __all__ = ["hat", "vee", "quat_to_rot", "quat_mul", "hamilton_plus", "quat_from_axis_angle",
            "rot_to_quat", "quat_conj", "hat_np", "exp_so3", "exp_so3_minus_identity", "log_so3"]
 
 
-def hat(v):
+def hat(v: ca.SX | ca.MX | ca.DM | ArrayLike) -> ca.SX | ca.MX | ca.DM:
     """Skew-symmetric matrix with hat(a) b = a x b."""
     return ca.vertcat(
         ca.horzcat(0, -v[2], v[1]),
@@ -22,12 +27,12 @@ def hat(v):
     )
 
 
-def vee(M):
+def vee(M: ca.SX | ca.MX | ca.DM | np.ndarray) -> ca.SX | ca.MX | ca.DM:
     """Inverse of :func:`hat` (the paper's ``[.]^vee``)."""
     return ca.vertcat(M[2, 1], M[0, 2], M[1, 0])
 
 
-def quat_to_rot(q):
+def quat_to_rot(q: ca.SX | ca.MX | ca.DM | ArrayLike) -> ca.SX | ca.MX | ca.DM:
     """R(q) for a quaternion (w, x, y, z); the quaternion is normalised first so that
     a slightly non-unit q (integration drift inside an MPC horizon) still maps to SO(3)."""
     q = q / ca.sqrt(ca.dot(q, q))
@@ -39,7 +44,7 @@ def quat_to_rot(q):
     )
 
 
-def hamilton_plus(q):
+def hamilton_plus(q: ca.SX | ca.MX | ca.DM | ArrayLike) -> ca.SX | ca.MX | ca.DM:
     """Lambda^+(q): the 4x4 matrix with Lambda^+(q) p = q (x) p (Hamilton product)."""
     w, x, y, z = q[0], q[1], q[2], q[3]
     return ca.vertcat(
@@ -50,16 +55,17 @@ def hamilton_plus(q):
     )
 
 
-def quat_mul(p, q):
+def quat_mul(p: ca.SX | ca.MX | ca.DM | ArrayLike, q: ca.SX | ca.MX | ca.DM | ArrayLike) -> ca.SX | ca.MX | ca.DM:
     """Hamilton product p (x) q."""
     return ca.mtimes(hamilton_plus(p), q)
 
 
-def quat_conj(q):
+def quat_conj(q: ca.SX | ca.MX | ca.DM | ArrayLike) -> ca.SX | ca.MX | ca.DM:
+    """Conjugate (w, -x, -y, -z) of a quaternion: the inverse rotation for a unit q."""
     return ca.vertcat(q[0], -q[1], -q[2], -q[3])
 
 
-def quat_from_axis_angle(axis, angle: float) -> np.ndarray:
+def quat_from_axis_angle(axis: ArrayLike, angle: float) -> np.ndarray:
     """Unit quaternion (numpy) of a rotation by ``angle`` [rad] about ``axis``."""
     a = np.asarray(axis, dtype=float)
     n = np.linalg.norm(a)
@@ -92,13 +98,13 @@ def rot_to_quat(R: np.ndarray) -> np.ndarray:
 
 # -- numpy versions (estimators, verification) --------------------------------------
 
-def hat_np(v) -> np.ndarray:
+def hat_np(v: ArrayLike) -> np.ndarray:
     """numpy skew-symmetric matrix with hat(a) b = a x b."""
     return np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
 
 
-def exp_so3_minus_identity(w) -> np.ndarray:
-    """exp(hat(w)) - I, accurate for small |w| (1 - cos written as 2 sin^2(th/2))."""
+def exp_so3_minus_identity(w: np.ndarray) -> np.ndarray:
+    """exp(hat(w)) - I, accurate for small ``|w|`` (1 - cos written as 2 sin^2(th/2))."""
     th = np.linalg.norm(w)
     if th < 1e-14:
         return hat_np(w)
@@ -106,12 +112,12 @@ def exp_so3_minus_identity(w) -> np.ndarray:
     return np.sin(th) * K + 2.0 * np.sin(0.5 * th) ** 2 * K @ K
 
 
-def exp_so3(w) -> np.ndarray:
+def exp_so3(w: np.ndarray) -> np.ndarray:
     """Rotation exp(hat(w)) (Rodrigues)."""
     return np.eye(3) + exp_so3_minus_identity(w)
 
 
-def exp_so3_batch(W) -> np.ndarray:
+def exp_so3_batch(W: ArrayLike) -> np.ndarray:
     """Rotations exp(hat(w_i)) of the rows of ``W`` (n, 3) -> (n, 3, 3), as :func:`exp_so3`."""
     W = np.asarray(W, dtype=float)
     th = np.linalg.norm(W, axis=1)
@@ -125,7 +131,7 @@ def exp_so3_batch(W) -> np.ndarray:
     return np.eye(3) + s * K + c * (K @ K)
 
 
-def log_so3_batch(R) -> np.ndarray:
+def log_so3_batch(R: ArrayLike) -> np.ndarray:
     """Rotation vectors of the rotations ``R`` (n, 3, 3) -> (n, 3), as :func:`log_so3`
     (the rare angles within 1e-6 of pi go through the scalar routine)."""
     R = np.asarray(R, dtype=float)
@@ -140,7 +146,7 @@ def log_so3_batch(R) -> np.ndarray:
     return out
 
 
-def log_so3(R) -> np.ndarray:
+def log_so3(R: np.ndarray) -> np.ndarray:
     """Rotation vector of a rotation matrix (inverse of :func:`exp_so3`), also near pi."""
     c = np.clip((np.trace(R) - 1) / 2, -1.0, 1.0)
     th = float(np.arccos(c))

@@ -8,7 +8,12 @@ Every module indexes states through these names, never through bare numbers.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 __all__ = ["X", "U", "NX", "NU", "STATE_NAMES", "INPUT_NAMES", "check_state", "check_input"]
 
@@ -32,9 +37,12 @@ class U:
     tau = slice(1, 4)  #: body torques [N m]
 
 
+#: size of the state vector (paper eq. hybrid_dynamics_control_affine; layout in :class:`X`)
 NX = 22
+#: size of the input vector u = (f, tau) (layout in :class:`U`)
 NU = 4
 
+#: a readable name for each of the NX state entries, in order
 STATE_NAMES = (
     [f"x_L[{i}]" for i in "xyz"]
     + [f"v_L[{i}]" for i in "xyz"]
@@ -44,6 +52,7 @@ STATE_NAMES = (
     + [f"omega[{i}]" for i in "xyz"]
     + [f"x_L^C[{i}]" for i in "xyz"]
 )
+#: a readable name for each of the NU inputs, in order
 INPUT_NAMES = ["f", "tau[x]", "tau[y]", "tau[z]"]
 
 
@@ -60,11 +69,11 @@ def _check(name: str, value, size: int) -> np.ndarray:
     return arr
 
 
-def check_state(x, name: str = "state") -> np.ndarray:
+def check_state(x: ArrayLike, name: str = "state") -> np.ndarray:
     """Return ``x`` as a float array of shape (22,), or raise ``ValueError``."""
     return _check(name, x, NX)
 
 
-def check_input(u, name: str = "input") -> np.ndarray:
+def check_input(u: ArrayLike, name: str = "input") -> np.ndarray:
     """Return ``u`` as a float array of shape (4,), or raise ``ValueError``."""
     return _check(name, u, NU)

@@ -15,14 +15,21 @@ import math
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .provenance import environment_info
 
+if TYPE_CHECKING:
+    from collections.abc import Iterable, Sequence
+
+    from numpy.typing import ArrayLike
+
 __all__ = ["PAPER_TABLE1", "SCENARIOS", "Trial", "trials", "run_trial", "run_table1", "aggregate", "write_results",
            "load_results", "load_rows"]
 
+#: the four scenarios of Table I: nominal, +50 % payload mass, 0.6 N force on the payload, 0.04 N m moment
 SCENARIOS = ("ideal", "mass", "force", "moment")
 
 #: the paper's Table I: (ES-HPC-MPC mean, std, baseline mean, std, reduction %, violations ES, baseline)
@@ -36,6 +43,8 @@ PAPER_TABLE1 = {
 
 @dataclass(frozen=True)
 class Trial:
+    """One flight of the Table I grid: scenario, controller, peak speed, seed and settings."""
+
     scenario: str
     controller: str
     speed: float
@@ -113,9 +122,10 @@ def variant_options(variant: str, controller: str) -> tuple[dict, dict]:
     return fly_kw, opts
 
 
-def trials(n_trials: int = 20, controllers=("es-hpc-mpc", "baseline", "geometric"), scenarios=SCENARIOS,
-           duration: float = 12.0, state: str = "estimated", disturbance_start: float = 6.0, seed: int = 0,
-           variant: str = "default", speeds=None):
+def trials(n_trials: int = 20, controllers: Sequence[str] = ("es-hpc-mpc", "baseline", "geometric"),
+           scenarios: Sequence[str] = SCENARIOS, duration: float = 12.0, state: str = "estimated",
+           disturbance_start: float = 6.0, seed: int = 0, variant: str = "default",
+           speeds: ArrayLike | None = None) -> list[Trial]:
     """The grid of trials: ``n_trials`` peak speeds evenly over 1.5-3.5 m/s (or the given
     ``speeds``) per scenario and controller, each trial seeded from ``seed`` and its index
     (the same sensor noise for every controller)."""
@@ -181,12 +191,12 @@ def _warm_cache(trial_list=()):
             make_controller(ctrl, p, ref, **variant_options(variant, ctrl)[1])
 
 
-def run_table1(trial_list, jobs: int = 1, progress: bool = True) -> list[dict]:
+def run_table1(trial_list: Sequence[Trial], jobs: int = 1, progress: bool = True) -> list[dict]:
     """Run every trial, in parallel over ``jobs`` processes, with a progress bar; results in
     the order of ``trial_list``."""
     from .parallel import map_flights
 
-    if not (isinstance(jobs, int) and jobs >= 1):
+    if isinstance(jobs, bool) or not (isinstance(jobs, int) and jobs >= 1):
         raise ValueError(f"jobs must be a whole number >= 1, got {jobs!r}")
     _warm_cache(trial_list)
     return map_flights(run_trial, trial_list, jobs=jobs, progress=progress, desc="Table I")
@@ -233,7 +243,7 @@ def _md_table(rows) -> str:
     return "\n".join(lines)
 
 
-def write_results(results, rows, out_dir, config: dict) -> dict:
+def write_results(results: Sequence[dict], rows: Sequence[dict], out_dir: Path | str, config: dict) -> dict[str, str]:
     """CSV (per trial and aggregated), Markdown and JSON with provenance; returns the paths."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -253,7 +263,7 @@ def write_results(results, rows, out_dir, config: dict) -> dict:
     return {k: str(v) for k, v in paths.items()}
 
 
-def load_results(path) -> dict:
+def load_results(path: Path | str) -> dict:
     """Read a ``table1.json`` written by :func:`write_results` (plain JSON: nothing is
     executed). Raises ValueError saying what is wrong with a foreign or damaged file."""
     p = Path(path)
@@ -274,14 +284,15 @@ def load_results(path) -> dict:
     return data
 
 
-def load_rows(path) -> list[dict]:
+def load_rows(path: Path | str) -> list[dict]:
     """The aggregated rows of a saved Table I (see :func:`load_results`)."""
     return load_results(path)["rows"]
 
 
-def run_variants(variants=tuple(VARIANTS), *, speeds=(1.5, 2.5, 3.5), scenarios=("ideal", "force"),
-                 controllers=("es-hpc-mpc", "baseline"), duration: float = 12.0, state: str = "estimated",
-                 jobs: int = 1, progress: bool = True) -> list[dict]:
+def run_variants(variants: Iterable[str] = tuple(VARIANTS), *, speeds: Sequence[float] = (1.5, 2.5, 3.5),
+                 scenarios: Sequence[str] = ("ideal", "force"), controllers: Sequence[str] = ("es-hpc-mpc", "baseline"),
+                 duration: float = 12.0, state: str = "estimated", jobs: int = 1,
+                 progress: bool = True) -> list[dict]:
     """Table I's rows again under each variant (:data:`VARIANTS`), on a subset of speeds and
     scenarios: how much each unpublished choice moves the comparison. Returns aggregated rows
     with a ``variant`` column."""
@@ -300,7 +311,7 @@ def _tracking_verdict(ours: float, paper: float) -> str:
     return "reproduced" if abs(ours - paper) <= 15.0 else "partly (same sign, different size)"
 
 
-def verdicts(rows) -> list[dict]:
+def verdicts(rows: Iterable[dict]) -> list[dict]:
     """The claims of Section VI-B, each with the paper's number, this reproduction's and a
     verdict by a fixed rule: tracking claims are *reproduced* when the error reduction has
     the paper's sign and lies within 15 percentage points of it, *partly* with the sign

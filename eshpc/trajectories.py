@@ -17,11 +17,17 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import casadi as ca
 import numpy as np
 
-__all__ = ["Trajectory", "Lissajous", "StraightLine", "PointToPoint", "Hover", "smoothstep",
+if TYPE_CHECKING:
+    from typing import Any
+
+    from numpy.typing import ArrayLike
+
+__all__ = ["Trajectory", "Lissajous", "StraightLine", "PointToPoint", "Hover", "smoothstep", "ramped_time",
            "trajectory_from_name", "TRAJECTORIES"]
 
 #: smoothness order: the blend's derivatives 1..K vanish at both ends (K = 6 -> degree 13)
@@ -55,7 +61,7 @@ def _polyval(c, x):
     return out
 
 
-def smoothstep(tau):
+def smoothstep(tau: ca.SX | ca.MX | float) -> ca.SX | ca.MX | ca.DM:
     """S(tau): 0 for tau <= 0, 1 for tau >= 1, a degree-13 polynomial in between whose first
     six derivatives vanish at both ends (a CasADi expression or a number)."""
     inside = _polyval(_S, tau)
@@ -67,6 +73,20 @@ def _smoothstep_integral(tau):
     inside = _polyval(_S_INT, tau)
     end = float(np.polyval(_S_INT, 1.0))
     return ca.if_else(tau <= 0, 0, ca.if_else(tau >= 1, end + (tau - 1), inside))
+
+
+def ramped_time(t: ca.SX | ca.MX | float, ramp: float) -> ca.SX | ca.MX | ca.DM:
+    """A time warp tau(t) = int_0^t S(s / ramp) ds that starts a trajectory at rest: its rate
+    d tau / dt rises from 0 to 1 over ``ramp`` seconds along :func:`smoothstep`, whose first six
+    derivatives vanish at both ends, so a reference written in tau asks for no jump in thrust
+    or its derivatives (the flat outputs need four). Equal to ``t - c`` after the ramp, with
+    ``c = ramp * (1 - int_0^1 S)``. ``ramp = 0`` returns ``t``. Used by :class:`Lissajous`."""
+    ramp = float(ramp)
+    if not math.isfinite(ramp) or ramp < 0:
+        raise ValueError(f"ramp must be a non-negative number of seconds, got {ramp!r}")
+    if ramp == 0:
+        return t
+    return ramp * _smoothstep_integral(t / ramp)
 
 
 def _vec3(name, v):
@@ -92,10 +112,12 @@ class Trajectory:
 
     duration: float = field(default=10.0)
 
-    def expr(self, t):  # pragma: no cover - abstract
+    def expr(self, t: ca.SX | ca.MX | float) -> tuple[ca.SX | ca.MX | ca.DM, ca.SX | ca.MX | float]:  # pragma: no cover - abstract
+        """The payload position x_L(t) (3-vector) and the yaw psi(t) as CasADi expressions of ``t``."""
         raise NotImplementedError
 
     def config(self) -> dict:
+        """The trajectory's kind and fields as a JSON-serialisable dict."""
         d = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in self.__dict__.items()}
         return {"kind": type(self).__name__, **d}
 
@@ -105,7 +127,7 @@ class Trajectory:
         p, psi = self.expr(t)
         return ca.Function(type(self).__name__, [t], [p, psi], ["t"], ["x_L", "psi"])
 
-    def sample(self, times) -> np.ndarray:
+    def sample(self, times: ArrayLike) -> np.ndarray:
         """Payload positions (K, 3) at ``times``."""
         f = self.function()
         return np.array([np.asarray(f(t)[0]).ravel() for t in np.asarray(times, float)])
@@ -124,7 +146,7 @@ class Lissajous(Trajectory):
     duration: float = 20.0
     yaw: float = 0.0
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         object.__setattr__(self, "peak_speed", _pos("Lissajous.peak_speed", self.peak_speed))
         object.__setattr__(self, "amplitude", _pos("Lissajous.amplitude", self.amplitude))
         object.__setattr__(self, "center", tuple(_vec3("Lissajous.center", self.center)))
@@ -134,15 +156,15 @@ class Lissajous(Trajectory):
 
     @property
     def omega(self) -> float:
+        """w = v_peak / (A sqrt 5) [rad/s]."""
         return self.peak_speed / (self.amplitude * math.sqrt(5.0))
 
-    def warped_time(self, t):
-        if self.ramp == 0:
-            return t
-        # t' = int_0^t S(s / ramp) ds: t'' rises smoothly from 0 to 1 over the ramp
-        return self.ramp * _smoothstep_integral(t / self.ramp)
+    def warped_time(self, t: ca.SX | ca.MX | float) -> ca.SX | ca.MX | ca.DM | float:
+        """The time-warped t'(t) of the ramp-in (:func:`ramped_time`; ``t`` itself when ``ramp`` is 0)."""
+        return ramped_time(t, self.ramp)
 
-    def expr(self, t):
+    def expr(self, t: ca.SX | ca.MX | float) -> tuple[ca.SX | ca.MX | ca.DM, ca.SX | ca.MX | float]:
+        """(x_L(t), psi(t)) of the Lissajous curve as CasADi expressions."""
         tw = self.warped_time(t)
         w, A = self.omega, self.amplitude
         c = self.center
@@ -163,7 +185,7 @@ class StraightLine(Trajectory):
     duration: float = 6.5
     yaw: float = 0.0
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         for k in ("length", "max_speed", "accel_time", "duration"):
             object.__setattr__(self, k, _pos(f"StraightLine.{k}", getattr(self, k)))
         object.__setattr__(self, "start", tuple(_vec3("StraightLine.start", self.start)))
@@ -179,10 +201,12 @@ class StraightLine(Trajectory):
 
     @property
     def cruise_time(self) -> float:
+        """Time spent at ``max_speed`` between the two blends [s]."""
         accel_dist = self.max_speed * self.accel_time * float(np.polyval(_S_INT, 1.0))
         return (self.length - 2 * accel_dist) / self.max_speed
 
-    def expr(self, t):
+    def expr(self, t: ca.SX | ca.MX | float) -> tuple[ca.SX | ca.MX | ca.DM, ca.SX | ca.MX | float]:
+        """(x_L(t), psi(t)) of the straight line as CasADi expressions."""
         Ta, Tc, v = self.accel_time, self.cruise_time, self.max_speed
         # speed v (S(t/Ta) - S((t - Ta - Tc)/Ta)); distance is its integral
         s = v * Ta * (_smoothstep_integral(t / Ta) - _smoothstep_integral((t - Ta - Tc) / Ta))
@@ -203,7 +227,7 @@ class PointToPoint(Trajectory):
     duration: float = 5.0
     yaw: float = 0.0
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         for k in ("distance", "move_time", "duration"):
             object.__setattr__(self, k, _pos(f"PointToPoint.{k}", getattr(self, k)))
         object.__setattr__(self, "start", tuple(_vec3("PointToPoint.start", self.start)))
@@ -212,7 +236,8 @@ class PointToPoint(Trajectory):
             raise ValueError("PointToPoint.direction must be non-zero")
         object.__setattr__(self, "direction", tuple(d / np.linalg.norm(d)))
 
-    def expr(self, t):
+    def expr(self, t: ca.SX | ca.MX | float) -> tuple[ca.SX | ca.MX | ca.DM, ca.SX | ca.MX | float]:
+        """(x_L(t), psi(t)) of the rest-to-rest move as CasADi expressions."""
         s = self.distance * smoothstep((t - self.t0) / self.move_time)
         return ca.DM(self.start) + ca.DM(self.direction) * s, self.yaw + 0 * t
 
@@ -225,18 +250,20 @@ class Hover(Trajectory):
     duration: float = 10.0
     yaw: float = 0.0
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         object.__setattr__(self, "position", tuple(_vec3("Hover.position", self.position)))
         object.__setattr__(self, "duration", _pos("Hover.duration", self.duration))
 
-    def expr(self, t):
+    def expr(self, t: ca.SX | ca.MX | float) -> tuple[ca.SX | ca.MX | ca.DM, ca.SX | ca.MX | float]:
+        """(x_L(t), psi(t)) of the fixed point as CasADi expressions."""
         return ca.DM(self.position) + 0 * t, self.yaw + 0 * t
 
 
+#: trajectory name -> its class (:func:`trajectory_from_name`)
 TRAJECTORIES = {"lissajous": Lissajous, "line": StraightLine, "step": PointToPoint, "hover": Hover}
 
 
-def trajectory_from_name(name: str, **kwargs) -> Trajectory:
+def trajectory_from_name(name: str, **kwargs: Any) -> Trajectory:
     """Build a trajectory by its CLI name; unknown names list the valid ones."""
     if name not in TRAJECTORIES:
         raise ValueError(f"unknown trajectory {name!r}; valid: {', '.join(TRAJECTORIES)}")

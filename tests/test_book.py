@@ -21,12 +21,22 @@ import check_book  # noqa: E402
 pytestmark = pytest.mark.book
 
 
+_CACHE = []
+
+
+def _book_cache(factory) -> Path:
+    """The compiled-function cache of this session's book build (empty at its start, as on a
+    fresh machine); the downloaded-notebook run reuses what the build compiled."""
+    if not _CACHE:
+        _CACHE.append(factory.mktemp("eshpc-cache"))
+    return _CACHE[0]
+
+
 @pytest.fixture(scope="session")
 def built_book(tmp_path_factory):
     """Build the whole book once per session, in FAST mode, strictly (-W), with an empty
     compiled-function cache, as on a fresh machine."""
-    env = dict(os.environ, ESHPC_FAST="1", ESHPC_BOOK_BUILD="1",
-               ESHPC_CACHE=str(tmp_path_factory.mktemp("eshpc-cache")))
+    env = dict(os.environ, ESHPC_FAST="1", ESHPC_BOOK_BUILD="1", ESHPC_CACHE=str(_book_cache(tmp_path_factory)))
     if BUILD.exists():
         shutil.rmtree(BUILD)
     jb = Path(sys.executable).parent / "jupyter-book"
@@ -127,3 +137,94 @@ def test_every_page_renders_its_figures_and_math(built_book):
             if name not in ("book/references",):
                 assert page.locator("main").inner_text().strip(), name
         browser.close()
+
+
+# -- reuse and teaching -------------------------------------------------------------------
+
+EXERCISE_PAGES = ("hybrid_dynamics", "stability", "perception", "mpc", "baseline", "estimation",
+                  "simulation_study", "robot_experiments", "findings", "robustness", "using_eshpc")
+
+
+def test_api_reference_documents_every_public_name(built_book):
+    assert check_book.api_missing(built_book / "book" / "api.html") == []
+    names = sum(len(v) for v in check_book.public_names().values())
+    assert names > 150  # the walk found the package, not an empty list
+
+
+def test_api_check_can_fail(built_book, tmp_path):
+    text = (built_book / "book" / "api.html").read_text()
+    broken = tmp_path / "api.html"
+    broken.write_text(text.replace('id="eshpc.plant.Plant"', 'id="gone"').replace('id="module-eshpc.so3"', ""))
+    missing = check_book.api_missing(broken)
+    assert "API reference: eshpc.plant.Plant not documented" in missing
+    assert "API reference: module eshpc.so3 not documented" in missing
+
+
+def test_every_chapter_ends_with_exercises_and_hidden_solutions(built_book):
+    import re
+
+    for name in EXERCISE_PAGES:
+        src = (ROOT / "book" / f"{name}.md").read_text()
+        tail = src.split("## Exercises", 1)
+        assert len(tail) == 2, f"{name}: no '## Exercises' section"
+        exercises = re.findall(r"^### Exercise \d+ \((derive|implement|predict)\)", tail[1], flags=re.M)
+        assert len(exercises) >= 3, (name, exercises)
+        assert tail[1].count(":tags: [hide-cell]") >= len(exercises) - 1, name
+        html = (built_book / "book" / f"{name}.html").read_text()
+        assert 'id="exercises"' in html or "-exercises" in html, name
+        assert "tag_hide-cell" in html, name  # the solutions are behind a toggle in the page
+
+
+def test_solutions_are_hidden_until_clicked(built_book):
+    sync_playwright = _browser()
+    with sync_playwright() as p:
+        browser = _launch(p)
+        page = browser.new_page()
+        page.goto((built_book / "book" / "perception.html").as_uri())
+        page.wait_for_load_state("load")
+        solution = page.locator("div.tag_hide-cell").first
+        solution.scroll_into_view_if_needed()
+        code = solution.locator("div.cell_input").first
+        assert not code.is_visible()  # hidden at first
+        solution.locator("summary").first.click()
+        code.wait_for(state="visible", timeout=5000)
+        browser.close()
+
+
+def _execute_notebook(path: Path, workdir: Path, env: dict) -> str | None:
+    """Run a downloaded notebook in a fresh kernel; None if it ran, else the error."""
+    import nbformat
+    from nbclient import NotebookClient
+    from nbclient.exceptions import CellExecutionError
+
+    nb = nbformat.read(path, as_version=4)
+    try:
+        NotebookClient(nb, timeout=900, kernel_name="python3",
+                       resources={"metadata": {"path": str(workdir)}}).execute(env=env)
+    except CellExecutionError as exc:
+        return f"{path.name}: {str(exc)[-1500:]}"
+    return None
+
+
+def test_downloaded_notebooks_run_in_a_fresh_kernel(built_book, tmp_path, tmp_path_factory):
+    """The .ipynb files the book offers (generated from the MyST sources) run, top to bottom,
+    in a plain kernel outside the book: another directory, no book-build variables."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    pages = [p for p in check_book.toc_files(ROOT / "_toc.yml") if check_book.is_notebook(p)]
+    assert len(pages) >= 12
+    env = {k: v for k, v in os.environ.items() if not k.startswith("ESHPC_")}
+    env.update(ESHPC_FAST="1", ESHPC_CACHE=str(_book_cache(tmp_path_factory)))
+    jobs = []
+    for page in pages:
+        nb = built_book / "_sources" / f"{page}.ipynb"
+        assert nb.is_file(), nb
+        import nbformat
+        data = nbformat.read(nb, as_version=4)
+        assert all(not c.get("outputs") for c in data.cells if c.cell_type == "code")  # clean download
+        work = tmp_path / Path(page).name / "book"  # pages that save under ../ stay inside tmp_path
+        work.mkdir(parents=True)
+        jobs.append((nb, work))
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        errors = [e for e in pool.map(lambda a: _execute_notebook(a[0], a[1], env), jobs) if e]
+    assert not errors, "\n\n".join(errors)

@@ -10,6 +10,7 @@ diagnostics.
 from __future__ import annotations
 
 import time
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -18,6 +19,9 @@ from ..params import SystemParams
 from ..state import NU, NX, U, X
 from .ocp import MpcConfig
 from .rti import RtiSolver
+
+if TYPE_CHECKING:
+    from typing import Any
 
 __all__ = ["MpcController", "EsHpcMpc", "BaselineMpc"]
 
@@ -33,7 +37,7 @@ class MpcController:
 
     def __init__(self, params: SystemParams, reference: FlatReference, cfg: MpcConfig = MpcConfig(), *,
                  control_rate_hz: int = 150, max_fallbacks: int = 5, verbose: bool = True,
-                 solver: str = "rti", **solver_options):
+                 solver: str = "rti", **solver_options: Any):
         if not isinstance(reference, FlatReference):
             raise ValueError(f"reference must be a FlatReference, got {type(reference).__name__}")
         ratio = cfg.dt * control_rate_hz
@@ -58,6 +62,7 @@ class MpcController:
         self.reset()
 
     def reset(self) -> None:
+        """Forget the plan, the previous call and the failure counts (before a flight)."""
         self.solver.reset()
         self._t_prev = None
         self._s_prev = None
@@ -67,6 +72,7 @@ class MpcController:
         self.diagnostics: dict[str, float] = {}
 
     def config(self) -> dict:
+        """The MPC's settings, trajectory and build information as a dict (recorded with a flight)."""
         return {"kind": self.kind, "solver": self.solver_name, "mpc": self.cfg.to_dict(), "trajectory": self.reference.trajectory.config(),
                 "control_rate_hz": self.rate, "build": self.solver.build_info}
 

@@ -9,6 +9,7 @@ validation only.
 from __future__ import annotations
 
 import time
+from typing import TYPE_CHECKING
 
 import casadi as ca
 import numpy as np
@@ -17,6 +18,11 @@ from ..params import SystemParams
 from ..state import NU, NX, X
 from .ocp import MpcConfig, stage_parts
 
+if TYPE_CHECKING:
+    from typing import Any
+
+    from numpy.typing import ArrayLike
+
 __all__ = ["IpoptSolver"]
 
 
@@ -24,7 +30,8 @@ class IpoptSolver:
     """Drop-in replacement for :class:`RtiSolver` that solves each OCP to convergence."""
 
     def __init__(self, params: SystemParams, cfg: MpcConfig, kind: str, *, verbose: bool = True,
-                 constrain_clf: bool | None = None, constrain_cbf: bool | None = None, tol: float = 1e-6, **_):
+                 constrain_clf: bool | None = None, constrain_cbf: bool | None = None, tol: float = 1e-6,
+                 **_: Any):
         self.params, self.cfg, self.kind = params, cfg, kind
         clf_on = (kind == "es-hpc-mpc") if constrain_clf is None else constrain_clf
         cbf_on = (kind == "es-hpc-mpc") if constrain_cbf is None else constrain_cbf
@@ -82,18 +89,22 @@ class IpoptSolver:
         self._lam = None
         self.last = {}
 
-    def reset(self):
+    def reset(self) -> None:
+        """Forget the plan and the multipliers (the next solve needs :meth:`initialize` first)."""
         self.X = self.U = self._lam = None
 
-    def initialize(self, X0, U0):
+    def initialize(self, X0: ArrayLike, U0: ArrayLike) -> None:
+        """Set the plan: predicted states ``X0`` (N+1, 22) and inputs ``U0`` (N, 4)."""
         self.X, self.U = np.array(X0, float), np.array(U0, float)
         self._lam = None
 
     def shift(self, fraction: float) -> None:
+        """Move the plan forward by ``fraction`` of a stage, as :meth:`RtiSolver.shift`."""
         from .rti import RtiSolver
         RtiSolver.shift(self, fraction)
 
-    def solve(self, x0, s, R, RD, UREF):
+    def solve(self, x0: np.ndarray, s: int, R: np.ndarray, RD: np.ndarray, UREF: np.ndarray) -> np.ndarray:
+        """The first input of the converged plan from ``x0`` in mode ``s``; raises ``RuntimeError`` if IPOPT fails."""
         N = self.cfg.N
         t0 = time.perf_counter()
         w0 = np.concatenate([self.X.ravel(), self.U.ravel(), np.zeros(2 * N)])

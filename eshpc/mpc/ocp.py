@@ -3,6 +3,8 @@ as per-stage CasADi Functions with one common signature.
 
 Stage function ``(x[22], u[4], r[19], r_dot[19], s) ->``
 
+::
+
     x_next   RK4 step of the hybrid model over dt (eq. dynamics)
     A, B     its Jacobians
     g, H     gradient and Gauss-Newton Hessian of the stage cost in x
@@ -16,12 +18,15 @@ ES-HPC-MPC's stage cost is the ES-CLF itself, V(x, r, s) (running cost L = V dt 
 terminal cost V, eq. objective). Its gradient is exact; its Hessian is the Gauss-Newton
 matrix of a residual whose squared norm equals V to second order about zero error
 (exactly for the translational blocks; for the attitude block Psi is replaced by
-|e_R|^2 / 2, its quadratic part), which is positive semi-definite by construction.
+``|e_R|^2 / 2``, its quadratic part), which is positive semi-definite by construction.
 
 The baseline (a reconstruction of HPA-MPC, Sarvaiya et al.; its exact cost is not public)
 tracks the payload when taut and the quadrotor when slack, with the weights of the same
 group's acados payload MPC, and adds perception as a soft cost on the payload's lateral
-camera-frame position. Its residuals are plain least squares, so Gauss-Newton is exact.
+camera-frame position. Its cost is a sum of squared residuals, solved by Gauss-Newton: the
+Hessian is exact for the residuals linear in the state (positions, velocities, the camera-frame
+position) and an approximation for the attitude and rate errors e_R, e_omega, which are not
+(exercise 1 of the chapter *The baseline: HPA-MPC, reconstructed*).
 """
 
 from __future__ import annotations
@@ -42,6 +47,8 @@ from ..state import NU, NX, X
 
 __all__ = ["MpcConfig", "BaselineWeights", "stage_function", "stage_parts", "STAGE_OUTPUTS"]
 
+#: outputs of the stage function, in order: next state, its Jacobians, cost gradient and Gauss-Newton
+#: Hessian, the CLF and CBF rows with their Jacobians, the CLF value V and the barrier h
 STAGE_OUTPUTS = ["x_next", "A", "B", "g", "H", "clf", "clf_x", "clf_u", "cbf", "cbf_x", "V", "h"]
 
 
@@ -65,16 +72,16 @@ class BaselineWeights:
 class MpcConfig:
     """Horizon, discretisation, weights and limits shared by both MPCs.
 
-    N, dt : horizon length and step [s]; dt must be a whole number of control periods.
-    input_weight : diagonal weight on u - u_ref (thrust [1/N^2], torques [1/(N m)^2]),
-        u_ref the flat reference's input.
-    clf_slack, cbf_slack : (linear, quadratic) penalties on the slack variables.
-    gains : the ES-CLF's gains. Default: matched to the geometric controller's loops
-        (:func:`eshpc.geometric.clf_gains_for`), whose decay rates a vehicle can deliver.
-        The development code's set (``ClfGains()``) asks the payload to converge at 62 rad/s;
-        with it the CLF constraint is violated at every node after any disturbance, the
-        slack gradient drives the inputs bang-bang and the RTI loop diverges (shown in the
-        chapter *ES-HPC-MPC*).
+    * N, dt : horizon length and step [s]; dt must be a whole number of control periods.
+    * input_weight : diagonal weight on u - u_ref (thrust [1/N^2], torques [1/(N m)^2]),
+      u_ref the flat reference's input.
+    * clf_slack, cbf_slack : (linear, quadratic) penalties on the slack variables.
+    * gains : the ES-CLF's gains. Default: matched to the geometric controller's loops
+      (:func:`eshpc.geometric.clf_gains_for`), whose decay rates a vehicle can deliver.
+      The development code's set (``ClfGains()``) asks the payload to converge at 62 rad/s;
+      with it the CLF constraint is violated at every node after any disturbance, the
+      slack gradient drives the inputs bang-bang and the RTI loop diverges (shown in the
+      chapter *ES-HPC-MPC*).
     """
 
     N: int = 20
@@ -92,7 +99,7 @@ class MpcConfig:
     limits: RotorLimits = field(default_factory=RotorLimits)
     baseline: BaselineWeights = field(default_factory=BaselineWeights)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if not (isinstance(self.N, int) and 2 <= self.N <= 200):
             raise ValueError(f"MpcConfig.N must be a whole number in [2, 200], got {self.N!r}")
         if not (isinstance(self.dt, (int, float)) and 1e-4 <= self.dt <= 1.0):
@@ -101,9 +108,11 @@ class MpcConfig:
             raise ValueError(f"MpcConfig.input_weight must be 4 positive numbers, got {self.input_weight!r}")
 
     def resolved_barrier(self, params: SystemParams) -> PerceptionBarrier:
+        """``barrier``, or the default barrier of ``params`` when it is None."""
         return self.barrier if self.barrier is not None else default_barrier(params)
 
     def to_dict(self) -> dict:
+        """The configuration as a JSON-serialisable dict (gains, limits and barrier included)."""
         d = asdict(self)
         d["gains"] = self.gains.to_dict()
         d["limits"] = self.limits.to_dict()
@@ -131,7 +140,7 @@ def _chol2(M):
 
 
 def _es_cost(params, cfg, x, r, s):
-    """V (exact) and the Gauss-Newton residual whose |.|^2 / 2 matches V to second order."""
+    """V (exact) and the Gauss-Newton residual whose ``|.|^2 / 2`` matches V to second order."""
     g = cfg.gains
     ex = clf_expressions(params, g, x, r, s, cfg.eps_norm)
     L1 = _chol2([[g.k_q, g.c_1], [g.c_1, params.m_Q]]).T

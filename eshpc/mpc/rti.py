@@ -78,12 +78,14 @@ class RtiSolver:
         self.last = {}
 
     def reset(self) -> None:
+        """Forget the plan (the next solve needs :meth:`initialize` first)."""
         self.X = None
         self.U = None
         self._sense = None
 
     # -- warm start --------------------------------------------------------------
     def initialize(self, X0: np.ndarray, U0: np.ndarray) -> None:
+        """Set the plan: predicted states ``X0`` (N+1, 22) and inputs ``U0`` (N, 4)."""
         self.X = np.array(X0, float)
         self.U = np.array(U0, float)
         self._sense = None
@@ -106,6 +108,7 @@ class RtiSolver:
 
     # -- one iteration -------------------------------------------------------------
     def solve(self, x0: np.ndarray, s: int, R: np.ndarray, RD: np.ndarray, UREF: np.ndarray) -> np.ndarray:
+        """The first input of the plan after one RTI step from ``x0`` in mode ``s``; raises :class:`QpFailure`."""
         # a diverging plan overflows the condensing products; that is detected below and
         # raised as QpFailure, so numpy's floating-point warnings would only be noise
         with np.errstate(all="ignore"), _BLAS.limit(limits=1, user_api="blas"):
