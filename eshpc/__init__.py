@@ -10,12 +10,15 @@ Public API (stable):
   :func:`payload_in_camera` - the model as CasADi Functions (paper Section III).
 * :class:`Plant` - the hybrid plant simulator (RK4, real slack/taut switching).
 * :class:`StepForce`, :class:`StepMoment`, :class:`PayloadMotion` - disturbances.
-* :func:`simulate` - the closed-loop runner; :class:`Record` - its saved result.
+* :func:`simulate` - the closed-loop runner; :class:`Record` - its saved result;
+  :class:`Controller`, :class:`Estimator` - what the runner flies and what it may fly on
+  (protocols: bring your own, see the chapter *Using eshpc in your own work*).
 * :class:`QuadrotorSE3Controller` - a geometric quadrotor position controller.
 * :func:`hover_state`, :func:`swing_state`, :func:`drop_state`, :func:`make_state`.
 * :func:`fast_mode` - whether ESHPC_FAST=1 shortens runs.
 * References: :class:`Lissajous`, :class:`StraightLine`, :class:`PointToPoint`,
-  :class:`Hover` (payload trajectories) and :func:`flat_reference` (differential flatness).
+  :class:`Hover` (payload trajectories), :class:`Trajectory` (their base: write your own
+  ``expr(t)``) and :func:`flat_reference` (differential flatness).
 * Stability: :class:`ClfGains`, :func:`bound_matrices`, :func:`clf_functions` (paper
   Section IV-B to IV-E, with the verified corrections).
 * Perception: :class:`CameraIntrinsics`, :class:`PerceptionBarrier`, :func:`default_barrier`,
@@ -38,11 +41,11 @@ from .model import cable_tension, control_affine, hybrid_dynamics, payload_in_ca
 from .params import SystemParams
 from .plant import Plant, SimulationDiverged
 from .record import Record, RecordFormatError
-from .runner import simulate
+from .runner import Controller, Estimator, simulate
 from .scenarios import drop_state, hover_state, make_state, swing_state
 from .se3_control import QuadrotorSE3Controller, SE3Gains
 from .state import NU, NX, U, X
-from .trajectories import Hover, Lissajous, PointToPoint, StraightLine
+from .trajectories import Hover, Lissajous, PointToPoint, StraightLine, Trajectory
 from .flatness import FlatReference, flat_reference
 from .lyapunov import ClfGains, bound_matrices, clf_functions
 from .camera import CameraIntrinsics
@@ -55,10 +58,10 @@ __all__ = [
     "SystemParams", "X", "U", "NX", "NU",
     "hybrid_dynamics", "cable_tension", "control_affine", "payload_in_camera",
     "Plant", "SimulationDiverged", "StepForce", "StepMoment", "PayloadMotion",
-    "simulate", "Record", "RecordFormatError",
+    "simulate", "Controller", "Estimator", "Record", "RecordFormatError",
     "QuadrotorSE3Controller", "SE3Gains",
     "hover_state", "swing_state", "drop_state", "make_state", "fast_mode",
-    "Lissajous", "StraightLine", "PointToPoint", "Hover", "FlatReference", "flat_reference",
+    "Lissajous", "StraightLine", "PointToPoint", "Hover", "Trajectory", "FlatReference", "flat_reference",
     "ClfGains", "bound_matrices", "clf_functions",
     "CameraIntrinsics", "PerceptionBarrier", "default_barrier", "barrier_functions",
     "GeometricGains", "GeometricPayloadController",
