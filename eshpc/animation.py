@@ -210,8 +210,12 @@ def still_frame(record: Record, path: Path | str, params: SystemParams | None = 
     pts = np.vstack([record.x[:, X.xL], record.x[:, X.xQ], corners]
                     + ([np.asarray(reference)] if reference is not None else []))
     lo, hi = pts.min(axis=0) - 0.15, pts.max(axis=0) + 0.15
+    # equal metres on every axis, but no axis thinner than 40 % of the longest (a long straight
+    # flight would otherwise be drawn as a sliver): pad the short axes around their centre
+    span = np.maximum(hi - lo, 0.4 * float(np.max(hi - lo)))
+    lo, hi = 0.5 * (lo + hi) - span / 2, 0.5 * (lo + hi) + span / 2
     ax.set_xlim(lo[0], hi[0]); ax.set_ylim(lo[1], hi[1]); ax.set_zlim(lo[2], hi[2])
-    ax.set_box_aspect(hi - lo)
+    ax.set_box_aspect(span)
     ax.set_xlabel("x [m]"); ax.set_ylabel("y [m]"); ax.set_zlabel("z [m]")
     ax.set_title(f"still frame at t = {record.t[k]:.2f} s (the animation is in the HTML book)", fontsize=9)
     ax.legend(fontsize=7, loc="upper left")
