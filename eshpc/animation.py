@@ -49,6 +49,23 @@ def _align_y(d: np.ndarray) -> np.ndarray:
     return np.eye(3) + K + K @ K / (1 + c)
 
 
+def _frustum_corners(intrinsics: CameraIntrinsics, depth: float) -> np.ndarray:
+    """The image corners (0,0), (w,0), (w,h), (0,h) back-projected to ``depth`` in the camera frame (4, 3)."""
+    w, h = intrinsics.width, intrinsics.height
+    return np.array([[depth * (u - intrinsics.cx) / intrinsics.fx, depth * (v - intrinsics.cy) / intrinsics.fy, depth]
+                     for u, v in ((0, 0), (w, 0), (w, h), (0, h))])
+
+
+def _params_of(record: Record, params: SystemParams | None) -> SystemParams:
+    """``params``, else the plant parameters the record was flown with, else the defaults."""
+    if not isinstance(record, Record):
+        raise ValueError(f"record must be an eshpc Record, got {type(record).__name__}")
+    if params is not None:
+        return params
+    return SystemParams.from_dict(record.metadata["plant_params"]) if "plant_params" in record.metadata \
+        else SystemParams()
+
+
 def _build_scene(vis, params: SystemParams, intrinsics: CameraIntrinsics, frustum_depth: float):
     import meshcat.geometry as g
 
@@ -66,10 +83,8 @@ def _build_scene(vis, params: SystemParams, intrinsics: CameraIntrinsics, frustu
             g.Cylinder(0.004, 0.06), g.MeshLambertMaterial(color=0x4a90d9, opacity=0.6, transparent=True))
         quad[f"rotor{i}"].set_transform(_transform(Rx, [arm * c, arm * s, 0.02]))
     # camera frustum in the camera frame: apex at the optical centre, base at frustum_depth
-    w, h = intrinsics.width, intrinsics.height
-    corners = [((u - intrinsics.cx) / intrinsics.fx, (v - intrinsics.cy) / intrinsics.fy)
-               for u, v in ((0, 0), (w, 0), (w, h), (0, h))]
-    verts = np.array([[0.0, 0.0, 0.0]] + [[a * frustum_depth, b * frustum_depth, frustum_depth] for a, b in corners])
+    corners = _frustum_corners(intrinsics, frustum_depth)
+    verts = np.vstack([np.zeros(3), corners])
     faces = np.array([[0, 1, 2], [0, 2, 3], [0, 3, 4], [0, 4, 1]])
     R_QC = rotation_matrix(params.camera_quaternion)
     cam = quad["camera"]
@@ -77,7 +92,7 @@ def _build_scene(vis, params: SystemParams, intrinsics: CameraIntrinsics, frustu
     cam["frustum"].set_object(g.TriangularMeshGeometry(verts, faces),
                               g.MeshBasicMaterial(color=0x9467bd, opacity=0.18, transparent=True))
     # the image's long (x) axis, so a reader sees which way the camera is widest
-    cam["long_axis"].set_object(g.Box([2 * abs(corners[0][0]) * frustum_depth, 0.004, 0.004]),
+    cam["long_axis"].set_object(g.Box([2 * abs(corners[0][0]), 0.004, 0.004]),
                                 g.MeshBasicMaterial(color=0x9467bd))
     cam["long_axis"].set_transform(_transform(p=[0, 0, frustum_depth]))
     vis["payload"].set_object(g.Sphere(0.03), g.MeshLambertMaterial(color=0xd62728))
@@ -106,15 +121,11 @@ def animate_record(record: Record, path: Path | str, params: SystemParams | None
     import meshcat
     from meshcat.animation import Animation
 
-    if not isinstance(record, Record):
-        raise ValueError(f"record must be an eshpc Record, got {type(record).__name__}")
+    params = _params_of(record, params)
     if len(record) < 2:
         raise ValueError("record has fewer than two samples: nothing to animate")
     if not (isinstance(fps, int) and 1 <= fps <= 120):
         raise ValueError(f"fps must be a whole number in [1, 120], got {fps!r}")
-    if params is None:
-        params = SystemParams.from_dict(record.metadata["plant_params"]) if "plant_params" in record.metadata \
-            else SystemParams()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     with contextlib.redirect_stdout(io.StringIO()):  # meshcat prints its URL
@@ -169,13 +180,9 @@ def still_frame(record: Record, path: Path | str, params: SystemParams | None = 
     Drawn with matplotlib's object API, so it never touches the pyplot backend."""
     from matplotlib.figure import Figure
 
-    if not isinstance(record, Record):
-        raise ValueError(f"record must be an eshpc Record, got {type(record).__name__}")
+    params = _params_of(record, params)
     if len(record) < 1:
         raise ValueError("record is empty: nothing to draw")
-    if params is None:
-        params = SystemParams.from_dict(record.metadata["plant_params"]) if "plant_params" in record.metadata \
-            else SystemParams()
     t0, t1 = float(record.t[0]), float(record.t[-1])
     time = 0.5 * (t0 + t1) if time is None else float(time)
     if not t0 <= time <= t1:
@@ -200,10 +207,7 @@ def still_frame(record: Record, path: Path | str, params: SystemParams | None = 
     ax.scatter(*xL, color="#d62728", s=30, label="payload")
     R_QC = rotation_matrix(params.camera_quaternion)
     apex = xQ + R @ np.asarray(params.camera_position, dtype=float)
-    w, h = intrinsics.width, intrinsics.height
-    corners = np.array([apex + R @ (R_QC @ (frustum_depth * np.array(
-        [(u - intrinsics.cx) / intrinsics.fx, (v - intrinsics.cy) / intrinsics.fy, 1.0])))
-        for u, v in ((0, 0), (w, 0), (w, h), (0, h))])
+    corners = apex + _frustum_corners(intrinsics, frustum_depth) @ (R @ R_QC).T
     for corner in corners:
         ax.plot(*np.array([apex, corner]).T, color="#9467bd", lw=0.6)
     ax.plot(*np.vstack([corners, corners[:1]]).T, color="#9467bd", lw=0.6, label="camera view")

@@ -10,7 +10,8 @@ from typing import Any, Iterable, Mapping, Sequence
 
 from .config import fast_mode
 
-__all__ = ["mode_banner", "animation_path", "animation_bundle", "show_animation", "markdown_table", "table_markdown"]
+__all__ = ["mode_banner", "animation_path", "animation_bundle", "show_animation", "markdown_table", "table_markdown",
+           "documented_at"]
 
 
 def _in_book() -> bool:
@@ -98,3 +99,24 @@ def markdown_table(rows: Iterable[Mapping[str, Any]], columns: Sequence[str] | N
     from IPython.display import Markdown, display
 
     display(Markdown(table_markdown(rows, columns)))
+
+
+def documented_at(module: str, name: str) -> str:
+    """The dotted name under which the API reference documents ``name`` of ``module``'s
+    ``__all__``: a class or function where it is defined (``obj.__module__``), data in the
+    module that defines it: ``module`` itself, or for a package that re-exports it, the
+    submodule whose ``__all__`` lists the same object."""
+    import importlib
+    import pkgutil
+
+    mod = importlib.import_module(module)
+    obj = getattr(mod, name)
+    if hasattr(obj, "__qualname__") and hasattr(obj, "__module__"):
+        return f"{obj.__module__}.{obj.__qualname__}"
+    if not hasattr(mod, "__path__"):
+        return f"{module}.{name}"
+    for info in pkgutil.walk_packages(mod.__path__, f"{module}."):
+        sub = importlib.import_module(info.name)
+        if not hasattr(sub, "__path__") and name in getattr(sub, "__all__", ()) and getattr(sub, name) is obj:
+            return f"{info.name}.{name}"
+    raise LookupError(f"{module}.{name} is data re-exported from no submodule that lists it in __all__")

@@ -21,22 +21,18 @@ import check_book  # noqa: E402
 pytestmark = pytest.mark.book
 
 
-_CACHE = []
-
-
-def _book_cache(factory) -> Path:
+@pytest.fixture(scope="session")
+def book_cache(tmp_path_factory) -> Path:
     """The compiled-function cache of this session's book build (empty at its start, as on a
     fresh machine); the downloaded-notebook run reuses what the build compiled."""
-    if not _CACHE:
-        _CACHE.append(factory.mktemp("eshpc-cache"))
-    return _CACHE[0]
+    return tmp_path_factory.mktemp("eshpc-cache")
 
 
 @pytest.fixture(scope="session")
-def built_book(tmp_path_factory):
+def built_book(book_cache):
     """Build the whole book once per session, in FAST mode, strictly (-W), with an empty
     compiled-function cache, as on a fresh machine."""
-    env = dict(os.environ, ESHPC_FAST="1", ESHPC_BOOK_BUILD="1", ESHPC_CACHE=str(_book_cache(tmp_path_factory)))
+    env = dict(os.environ, ESHPC_FAST="1", ESHPC_BOOK_BUILD="1", ESHPC_CACHE=str(book_cache))
     if BUILD.exists():
         shutil.rmtree(BUILD)
     jb = Path(sys.executable).parent / "jupyter-book"
@@ -191,40 +187,39 @@ def test_solutions_are_hidden_until_clicked(built_book):
         browser.close()
 
 
-def _execute_notebook(path: Path, workdir: Path, env: dict) -> str | None:
+def _execute_notebook(name: str, nb, workdir: Path, env: dict) -> str | None:
     """Run a downloaded notebook in a fresh kernel; None if it ran, else the error."""
-    import nbformat
     from nbclient import NotebookClient
     from nbclient.exceptions import CellExecutionError
 
-    nb = nbformat.read(path, as_version=4)
     try:
         NotebookClient(nb, timeout=900, kernel_name="python3",
                        resources={"metadata": {"path": str(workdir)}}).execute(env=env)
     except CellExecutionError as exc:
-        return f"{path.name}: {str(exc)[-1500:]}"
+        return f"{name}: {str(exc)[-1500:]}"
     return None
 
 
-def test_downloaded_notebooks_run_in_a_fresh_kernel(built_book, tmp_path, tmp_path_factory):
+def test_downloaded_notebooks_run_in_a_fresh_kernel(built_book, book_cache, tmp_path):
     """The .ipynb files the book offers (generated from the MyST sources) run, top to bottom,
     in a plain kernel outside the book: another directory, no book-build variables."""
     from concurrent.futures import ThreadPoolExecutor
 
+    import nbformat
+
     pages = [p for p in check_book.toc_files(ROOT / "_toc.yml") if check_book.is_notebook(p)]
     assert len(pages) >= 12
     env = {k: v for k, v in os.environ.items() if not k.startswith("ESHPC_")}
-    env.update(ESHPC_FAST="1", ESHPC_CACHE=str(_book_cache(tmp_path_factory)))
+    env.update(ESHPC_FAST="1", ESHPC_CACHE=str(book_cache))
     jobs = []
     for page in pages:
-        nb = built_book / "_sources" / f"{page}.ipynb"
-        assert nb.is_file(), nb
-        import nbformat
-        data = nbformat.read(nb, as_version=4)
-        assert all(not c.get("outputs") for c in data.cells if c.cell_type == "code")  # clean download
+        path = built_book / "_sources" / f"{page}.ipynb"
+        assert path.is_file(), path
+        nb = nbformat.read(path, as_version=4)
+        assert all(not c.get("outputs") for c in nb.cells if c.cell_type == "code")  # clean download
         work = tmp_path / Path(page).name / "book"  # pages that save under ../ stay inside tmp_path
         work.mkdir(parents=True)
-        jobs.append((nb, work))
+        jobs.append((path.name, nb, work))
     with ThreadPoolExecutor(max_workers=2) as pool:
-        errors = [e for e in pool.map(lambda a: _execute_notebook(a[0], a[1], env), jobs) if e]
+        errors = [e for e in pool.map(lambda job: _execute_notebook(*job, env), jobs) if e]
     assert not errors, "\n\n".join(errors)

@@ -33,21 +33,13 @@ def public_names() -> dict[str, list[str]]:
     import importlib
     import pkgutil
 
-    sys.path.insert(0, str(ROOT))
+    if str(ROOT) not in sys.path:
+        sys.path.insert(0, str(ROOT))
     import eshpc
+    from eshpc.book import documented_at
 
-    out = {}
-    for info in pkgutil.walk_packages(eshpc.__path__, "eshpc."):
-        if info.name in API_SKIP:
-            continue
-        mod = importlib.import_module(info.name)
-        ids = []
-        for name in getattr(mod, "__all__", []):
-            obj = getattr(mod, name)
-            home = getattr(obj, "__module__", None) if hasattr(obj, "__qualname__") else None
-            ids.append(f"{home}.{obj.__qualname__}" if home else f"{info.name}.{name}")
-        out[info.name] = ids
-    return out
+    return {info.name: [documented_at(info.name, name) for name in getattr(importlib.import_module(info.name), "__all__", [])]
+            for info in pkgutil.walk_packages(eshpc.__path__, "eshpc.") if info.name not in API_SKIP}
 
 
 def api_missing(html: Path) -> list[str]:

@@ -4,10 +4,8 @@ The notebook is generated from the page's MyST source at build time (never commi
 written to ``_sources/<page>.ipynb`` of the HTML output, where sphinx-book-theme's download
 menu links it (the theme adds the ``.ipynb`` entry whenever ``ipynb_source`` is set in the
 page context). The notebook carries no outputs: it is the page as a reader runs it, in a plain
-Jupyter with ``eshpc`` installed.
-
-``notebook_from_myst`` is also what the tests use to check that the downloads run in a fresh
-kernel, so the test and the book cannot drift apart.
+Jupyter with ``eshpc`` installed. The tests execute these very files, as downloaded from the
+built book, in a fresh kernel (``tests/test_book.py``).
 """
 
 from __future__ import annotations
@@ -26,7 +24,7 @@ PREAMBLE = (
 )
 
 
-def notebook_from_myst(source: Path, title: str | None = None) -> nbformat.NotebookNode:
+def notebook_from_myst(source: Path) -> nbformat.NotebookNode:
     """The ``.ipynb`` notebook of a MyST Markdown page: its cells, a kernel spec, no outputs,
     and a first cell that says where it comes from and what it needs."""
     from myst_nb.core.read import read_myst_markdown_notebook
@@ -38,7 +36,7 @@ def notebook_from_myst(source: Path, title: str | None = None) -> nbformat.Noteb
     nb.metadata.setdefault("language_info", {"name": "python"})
     heading = next((line.lstrip("# ").strip() for c in nb.cells if c.cell_type == "markdown"
                     for line in c.source.splitlines() if line.startswith("# ")), source.stem)
-    nb.cells.insert(0, nbformat.v4.new_markdown_cell(PREAMBLE.format(title=title or heading)))
+    nb.cells.insert(0, nbformat.v4.new_markdown_cell(PREAMBLE.format(title=heading)))
     for i, cell in enumerate(nb.cells):
         cell["id"] = f"cell-{i}"  # stable ids: the same source gives the same file
     nbformat.validate(nb)
