@@ -27,30 +27,30 @@ Public API (stable):
 
 Imported on use (they pull in the solvers and filters):
 
-* ``eshpc.mpc`` - :class:`EsHpcMpc`, :class:`BaselineMpc`, :class:`MpcConfig` (Section IV-A).
-* ``eshpc.estimation`` - :class:`StateEstimator` (Section V); ``eshpc.sensors`` - the sensors.
-* ``eshpc.flights`` - :func:`fly`, one named closed-loop flight, and :func:`summarize`.
-* ``eshpc.table1`` - the simulation study (Table I), its variants and verdicts.
-* ``eshpc.experiments`` - the experiments of Section VI, one function each;
-  ``eshpc.figures`` - their figures of record.
+* ``eshpc.control.mpc`` - :class:`EsHpcMpc`, :class:`BaselineMpc`, :class:`MpcConfig` (Section IV-A).
+* ``eshpc.estimation`` - :class:`StateEstimator` (Section V); ``eshpc.estimation.sensors`` - the sensors.
+* ``eshpc.study.flights`` - :func:`fly`, one named closed-loop flight, and :func:`summarize`.
+* ``eshpc.study.table1`` - the simulation study (Table I), its variants and verdicts.
+* ``eshpc.study.experiments`` - the experiments of Section VI, one function each;
+  ``eshpc.viz.figures`` - their figures of record.
 """
 
-from .config import fast_mode
-from .disturbances import PayloadMotion, StepForce, StepMoment
-from .model import cable_tension, control_affine, hybrid_dynamics, payload_in_camera
-from .params import SystemParams
-from .plant import Plant, SimulationDiverged
-from .record import Record, RecordFormatError
-from .runner import Controller, Estimator, simulate
-from .scenarios import drop_state, hover_state, make_state, swing_state
-from .se3_control import QuadrotorSE3Controller, SE3Gains
-from .state import NU, NX, U, X
-from .trajectories import Hover, Lissajous, PointToPoint, StraightLine, Trajectory
-from .flatness import FlatReference, flat_reference
-from .lyapunov import ClfGains, bound_matrices, clf_functions
-from .camera import CameraIntrinsics
-from .perception import PerceptionBarrier, barrier_functions, default_barrier
-from .geometric import GeometricGains, GeometricPayloadController
+from eshpc.runmode import fast_mode
+from eshpc.sim.disturbances import PayloadMotion, StepForce, StepMoment
+from eshpc.model.dynamics import cable_tension, control_affine, hybrid_dynamics, payload_in_camera
+from eshpc.params import SystemParams
+from eshpc.sim.plant import Plant, SimulationDiverged
+from eshpc.sim.record import Record, RecordFormatError
+from eshpc.sim.runner import Controller, Estimator, simulate
+from eshpc.sim.initial_states import drop_state, hover_state, make_state, swing_state
+from eshpc.control.quadrotor_se3 import QuadrotorSE3Controller, SE3Gains
+from eshpc.state import NU, NX, U, X
+from eshpc.reference.trajectories import Hover, Lissajous, PointToPoint, StraightLine, Trajectory
+from eshpc.reference.flatness import FlatReference, flat_reference
+from eshpc.control.lyapunov import ClfGains, bound_matrices, clf_functions
+from eshpc.model.camera import CameraIntrinsics
+from eshpc.control.perception import PerceptionBarrier, barrier_functions, default_barrier
+from eshpc.control.payload_geometric import GeometricGains, GeometricPayloadController
 
 __version__ = "0.1.0"
 

@@ -37,8 +37,8 @@ def _positive(text: str) -> float:
 
 
 def _cmd_info(args) -> int:
-    from . import SystemParams
-    from .provenance import environment_info
+    from eshpc import SystemParams
+    from eshpc.sim.provenance import environment_info
 
     out = {"params": SystemParams().to_dict(), "environment": environment_info()}
     print(json.dumps(out, indent=2))
@@ -48,8 +48,8 @@ def _cmd_info(args) -> int:
 def _cmd_show(args) -> int:
     import numpy as np
 
-    from .record import Record, RecordFormatError
-    from .state import X
+    from eshpc.sim.record import Record, RecordFormatError
+    from eshpc.state import X
 
     try:
         rec = Record.load(args.file)
@@ -71,7 +71,7 @@ def _cmd_show(args) -> int:
 
 
 def _cmd_simulate(args) -> int:
-    from . import (QuadrotorSE3Controller, SystemParams, drop_state, hover_state, simulate, swing_state)
+    from eshpc import (QuadrotorSE3Controller, SystemParams, drop_state, hover_state, simulate, swing_state)
 
     params = SystemParams()
     x0 = {"hover": hover_state, "swing": swing_state, "drop": drop_state}[args.scenario](params)
@@ -96,7 +96,7 @@ def _nonneg(text: str) -> float:
 
 
 def _cmd_fly(args) -> int:
-    from .flights import fly, summarize
+    from eshpc.study.flights import fly, summarize
 
     rec, ref = fly(args.controller, args.trajectory, speed=args.speed, disturbance=args.disturbance,
                    magnitude=args.magnitude, disturbance_duration=args.disturbance_duration,
@@ -115,19 +115,19 @@ def _cmd_fly(args) -> int:
 
 
 def _cmd_bench(args) -> int:
-    from .bench import run_bench
+    from eshpc.study.bench import run_bench
 
     result = run_bench(quick=args.quick, progress=not args.json)
     if args.json:
         print(json.dumps(result, indent=2))
     else:
-        from .bench import format_bench
+        from eshpc.study.bench import format_bench
         print(format_bench(result))
     return 0
 
 
 def _cmd_table1(args) -> int:
-    from .table1 import aggregate, run_table1, trials, write_results, _md_table
+    from eshpc.study.table1 import aggregate, run_table1, trials, write_results, _md_table
 
     if args.trials < 1 or args.jobs < 1:
         print("eshpc table1: error: --trials and --jobs must be >= 1", file=sys.stderr)
@@ -149,9 +149,9 @@ def _cmd_table1(args) -> int:
 
 
 def _cmd_experiment(args) -> int:
-    from .experiments import EXPERIMENTS
-    from .figures import FIGURES
-    from .plotting import save_figure
+    from eshpc.study.experiments import EXPERIMENTS
+    from eshpc.viz.figures import FIGURES
+    from eshpc.viz.plotting import save_figure
 
     exp = EXPERIMENTS[args.name](state=args.state, seed=args.seed, progress=not args.json)
     out = exp.save(args.out)
@@ -159,7 +159,7 @@ def _cmd_experiment(args) -> int:
     if args.figure:
         summary["figure"] = str(save_figure(FIGURES[args.name](exp), f"experiment_{args.name}", args.out))
     if args.animate:
-        from .animation import animate_record
+        from eshpc.viz.animation import animate_record
 
         anim = []
         for key, f in exp.flights.items():
@@ -169,7 +169,7 @@ def _cmd_experiment(args) -> int:
     if args.json:
         print(json.dumps(summary, default=str))
     else:
-        from .book import table_markdown
+        from eshpc.viz.notebook import table_markdown
 
         print(table_markdown(summary["flights"]))
         print(f"\nsaved: {out}" + (f", {summary['figure']}" if args.figure else ""))
@@ -177,11 +177,11 @@ def _cmd_experiment(args) -> int:
 
 
 def _cmd_figures(args) -> int:
-    from .figures import write_figures
+    from eshpc.viz.figures import write_figures
 
     rows = None
     if args.table1:
-        from .table1 import load_rows
+        from eshpc.study.table1 import load_rows
 
         try:
             rows = load_rows(args.table1)
@@ -189,7 +189,7 @@ def _cmd_figures(args) -> int:
             print(f"eshpc figures: error: {exc}", file=sys.stderr)
             return 2
     elif not args.skip_table1:
-        from .table1 import aggregate, run_table1, trials, write_results
+        from eshpc.study.table1 import aggregate, run_table1, trials, write_results
 
         tl = trials(args.trials, seed=0)
         results = run_table1(tl, jobs=args.jobs, progress=True)
@@ -219,7 +219,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", help="save the record to this .npz file")
     s.add_argument("--json", action="store_true", help="print a one-line JSON summary, no progress bar")
     s.set_defaults(func=_cmd_simulate)
-    from .flights import CONTROLLERS, DISTURBANCES, TRAJECTORY_NAMES
+    from eshpc.study.flights import CONTROLLERS, DISTURBANCES, TRAJECTORY_NAMES
     s = sub.add_parser("fly", help="a closed-loop flight: controller, trajectory, disturbance, mismatch",
                        description="Fly a controller on the hybrid plant. force = 0.6 N on the payload along +x "
                                    "from 4.0 s for 0.5 s; moment = 0.04 N m about body x, same window.")
@@ -248,7 +248,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", default="results/table1", help="output folder (default results/table1)")
     s.add_argument("--json", action="store_true", help="print the aggregated rows as JSON")
     s.set_defaults(func=_cmd_table1)
-    from .experiments import EXPERIMENTS
+    from eshpc.study.experiments import EXPERIMENTS
     s = sub.add_parser("experiment", help="rerun one of the paper's experiments (Section VI) and save its flights",
                        description="Experiments: " + ", ".join(EXPERIMENTS) + ". Flights run on the onboard "
                                    "estimator by default, as on the robot.")

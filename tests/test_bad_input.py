@@ -8,14 +8,14 @@ import numpy as np
 import pytest
 
 import eshpc
-from eshpc.animation import animate_record
+from eshpc.viz.animation import animate_record
 from eshpc.estimation import StateEstimator
-from eshpc.experiments import line_with_pushes
-from eshpc.flights import fly
-from eshpc.mpc import EsHpcMpc, MpcConfig
-from eshpc.robustness import fault_flights, limit_map, long_flight
-from eshpc.sensors import Sensors
-from eshpc.table1 import load_rows, trials
+from eshpc.study.experiments import line_with_pushes
+from eshpc.study.flights import fly
+from eshpc.control.mpc import EsHpcMpc, MpcConfig
+from eshpc.study.robustness import fault_flights, limit_map, long_flight
+from eshpc.estimation.sensors import Sensors
+from eshpc.study.table1 import load_rows, trials
 
 P = eshpc.SystemParams()
 

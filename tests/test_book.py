@@ -150,10 +150,10 @@ def test_api_reference_documents_every_public_name(built_book):
 def test_api_check_can_fail(built_book, tmp_path):
     text = (built_book / "book" / "api.html").read_text()
     broken = tmp_path / "api.html"
-    broken.write_text(text.replace('id="eshpc.plant.Plant"', 'id="gone"').replace('id="module-eshpc.so3"', ""))
+    broken.write_text(text.replace('id="eshpc.sim.plant.Plant"', 'id="gone"').replace('id="module-eshpc.model.so3"', ""))
     missing = check_book.api_missing(broken)
-    assert "API reference: eshpc.plant.Plant not documented" in missing
-    assert "API reference: module eshpc.so3 not documented" in missing
+    assert "API reference: eshpc.sim.plant.Plant not documented" in missing
+    assert "API reference: module eshpc.model.so3 not documented" in missing
 
 
 def test_every_chapter_ends_with_exercises_and_hidden_solutions(built_book):

@@ -7,10 +7,10 @@ from scipy.stats import chi2
 import eshpc
 from eshpc import X
 from eshpc.estimation import ModeDetector, PayloadEKF, StateEstimator
-from eshpc.flatness import flat_reference
-from eshpc.geometric import GeometricPayloadController
-from eshpc.lagrangian import rotation_matrix
-from eshpc.sensors import SensorConfig, Sensors
+from eshpc.reference.flatness import flat_reference
+from eshpc.control.payload_geometric import GeometricPayloadController
+from eshpc.verify.lagrangian import rotation_matrix
+from eshpc.estimation.sensors import SensorConfig, Sensors
 
 from .conftest import random_unit
 

@@ -13,11 +13,11 @@ matplotlib.use("Agg")  # tests draw off-screen (the book's kernels never force a
 import numpy as np
 import pytest
 
-from eshpc.experiments import camera_images, infeasible_step, line_with_pushes, payload_manipulation, symmetric_barrier
-from eshpc.figures import FIGURES, table1_figure
-from eshpc.perception import default_barrier
+from eshpc.study.experiments import camera_images, infeasible_step, line_with_pushes, payload_manipulation, symmetric_barrier
+from eshpc.viz.figures import FIGURES, table1_figure
+from eshpc.control.perception import default_barrier
 from eshpc.state import X
-from eshpc.table1 import VARIANTS, aggregate, load_rows, trials, variant_options, verdicts, write_results
+from eshpc.study.table1 import VARIANTS, aggregate, load_rows, trials, variant_options, verdicts, write_results
 
 
 def _labelled(fig):
@@ -113,7 +113,7 @@ def test_experiment_cli_help_and_usage():
 def test_the_barrier_is_what_keeps_the_payload_swinging_after_a_push():
     """The book's explanation of ES-HPC-MPC's poor recovery (chapter Simulation study):
     with its CBF switched off the same controller damps the swing; with it, it does not."""
-    from eshpc.experiments import hover_push, swing_angle_deg
+    from eshpc.study.experiments import hover_push, swing_angle_deg
 
     exp = hover_push(duration=6.0)
     late = {k: swing_angle_deg(f.record)[f.record.t > 4.0].max() for k, f in exp.flights.items()}
@@ -126,7 +126,7 @@ def test_the_barrier_is_what_keeps_the_payload_swinging_after_a_push():
 def test_the_aspect_ratio_barrier_turns_the_vehicle_during_the_fast_move():
     """Section VI-C2's mechanism: the aspect-ratio K makes the MPC yaw (tens of degrees) so
     the swing falls on the image's wide axis; the swing is along the short axis at zero yaw."""
-    from eshpc.experiments import heading_deg
+    from eshpc.study.experiments import heading_deg
 
     exp = infeasible_step(state="ideal", include_baseline=False)
     turn = np.abs(heading_deg(exp.flights["aspect_K"].record)).max()
@@ -152,7 +152,7 @@ def test_experiment_command_saves_records_and_animations(tmp_path):
     summary = json.loads(r.stdout)
     assert len(summary["animations"]) == 2
     assert all(os.path.getsize(p) > 10_000 for p in summary["animations"])
-    from eshpc.record import Record
+    from eshpc.sim.record import Record
 
     rec = Record.load(tmp_path / "line_with_pushes_es-hpc-mpc.npz")
     assert rec.impacts() and rec.metadata["flight"]["state"] == "ideal"
@@ -161,7 +161,7 @@ def test_experiment_command_saves_records_and_animations(tmp_path):
 def test_figures_of_record_are_byte_identical_when_redrawn(tmp_path):
     import matplotlib.pyplot as plt
 
-    from eshpc.plotting import save_figure
+    from eshpc.viz.plotting import save_figure
 
     out = []
     for k in range(2):

@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 
 from eshpc.estimation import StateEstimator
-from eshpc.flights import fly
+from eshpc.study.flights import fly
 from eshpc.params import SystemParams
-from eshpc.sensors import SensorConfig, Sensors
+from eshpc.estimation.sensors import SensorConfig, Sensors
 from eshpc.state import X
 
 
@@ -37,10 +37,10 @@ def test_vio_dropout_lets_the_quadrotor_estimate_drift_then_recover():
 
 
 def test_gyro_bias_step_is_learnt_by_the_ukf():
-    from eshpc.flatness import flat_reference
-    from eshpc.geometric import GeometricPayloadController
-    from eshpc.runner import simulate
-    from eshpc.trajectories import Hover
+    from eshpc.reference.flatness import flat_reference
+    from eshpc.control.payload_geometric import GeometricPayloadController
+    from eshpc.sim.runner import simulate
+    from eshpc.reference.trajectories import Hover
 
     p = SystemParams()
     cfg = SensorConfig(imu_bias_steps=((1.0, (0.05, 0.0, 0.0), (0.0, 0.0, 0.0)),))
@@ -83,7 +83,7 @@ def test_bad_fault_configuration_is_rejected():
 
 
 def test_injected_solver_failures_and_nans_are_survived_and_counted():
-    from eshpc.robustness import fault_flights
+    from eshpc.study.robustness import fault_flights
 
     res = {r["fault"]: r for r in fault_flights(faults=("none", "NaN solution for 0.1 s", "QP fails for 0.1 s"),
                                                duration=4.0)}
@@ -97,7 +97,7 @@ def test_injected_solver_failures_and_nans_are_survived_and_counted():
 
 
 def test_outcomes_are_classified_by_their_stated_rules():
-    from eshpc.robustness import classify
+    from eshpc.study.robustness import classify
 
     assert classify({"final_error_m": 0.1, "violation": False, "min_quad_height_m": 1.4}) == "ok"
     assert classify({"final_error_m": 0.1, "violation": True, "min_quad_height_m": 1.4}) == "left view"
@@ -107,7 +107,7 @@ def test_outcomes_are_classified_by_their_stated_rules():
 
 
 def test_a_long_flight_does_not_drift():
-    from eshpc.robustness import long_flight
+    from eshpc.study.robustness import long_flight
 
     r = long_flight("geometric", minutes=0.5)
     assert r.duration_s == 30.0
@@ -116,7 +116,7 @@ def test_a_long_flight_does_not_drift():
 
 
 def test_the_detector_does_not_chatter_at_its_threshold():
-    from eshpc.robustness import detector_chatter
+    from eshpc.study.robustness import detector_chatter
 
     r = detector_chatter(duration=10.0)
     sw = r["switches"]

@@ -5,9 +5,9 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from eshpc import SystemParams, X, hybrid_dynamics
-from eshpc.flatness import flat_reference
-from eshpc.lagrangian import rotation_matrix
-from eshpc.trajectories import Hover, Lissajous, PointToPoint, StraightLine, smoothstep, trajectory_from_name
+from eshpc.reference.flatness import flat_reference
+from eshpc.verify.lagrangian import rotation_matrix
+from eshpc.reference.trajectories import Hover, Lissajous, PointToPoint, StraightLine, smoothstep, trajectory_from_name
 
 TRAJS = [Lissajous(), Lissajous(peak_speed=3.5, yaw=0.7, ramp=0.0), StraightLine(), PointToPoint(), Hover()]
 

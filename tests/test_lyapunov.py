@@ -5,11 +5,11 @@ import numpy as np
 import pytest
 
 from eshpc import SystemParams, X, make_state
-from eshpc.bound_verification import (V_rotational, V_translational, attitude_error, check_inequality, psi,
+from eshpc.verify.lyapunov_bounds import (V_rotational, V_translational, attitude_error, check_inequality, psi,
                                       random_rotations, run_all_checks)
-from eshpc.lagrangian import rotation_matrix
-from eshpc.lyapunov import ClfGains, bound_matrices, clf_functions, derive_gains, paper_bound_matrices
-from eshpc.so3 import rot_to_quat
+from eshpc.verify.lagrangian import rotation_matrix
+from eshpc.control.lyapunov import ClfGains, bound_matrices, clf_functions, derive_gains, paper_bound_matrices
+from eshpc.model.so3 import rot_to_quat
 
 from .conftest import random_unit
 
@@ -130,7 +130,7 @@ def test_W1_against_a_lyapunov_equation(params):
 
 def test_hover_linearisation_pendulum_frequency_and_controllability(params):
     import control
-    from eshpc.linearization import hover_linearization
+    from eshpc.control.linearization import hover_linearization
     A, B = hover_linearization(params)
     w = np.abs(np.linalg.eigvals(A).imag).max()
     assert w == pytest.approx(np.sqrt(params.g * params.total_mass / (params.m_Q * params.l)), rel=1e-9)

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from eshpc import NX, SystemParams, U, X, cable_tension, control_affine, hybrid_dynamics, make_state
-from eshpc.lagrangian import constrained_accelerations, rotation_matrix
-from eshpc.model import plant_dynamics
+from eshpc.verify.lagrangian import constrained_accelerations, rotation_matrix
+from eshpc.model.dynamics import plant_dynamics
 
 from .conftest import random_unit
 

@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 import eshpc
-from eshpc.analysis import cbf_series, payload_rmse
-from eshpc.flatness import flat_reference
-from eshpc.flights import fly, summarize
-from eshpc.mpc import BaselineMpc, EsHpcMpc, MpcConfig
-from eshpc.perception import default_barrier
+from eshpc.study.metrics import cbf_series, payload_rmse
+from eshpc.reference.flatness import flat_reference
+from eshpc.study.flights import fly, summarize
+from eshpc.control.mpc import BaselineMpc, EsHpcMpc, MpcConfig
+from eshpc.control.perception import default_barrier
 
 
 @pytest.fixture(scope="module")
@@ -87,7 +87,7 @@ def test_qp_failures_fall_back_and_are_counted(params, ref, monkeypatch):
             return np.full(len(a[1]), np.nan), np.nan, -1, {}
         return real(*a, **k)
 
-    monkeypatch.setattr("eshpc.mpc.rti.daqp.solve", flaky)
+    monkeypatch.setattr("eshpc.control.mpc.rti.daqp.solve", flaky)
     rec = eshpc.simulate(c, ref.state(0.0), 2.0)
     fb = rec.controller["fallback"]
     assert np.sum(fb == 1) >= 3 + 5 and np.sum(fb == 2) >= 1  # shifted plan first, then hover
@@ -97,7 +97,7 @@ def test_qp_failures_fall_back_and_are_counted(params, ref, monkeypatch):
 
 def test_compiled_functions_are_cached(params, ref, tmp_path, monkeypatch):
     monkeypatch.setenv("ESHPC_CACHE", str(tmp_path))
-    from eshpc.mpc import rti
+    from eshpc.control.mpc import rti
     rti.stage_function.cache_clear()
     a = EsHpcMpc(params, ref, MpcConfig(N=5), verbose=False)
     b = EsHpcMpc(params, ref, MpcConfig(N=5), verbose=False)

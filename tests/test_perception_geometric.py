@@ -3,11 +3,11 @@ import pytest
 
 import eshpc
 from eshpc import X
-from eshpc.camera import CameraIntrinsics, project
-from eshpc.flatness import flat_reference
-from eshpc.geometric import GeometricPayloadController
-from eshpc.perception import PerceptionBarrier, barrier_functions, default_barrier, h_numpy, visibility_regions
-from eshpc.trajectories import Lissajous, PointToPoint
+from eshpc.model.camera import CameraIntrinsics, project
+from eshpc.reference.flatness import flat_reference
+from eshpc.control.payload_geometric import GeometricPayloadController
+from eshpc.control.perception import PerceptionBarrier, barrier_functions, default_barrier, h_numpy, visibility_regions
+from eshpc.reference.trajectories import Lissajous, PointToPoint
 
 
 def test_default_barrier_fits_the_image(params):
@@ -62,7 +62,7 @@ def test_geometric_controller_tracks_lissajous(params):
 
 
 def test_geometric_controller_recovers_from_a_drop(params):
-    from eshpc.trajectories import Hover
+    from eshpc.reference.trajectories import Hover
     ref = flat_reference(params, Hover(position=(0, 0, 1 - params.l)))
     x0 = eshpc.drop_state(params, drop=0.3)
     rec = eshpc.simulate(GeometricPayloadController(params, ref), x0, 6.0)

@@ -6,8 +6,8 @@ from scipy.integrate import solve_ivp
 
 from eshpc import (NX, PayloadMotion, Plant, QuadrotorSE3Controller, StepForce, StepMoment, SystemParams,
                    X, drop_state, hybrid_dynamics, make_state, simulate, swing_state)
-from eshpc.lagrangian import energy, momentum
-from eshpc.so3 import quat_from_axis_angle
+from eshpc.verify.lagrangian import energy, momentum
+from eshpc.model.so3 import quat_from_axis_angle
 
 E3 = np.array([0.0, 0.0, 1.0])
 
@@ -148,7 +148,7 @@ def test_work_energy_balance_in_taut_mode(params):
     assert np.all(rec.s == 1)
     x = rec.x
     E = np.array([energy(params, r[X.xL], r[X.vL], r[X.xQ], r[X.vQ], r[X.omega]) for r in x])
-    from eshpc.lagrangian import rotation_matrix
+    from eshpc.verify.lagrangian import rotation_matrix
     power = np.array([r_u[0] * (rotation_matrix(r[X.q]) @ E3) @ r[X.vQ] + r_u[1:] @ r[X.omega]
                       for r, r_u in zip(x, rec.u)])
     # the input is piecewise constant, so integrate power per step with the input of that step

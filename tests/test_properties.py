@@ -6,7 +6,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import eshpc
-from eshpc.lagrangian import rotation_matrix
+from eshpc.verify.lagrangian import rotation_matrix
 from eshpc.state import NX, X
 
 P = eshpc.SystemParams()

@@ -6,7 +6,7 @@ import pytest
 
 from eshpc import (QuadrotorSE3Controller, Record, RecordFormatError, StepForce, SystemParams, make_state,
                    simulate, swing_state)
-from eshpc.plant import Plant
+from eshpc.sim.plant import Plant
 
 
 class Recorder:

@@ -5,7 +5,7 @@ import sys
 
 import pytest
 
-from eshpc.table1 import PAPER_TABLE1, Trial, aggregate, run_trial, trials, write_results
+from eshpc.study.table1 import PAPER_TABLE1, Trial, aggregate, run_trial, trials, write_results
 
 
 def test_trial_grid_and_validation():
@@ -50,7 +50,7 @@ def test_table1_cli_usage_error():
 
 
 def test_same_seed_same_numbers_in_serial_and_parallel():
-    from eshpc.table1 import run_table1
+    from eshpc.study.table1 import run_table1
 
     grid = trials(2, controllers=("baseline", "geometric"), scenarios=("force",), duration=5.0,
                   disturbance_start=2.0)

@@ -18,7 +18,7 @@ def toc_files(toc: Path) -> list[str]:
 
 #: modules the API reference does not document on their own: the CLI entry point, and the
 #: two packages whose names are all re-exports (tabled on the page, documented at their home)
-API_SKIP = ("eshpc.__main__", "eshpc", "eshpc.mpc")
+API_SKIP = ("eshpc.__main__", "eshpc", "eshpc.control.mpc")
 
 
 def is_notebook(page: str) -> bool:
@@ -36,7 +36,7 @@ def public_names() -> dict[str, list[str]]:
     if str(ROOT) not in sys.path:
         sys.path.insert(0, str(ROOT))
     import eshpc
-    from eshpc.book import documented_at
+    from eshpc.viz.notebook import documented_at
 
     return {info.name: [documented_at(info.name, name) for name in getattr(importlib.import_module(info.name), "__all__", [])]
             for info in pkgutil.walk_packages(eshpc.__path__, "eshpc.") if info.name not in API_SKIP}

@@ -1,0 +1,165 @@
+"""Differential flatness of the quadrotor with a taut cable (Sreenath, Lee and Kumar,
+CDC 2013): the payload position x_L(t) and the yaw psi(t) determine everything else.
+
+::
+
+    a        = x_L'' + g e3
+    xi       = -a / |a|,               tension T = m_L |a|
+    x_Q      = x_L - l xi              (and its derivatives v_Q, a_Q)
+    f R e3   = m_Q (a_Q + g e3) + m_L a       (quadrotor Newton, with T xi = -m_L a)
+    b3 = f R e3 / f,  b2 = b3 x b1c / |b3 x b1c|,  b1 = b2 x b3,  b1c = (cos psi, sin psi, 0)
+    omega_d  = (R_d^T R_d')^vee,  tau_d = J omega_d' + omega_d x J omega_d
+
+All time derivatives come from CasADi's automatic differentiation of the
+trajectory's expression, so they are exact (x_L is needed up to its 6th derivative).
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import TYPE_CHECKING
+
+import casadi as ca
+import numpy as np
+
+from eshpc.params import SystemParams
+from eshpc.model.so3 import rot_to_quat, vee
+from eshpc.state import NX, X
+from eshpc.reference.trajectories import Trajectory
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
+
+__all__ = ["FlatReference", "flat_reference"]
+
+_E3 = ca.DM([0.0, 0.0, 1.0])
+
+
+def _d(expr, t):
+    return ca.jacobian(expr, t)
+
+
+class FlatReference:
+    """The full taut-mode reference of a payload trajectory.
+
+    ``at(t)`` returns a dict of numpy arrays: x_L, v_L, a_L, x_Q, v_Q, a_Q, xi, xi_dot,
+    tension, f, R_d (3x3), q_d, omega_d, omega_dot_d, tau_d, psi; ``state(t)`` the
+    22-dimensional reference state (x_L^C filled from the geometry), and ``rate(t)`` the
+    time derivative of its first 19 entries, which the ES-CLF's V-dot needs."""
+
+    def __init__(self, params: SystemParams, trajectory: Trajectory):
+        if not isinstance(trajectory, Trajectory):
+            raise ValueError(f"trajectory must be an eshpc Trajectory, got {type(trajectory).__name__}")
+        self.params = params
+        self.trajectory = trajectory
+        self._fn = _reference_function(params, trajectory)
+        self._last_q = None
+
+    def at(self, t: float) -> dict:
+        """The reference at time ``t``: a dict of numpy arrays and numbers (see the class docstring)."""
+        out = self._fn(t=float(t))
+        r = {k: np.asarray(v).reshape(-1) for k, v in out.items()}
+        r["R_d"] = np.asarray(out["R_d"]).reshape(3, 3, order="F")  # CasADi is column-major
+        r["tension"] = float(r["tension"][0])
+        r["f"] = float(r["f"][0])
+        r["psi"] = float(r["psi"][0])
+        q = rot_to_quat(r["R_d"])
+        if self._last_q is not None and q @ self._last_q < 0:  # keep the quaternion continuous
+            q = -q
+        self._last_q = q
+        r["q_d"] = q
+        r["u"] = np.concatenate([[r["f"]], r["tau_d"]])
+        return r
+
+    def table(self, times: ArrayLike) -> dict:
+        """The reference at many times in one vectorised call: arrays r (K, 19) laid out like
+        the state's first 19 entries, r_dot (K, 19), u (K, 4) and x_LC (K, 3)."""
+        from eshpc.model.dynamics import payload_in_camera
+
+        times = np.asarray(times, dtype=float).reshape(-1)
+        K = len(times)
+        out = self._fn.map(K, "serial")(times[None, :])
+        names = self._fn.name_out()
+        o = {n: np.asarray(v) for n, v in zip(names, out)}
+        Rd = o["R_d"].T.reshape(K, 3, 3).transpose(0, 2, 1)  # column-major 9-vectors
+        q = np.array([rot_to_quat(M) for M in Rd])
+        for k in range(1, K):  # continuous sign
+            if q[k] @ q[k - 1] < 0:
+                q[k] = -q[k]
+        w = o["omega_d"].T
+        qv, qw = q[:, 1:], q[:, 0]
+        q_dot = 0.5 * np.column_stack([-(qv * w).sum(1), qw[:, None] * w + np.cross(qv, w)])
+        r = np.column_stack([o["x_L"].T, o["v_L"].T, o["x_Q"].T, o["v_Q"].T, q, w])
+        r_dot = np.column_stack([o["v_L"].T, o["a_L"].T, o["v_Q"].T, o["a_Q"].T, q_dot, o["omega_dot_d"].T])
+        u = np.column_stack([o["f"].T, o["tau_d"].T])
+        cam = payload_in_camera(self.params).map(K, "serial")
+        x22 = np.zeros((K, NX))
+        x22[:, :19] = r
+        xlc = np.asarray(cam(x22.T)).T
+        return {"t": times, "r": r, "r_dot": r_dot, "u": u, "x_LC": xlc}
+
+    def payload_positions(self, times: ArrayLike) -> np.ndarray:
+        """Reference payload positions x_L (K, 3) at many times in one call."""
+        times = np.asarray(times, dtype=float).reshape(-1)
+        return np.asarray(_position_function(self.trajectory).map(len(times), "serial")(times[None, :])).T
+
+    def state(self, t: float, r: dict | None = None) -> np.ndarray:
+        """The 22-dimensional reference state at ``t`` (``r``: a result of :meth:`at` to reuse)."""
+        from eshpc.model.dynamics import payload_in_camera
+
+        r = self.at(t) if r is None else r
+        x = np.zeros(NX)
+        x[X.xL], x[X.vL], x[X.xQ], x[X.vQ] = r["x_L"], r["v_L"], r["x_Q"], r["v_Q"]
+        x[X.q], x[X.omega] = r["q_d"], r["omega_d"]
+        x[X.xLC] = np.asarray(payload_in_camera(self.params)(x)).ravel()
+        return x
+
+    def rate(self, t: float, r: dict | None = None) -> np.ndarray:
+        """d/dt of the reference state's first 19 entries (x_L^C excluded)."""
+        r = self.at(t) if r is None else r
+        q, w = r["q_d"], r["omega_d"]
+        qw, qv = q[0], q[1:]
+        q_dot = 0.5 * np.concatenate([[-qv @ w], qw * w + np.cross(qv, w)])
+        return np.concatenate([r["v_L"], r["a_L"], r["v_Q"], r["a_Q"], q_dot, r["omega_dot_d"]])
+
+
+@functools.lru_cache(maxsize=64)
+def _position_function(trajectory: Trajectory) -> ca.Function:
+    t = ca.SX.sym("t")
+    return ca.Function("payload_reference", [t], [trajectory.expr(t)[0]])
+
+
+@functools.lru_cache(maxsize=64)
+def _reference_function(params: SystemParams, trajectory: Trajectory) -> ca.Function:
+    t = ca.SX.sym("t")
+    xL, psi = trajectory.expr(t)
+    vL = _d(xL, t)
+    aL = _d(vL, t)
+    a = aL + params.g * _E3
+    na = ca.norm_2(a)
+    xi = -a / na
+    xQ = xL - params.l * xi
+    vQ = _d(xQ, t)
+    aQ = _d(vQ, t)
+    F = params.m_Q * (aQ + params.g * _E3) + params.m_L * a
+    f = ca.norm_2(F)
+    b3 = F / f
+    b1c = ca.vertcat(ca.cos(psi), ca.sin(psi), 0)
+    b2 = ca.cross(b3, b1c)
+    b2 = b2 / ca.norm_2(b2)
+    b1 = ca.cross(b2, b3)
+    Rd = ca.horzcat(b1, b2, b3)
+    Rd_dot = ca.horzcat(*[_d(Rd[:, i], t) for i in range(3)])
+    omega = vee(ca.mtimes(Rd.T, Rd_dot))
+    omega_dot = _d(omega, t)
+    J = ca.DM(params.J)
+    tau = ca.mtimes(J, omega_dot) + ca.cross(omega, ca.mtimes(J, omega))
+    outs = {"x_L": xL, "v_L": vL, "a_L": aL, "x_Q": xQ, "v_Q": vQ, "a_Q": aQ, "xi": xi,
+            "xi_dot": _d(xi, t), "xi_ddot": _d(_d(xi, t), t), "tension": params.m_L * na, "f": f, "R_d": ca.reshape(Rd, 9, 1),
+            "omega_d": omega, "omega_dot_d": omega_dot, "tau_d": tau, "psi": psi}
+    return ca.Function("flat_reference", {"t": t, **outs}, ["t"], list(outs))
+
+
+def flat_reference(params: SystemParams, trajectory: Trajectory) -> FlatReference:
+    """The :class:`FlatReference` of ``trajectory`` for the system ``params``."""
+    return FlatReference(params, trajectory)

@@ -1,0 +1,355 @@
+"""The plant: the truth the controllers fly against.
+
+RK4 on the paper's hybrid model (:mod:`eshpc.model.dynamics`) with real mode switching:
+
+* taut -> slack when the cable tension the taut model needs would be negative
+  (a cable can pull, not push);
+* slack -> taut when the payload reaches the cable length; the instant is located
+  inside the step by bisection, and a perfectly inelastic impulse along the cable
+  removes the relative velocity along xi while conserving linear momentum
+  (the collision model of the group's simulator RotorTM, see REFERENCE).
+
+After every step the quaternion is renormalised and, in taut mode, positions and
+velocities are projected back onto ``|x_L - x_Q| = l`` and xi . (v_L - v_Q) = 0 with
+the mass metric (which keeps the centre of mass and the linear momentum), so
+neither constraint drifts on long runs. The x_L^C entries of the state are
+re-derived from positions and attitude (eq. loadpos_in_cam_fram) for the same reason.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Iterable
+
+import casadi as ca
+import numpy as np
+
+from eshpc.sim.disturbances import PayloadMotion, StepForce, StepMoment
+from eshpc.model.fastcall import NumpyFunction
+from eshpc.model.integrators import rk4_step
+from eshpc.model.dynamics import (NW, held_payload_dynamics, held_payload_tension, payload_in_camera,
+                    plant_dynamics, tension_expr)
+from eshpc.params import SystemParams
+from eshpc.state import NX, NU, X, check_input, check_state
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
+
+__all__ = ["Plant", "SimulationDiverged", "ImpactEvent", "inelastic_impact", "cable_tension_with_disturbance"]
+
+
+class SimulationDiverged(RuntimeError):
+    """The plant state became non-finite (e.g. a controller commanded absurd inputs)."""
+
+
+@dataclass
+class ImpactEvent:
+    """A slack -> taut impact: time, relative speed along the cable before it [m/s],
+    the impulse magnitude [N s] and the kinetic energy it dissipated [J]."""
+
+    t: float
+    closing_speed: float
+    impulse: float
+    energy_loss: float
+
+    def to_dict(self) -> dict:
+        """The impact as an event dict (``kind`` ``impact``), as stored in a record."""
+        return {"kind": "impact", "t": self.t, "closing_speed": self.closing_speed,
+                "impulse": self.impulse, "energy_loss": self.energy_loss}
+
+
+def cable_tension_with_disturbance(params: SystemParams) -> ca.Function:
+    """``(x, u, w) -> f_c``: the taut-mode tension including exogenous forces."""
+    x = ca.SX.sym("x", NX)
+    u = ca.SX.sym("u", NU)
+    w = ca.SX.sym("w", NW)
+    return ca.Function("tension_w", [x, u, w], [tension_expr(params, x, u, w[0:3], w[3:6])])
+
+
+def inelastic_impact(params: SystemParams, x: ArrayLike, t: float = 0.0, *, held: bool = False
+                     ) -> tuple[np.ndarray, ImpactEvent]:
+    """Perfectly inelastic slack -> taut impulse along xi (the RotorTM collision model).
+
+    With v_n = xi . (v_L - v_Q) > 0 the closing speed, the impulse P = mu v_n (mu the
+    reduced mass) acts as -P xi on the payload and +P xi on the quadrotor: linear momentum
+    is conserved, the relative velocity along xi vanishes, and the kinetic energy drops by
+    mu v_n^2 / 2 >= 0. With ``held=True`` the payload is held by a gripper (infinite mass):
+    only the quadrotor's velocity changes. A state that is not separating is returned as is.
+    """
+    x = check_state(x).copy()
+    d = x[X.xL] - x[X.xQ]
+    xi = d / np.linalg.norm(d)
+    v_n = float(xi @ (x[X.vL] - x[X.vQ]))
+    if v_n <= 0.0:
+        return x, ImpactEvent(t, v_n, 0.0, 0.0)
+    if held:
+        impulse = params.m_Q * v_n
+        x[X.vQ] += v_n * xi
+        loss = 0.5 * params.m_Q * v_n**2
+    else:
+        mu = params.reduced_mass
+        impulse = mu * v_n
+        x[X.vL] -= impulse / params.m_L * xi
+        x[X.vQ] += impulse / params.m_Q * xi
+        loss = 0.5 * mu * v_n**2
+    return x, ImpactEvent(t, v_n, impulse, loss)
+
+
+@dataclass
+class _StepInfo:
+    tension: float = 0.0
+    events: list = field(default_factory=list)
+
+
+class Plant:
+    """Hybrid quadrotor-payload plant.
+
+    Parameters
+    ----------
+    params
+        the plant's physical parameters (may differ from a controller's model,
+        e.g. ``params.replace(m_L=1.5 * params.m_L)`` for the mass-mismatch study).
+    rate_hz
+        integration rate (Table II: 500 Hz).
+    disturbances
+        :class:`StepForce` / :class:`StepMoment` objects.
+    payload_motion
+        optional :class:`PayloadMotion` (a gripper holding the payload).
+    """
+
+    #: relative tolerance on ``|x_L - x_Q| = l`` when a state is declared taut
+    TAUT_TOL = 1e-6
+
+    def __init__(self, params: SystemParams = SystemParams(), *, rate_hz: float = 500.0,
+                 disturbances: Iterable[StepForce | StepMoment] = (), payload_motion: PayloadMotion | None = None):
+        if not isinstance(params, SystemParams):
+            raise ValueError(f"params must be a SystemParams, got {type(params).__name__}")
+        try:
+            rate_hz = float(rate_hz)
+        except (TypeError, ValueError):
+            raise ValueError(f"rate_hz must be a number, got {rate_hz!r}") from None
+        if not math.isfinite(rate_hz) or rate_hz <= 0:
+            raise ValueError(f"rate_hz must be a positive number of Hz, got {rate_hz!r}")
+        self.params = params
+        self.rate_hz = rate_hz
+        self.dt = 1.0 / rate_hz
+        self.disturbances = tuple(disturbances)
+        for d in self.disturbances:
+            if not isinstance(d, (StepForce, StepMoment)):
+                raise ValueError(f"disturbances must be StepForce or StepMoment, got {type(d).__name__}")
+        if payload_motion is not None and not isinstance(payload_motion, PayloadMotion):
+            raise ValueError(f"payload_motion must be a PayloadMotion, got {type(payload_motion).__name__}")
+        self.payload_motion = payload_motion
+        self._rk4 = NumpyFunction(rk4_step(plant_dynamics(params), "plant_rk4"))
+        self._rk4_held = NumpyFunction(rk4_step(held_payload_dynamics(params), "held_rk4"))
+        self._tension = NumpyFunction(cable_tension_with_disturbance(params))
+        self._held_tension = NumpyFunction(held_payload_tension(params))
+        self._cam = NumpyFunction(payload_in_camera(params))
+        self._xdot = None
+        self._xdot_held = None
+        self._fc_cache = None  # (t, u bytes, tension) of the current state
+        self._x = None
+        self._s = 1
+        self._t = 0.0
+        self._grasp_origin: np.ndarray | None = None
+
+    # -- state ---------------------------------------------------------------
+    @property
+    def x(self) -> np.ndarray:
+        """Current true state (a copy)."""
+        return self._x.copy()
+
+    @property
+    def s(self) -> int:
+        """Current true mode: 1 taut, 0 slack."""
+        return self._s
+
+    @property
+    def t(self) -> float:
+        """Current time [s]."""
+        return self._t
+
+    def reset(self, x0: ArrayLike, t0: float = 0.0, s0: int | None = None) -> None:
+        """Set the state. ``s0=None`` infers the mode from the cable length; a cable
+        longer than l is rejected. The x_L^C entries are recomputed from x0."""
+        x = check_state(x0, "x0").copy()
+        qn = np.linalg.norm(x[X.q])
+        if abs(qn - 1.0) > 1e-6:
+            raise ValueError(f"x0 quaternion must have unit norm, got norm {qn:.6g}")
+        l = self.params.l
+        d = np.linalg.norm(x[X.xL] - x[X.xQ])
+        if d > l * (1 + self.TAUT_TOL):
+            raise ValueError(f"x0 has |x_L - x_Q| = {d:.6g} m, longer than the cable l = {l:.6g} m")
+        taut_geom = d >= l * (1 - self.TAUT_TOL)
+        if s0 is None:
+            s0 = 1 if taut_geom else 0
+        if s0 not in (0, 1):
+            raise ValueError(f"s0 must be 0 (slack), 1 (taut) or None, got {s0!r}")
+        if s0 == 1 and not taut_geom:
+            raise ValueError(f"s0 = 1 (taut) but |x_L - x_Q| = {d:.6g} m < l = {l:.6g} m")
+        self._t = float(t0)
+        self._s = int(s0)
+        self._fc_cache = None
+        self._grasp_origin = None
+        if self._held(self._t):
+            self._grasp_origin = x[X.xL].copy()
+        self._x = self._finish(x, self._s, self._held(self._t))
+
+    def tension(self, u: ArrayLike) -> float:
+        """Cable tension [N] now under input u: the taut-mode constraint force, or 0
+        when the cable is slack (or when taut-mode dynamics would need it to push)."""
+        if self._s == 0:
+            return 0.0
+        u = check_input(u, "u")
+        fc = self._tension_now(self._x, u, self.w(self._t), self._t, self._held(self._t))
+        # the runner asks for this right before stepping with the same input: step() reuses it
+        self._fc_cache = (self._t, u.tobytes(), fc)
+        return max(fc, 0.0)
+
+    def xdot(self, u: ArrayLike) -> np.ndarray:
+        """The true state derivative now under input u (what an IMU feels)."""
+        u = check_input(u, "u")
+        w = self.w(self._t)
+        if self._held(self._t):
+            if self._xdot_held is None:
+                self._xdot_held = NumpyFunction(held_payload_dynamics(self.params))
+            return self._xdot_held(self._x, u, self._s, self._held_w(self._t, w))
+        if self._xdot is None:
+            self._xdot = NumpyFunction(plant_dynamics(self.params))
+        return self._xdot(self._x, u, self._s, w)
+
+    # -- exogenous inputs ----------------------------------------------------
+    def w(self, t: float) -> np.ndarray:
+        """Disturbance vector [F_L, F_Q, tau_ext] at time t."""
+        w = np.zeros(NW)
+        for d in self.disturbances:
+            w += d.w(t)
+        return w
+
+    def _held(self, t: float) -> bool:
+        return self.payload_motion is not None and self.payload_motion.held(t)
+
+    def _held_w(self, t: float, w: np.ndarray) -> np.ndarray:
+        _, _, a = self.payload_motion.offset(t)
+        return np.concatenate([a, w[3:9]])
+
+    # -- one step --------------------------------------------------------------
+    def step(self, u: ArrayLike, dt: float | None = None) -> _StepInfo:
+        """Advance by ``dt`` (default 1/rate_hz) under the input u held constant.
+        Returns the tension at the step's start and any events (mode switches, impacts)."""
+        if self._x is None:
+            raise RuntimeError("call Plant.reset(x0) before Plant.step")
+        u = check_input(u, "u")
+        dt = self.dt if dt is None else float(dt)
+        if not (dt > 0 and math.isfinite(dt)):
+            raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
+        info = _StepInfo()
+        t = self._t
+        held = self._held(t)
+        if held and self._grasp_origin is None:
+            self._grasp_origin = self._x[X.xL].copy()
+            info.events.append({"kind": "grasp", "t": t})
+        if not held and self._grasp_origin is not None:
+            self._grasp_origin = None
+            info.events.append({"kind": "release", "t": t})
+        w = self.w(t)
+        x, s = self._x, self._s
+        remaining = dt
+        for _ in range(8):  # at most a few mode changes inside one step
+            if s == 1:
+                cached = self._fc_cache
+                if remaining == dt and cached is not None and cached[0] == t and cached[1] == u.tobytes():
+                    fc = cached[2]
+                else:
+                    fc = self._tension_now(x, u, w, t, held)
+                if remaining == dt:
+                    info.tension = max(fc, 0.0)
+                if fc < 0.0:
+                    s = 0
+                    info.events.append({"kind": "slack", "t": t})
+            x1 = self._integrate(x, u, s, w, t, remaining, held)
+            if s == 0 and self._dist(x1) >= self.params.l:
+                tau = self._locate_impact(x, u, w, t, remaining, held)
+                x = self._integrate(x, u, 0, w, t, tau, held)
+                x, ev = self._impact(x, t + tau, held)
+                info.events.append(ev.to_dict())
+                info.events.append({"kind": "taut", "t": t + tau})
+                s = 1
+                t += tau
+                remaining -= tau
+                if remaining <= 1e-12:
+                    break
+                continue
+            x = x1
+            t += remaining
+            break
+        self._t = self._t + dt
+        self._s = s
+        self._fc_cache = None
+        self._x = self._finish(x, s, self._held(self._t) or held)
+        if not np.all(np.isfinite(self._x)):
+            raise SimulationDiverged(f"plant state became non-finite at t = {self._t:.4f} s")
+        return info
+
+    # -- helpers ---------------------------------------------------------------
+    def _tension_now(self, x, u, w, t, held) -> float:
+        if held:
+            return float(self._held_tension(x, u, self._held_w(t, w))[0])
+        return float(self._tension(x, u, w)[0])
+
+    def _integrate(self, x, u, s, w, t, tau, held) -> np.ndarray:
+        if held:
+            return self._rk4_held(x, u, s, self._held_w(t, w), self._held_w(t + tau / 2, w),
+                                  self._held_w(t + tau, w), tau)
+        return self._rk4(x, u, s, w, w, w, tau)
+
+    def _dist(self, x) -> float:
+        return float(np.linalg.norm(x[X.xL] - x[X.xQ]))
+
+    def _locate_impact(self, x, u, w, t, dt, held) -> float:
+        """Bisection for the first time in (0, dt] at which the slack-mode flow reaches
+        ``|x_L - x_Q| = l`` (to ~1e-12 s)."""
+        lo, hi = 0.0, dt
+        l = self.params.l
+        for _ in range(40):
+            mid = 0.5 * (lo + hi)
+            if self._dist(self._integrate(x, u, 0, w, t, mid, held)) >= l:
+                hi = mid
+            else:
+                lo = mid
+            if hi - lo < 1e-12:
+                break
+        return hi
+
+    def _impact(self, x, t, held) -> tuple[np.ndarray, ImpactEvent]:
+        return inelastic_impact(self.params, x, t, held=held)
+
+    def _finish(self, x, s, held) -> np.ndarray:
+        """Renormalise q, project onto the taut constraint, re-derive x_L^C, and impose
+        the gripper's prescribed payload motion."""
+        p = self.params
+        x = x.copy()
+        x[X.q] /= np.linalg.norm(x[X.q])
+        if held and self._grasp_origin is not None:
+            off, vel, _ = self.payload_motion.offset(self._t)
+            x[X.xL] = self._grasp_origin + off
+            x[X.vL] = vel
+        if s == 1:
+            d = x[X.xL] - x[X.xQ]
+            xi = d / np.linalg.norm(d)
+            v_rel = x[X.vL] - x[X.vQ]
+            v_rel_t = v_rel - (xi @ v_rel) * xi
+            if held:
+                x[X.xQ] = x[X.xL] - p.l * xi
+                x[X.vQ] = x[X.vL] - v_rel_t
+            else:
+                M = p.total_mass
+                c = (p.m_L * x[X.xL] + p.m_Q * x[X.xQ]) / M
+                vc = (p.m_L * x[X.vL] + p.m_Q * x[X.vQ]) / M
+                x[X.xL] = c + p.m_Q / M * p.l * xi
+                x[X.xQ] = c - p.m_L / M * p.l * xi
+                x[X.vL] = vc + p.m_Q / M * v_rel_t
+                x[X.vQ] = vc - p.m_L / M * v_rel_t
+        x[X.xLC] = self._cam(x)
+        return x

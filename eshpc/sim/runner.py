@@ -1,0 +1,208 @@
+"""Closed-loop runner: the plant at its rate, a controller at its rate with a
+zero-order hold, everything recorded.
+
+Time advances on an integer grid of ticks of 1/lcm(plant rate, control rate)
+seconds (1/1500 s for 500 Hz and 150 Hz), so control updates fall exactly where
+they should: a plant step that a control instant splits is integrated in two parts.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from eshpc.params import SystemParams
+from eshpc.sim.plant import Plant, SimulationDiverged
+from eshpc.sim.provenance import environment_info
+from eshpc.sim.record import Record
+from eshpc.state import NU, U
+
+if TYPE_CHECKING:
+    from collections.abc import Callable
+
+    from numpy.typing import ArrayLike
+
+__all__ = ["Controller", "Estimator", "simulate", "hover_input"]
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """What :func:`simulate` flies. ``__call__(t, x, s)`` returns u = [f, tau] from the
+    (true or estimated) state and mode; an optional ``diagnostics`` dict (numbers) is
+    read after every call; ``reset()`` is called before a flight."""
+
+    def __call__(self, t: float, x: np.ndarray, s: int) -> np.ndarray: ...
+
+    def reset(self) -> None:
+        """Prepare for a new flight (called before it starts)."""
+
+
+@runtime_checkable
+class Estimator(Protocol):
+    """What :func:`simulate` accepts as ``estimator``: ``reset(x0, s0)`` before the flight,
+    then, once per control period, ``step(t, x, xdot, u, s_true) -> (x_hat, s_hat)`` with the
+    true state and its derivative (to draw measurements from) and the last input. Optional:
+    a ``diagnostics`` dict (recorded with an ``est_`` prefix) and ``on_plant_step(t, x, xdot)``,
+    called at every plant step (the IMU rate). :class:`eshpc.estimation.StateEstimator` is the
+    paper's (Section V)."""
+
+    def reset(self, x0: np.ndarray, s0: int = 1) -> None:
+        """Start from the initial state ``x0`` and mode ``s0`` (before a flight)."""
+
+    def step(self, t: float, x: np.ndarray, xdot: np.ndarray, u: np.ndarray,
+             s_true: int) -> tuple[np.ndarray, int]:
+        """The estimate (x_hat[22], s_hat) at ``t`` from this control period's measurements."""
+
+
+def hover_input(params: SystemParams) -> np.ndarray:
+    """u that holds the whole system still: f = (m_Q + m_L) g, tau = 0."""
+    u = np.zeros(NU)
+    u[U.f] = params.total_mass * params.g
+    return u
+
+
+def _rate(name: str, value: Any) -> int:
+    try:
+        f = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a whole number of Hz, got {value!r}") from None
+    if not math.isfinite(f) or f <= 0 or f != int(f):
+        raise ValueError(f"{name} must be a positive whole number of Hz, got {value!r}")
+    return int(f)
+
+
+def simulate(controller: Controller | Callable[[float, np.ndarray, int], ArrayLike], x0: ArrayLike, duration: float,
+             *, plant: Plant | None = None, params: SystemParams = SystemParams(), control_rate_hz: int = 150,
+             s0: int | None = None, seed: int | None = None, progress: bool = False,
+             metadata: dict | None = None, estimator: Estimator | None = None) -> Record:
+    """Fly ``controller`` on ``plant`` (default: a 500 Hz plant with ``params``) from
+    ``x0`` for ``duration`` seconds and return the :class:`~eshpc.sim.record.Record`.
+
+    ``estimator`` (e.g. :class:`eshpc.estimation.StateEstimator`): if given, the controller
+    flies on its estimate ``(x_hat, s_hat)`` instead of the true state and mode; the
+    estimates are recorded in ``record.controller['x_hat']`` and ``['s_hat']``.
+
+    Controller exceptions and non-finite commands never end the flight: the previous
+    command is held, the failure is counted in ``metadata['controller_failures']`` and
+    logged as an event. A plant that diverges ends the flight early, flagged in
+    ``metadata['diverged']``.
+    """
+    if not callable(controller):
+        raise ValueError(f"controller must be callable as controller(t, x, s), got {type(controller).__name__}")
+    try:
+        duration = float(duration)
+    except (TypeError, ValueError):
+        raise ValueError(f"duration must be a number of seconds, got {duration!r}") from None
+    if not math.isfinite(duration) or duration <= 0:
+        raise ValueError(f"duration must be a positive number of seconds, got {duration!r}")
+    plant = Plant(params) if plant is None else plant
+    plant_rate = _rate("plant rate_hz", plant.rate_hz)
+    ctrl_rate = _rate("control_rate_hz", control_rate_hz)
+    base = math.lcm(plant_rate, ctrl_rate)
+    plant_every, ctrl_every = base // plant_rate, base // ctrl_rate
+    n_ticks = int(round(duration * base))
+    plant.reset(x0, 0.0, s0)
+    if hasattr(controller, "reset"):
+        controller.reset()
+    if estimator is not None:
+        estimator.reset(plant.x, plant.s)
+    x_hat_rows: list = []
+
+    rows: dict[str, list] = {k: [] for k in ("t", "x", "u", "s", "tension", "w")}
+    diag: dict[str, list] = {"t": [], "step_ms": []}
+    events: list[dict] = []
+    failures = 0
+    diverged = False
+    u = hover_input(plant.params)
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+        bar = tqdm(total=n_ticks, desc=f"flight ({getattr(controller, 'name', type(controller).__name__)})",
+                   unit_scale=1.0 / base, unit="s", bar_format="{l_bar}{bar}| {n:.2f}/{total:.2f} s")
+
+    def record(tick: int) -> None:
+        rows["t"].append(tick / base)
+        rows["x"].append(plant.x)
+        rows["u"].append(u.copy())
+        rows["s"].append(plant.s)
+        rows["tension"].append(plant.tension(u))
+        rows["w"].append(plant.w(tick / base))
+
+    tick = 0
+    while True:
+        t = tick / base
+        if tick % ctrl_every == 0 and tick < n_ticks:
+            if estimator is not None:
+                x_in, s_in = estimator.step(t, plant.x, plant.xdot(u), u, plant.s)
+                x_hat_rows.append(x_in)
+            else:
+                x_in, s_in = plant.x, plant.s
+            start = time.perf_counter()
+            try:
+                cmd = np.asarray(controller(t, x_in, s_in), dtype=float).reshape(-1)
+                if cmd.shape != (NU,) or not np.all(np.isfinite(cmd)):
+                    raise FloatingPointError(f"controller returned {cmd!r}, not 4 finite numbers")
+                u = cmd
+            except Exception as exc:  # a failing controller must not end the flight
+                failures += 1
+                if failures <= 20:
+                    events.append({"kind": "controller_failure", "t": t, "error": f"{type(exc).__name__}: {exc}"})
+            diag["step_ms"].append(1e3 * (time.perf_counter() - start))
+            diag["t"].append(t)
+            extra = dict(getattr(controller, "diagnostics", None) or {})
+            if estimator is not None:
+                extra.update({f"est_{k}": v for k, v in (estimator.diagnostics or {}).items()})
+            for k, v in extra.items():
+                diag.setdefault(k, [math.nan] * (len(diag["t"]) - 1)).append(float(v))
+            for k in diag:
+                if len(diag[k]) < len(diag["t"]):
+                    diag[k].append(math.nan)
+        if tick % plant_every == 0:
+            record(tick)
+            if estimator is not None and hasattr(estimator, "on_plant_step") and tick < n_ticks:
+                estimator.on_plant_step(t, plant.x, plant.xdot(u))
+        if tick >= n_ticks:
+            break
+        nxt = min((tick // plant_every + 1) * plant_every, (tick // ctrl_every + 1) * ctrl_every, n_ticks)
+        try:
+            info = plant.step(u, (nxt - tick) / base)
+        except SimulationDiverged as exc:
+            diverged = True
+            events.append({"kind": "diverged", "t": t, "error": str(exc)})
+            break
+        for ev in info.events:
+            events.append(ev)
+        if bar is not None:
+            bar.update(nxt - tick)
+        tick = nxt
+    if bar is not None:
+        bar.close()
+
+    w = np.asarray(rows["w"]).reshape(-1, 9)
+    meta = {
+        "plant_params": plant.params.to_dict(),
+        "plant_rate_hz": plant_rate,
+        "control_rate_hz": ctrl_rate,
+        "duration_s": duration,
+        "seed": seed,
+        "controller": getattr(controller, "name", type(controller).__name__),
+        "controller_config": getattr(controller, "config", lambda: {})() if callable(getattr(controller, "config", None)) else {},
+        "disturbances": [d.to_dict() for d in plant.disturbances],
+        "payload_motion": plant.payload_motion.to_dict() if plant.payload_motion else None,
+        "controller_failures": failures,
+        "estimator": None if estimator is None else {"ideal": bool(getattr(estimator, "ideal", False)),
+                                                     "sensors": getattr(getattr(estimator, "sensors", None), "config", None)
+                                                     and estimator.sensors.config.to_dict()},
+        "diverged": diverged,
+        "environment": environment_info(),
+    }
+    meta.update(metadata or {})
+    return Record(t=np.asarray(rows["t"]), x=np.asarray(rows["x"]), u=np.asarray(rows["u"]),
+                  s=np.asarray(rows["s"]), tension=np.asarray(rows["tension"]),
+                  F_L=w[:, 0:3], F_Q=w[:, 3:6], tau_ext=w[:, 6:9],
+                  controller={**{k: np.asarray(v) for k, v in diag.items()},
+                              **({"x_hat": np.asarray(x_hat_rows)} if estimator is not None else {})},
+                  events=events, metadata=meta)

@@ -1,0 +1,175 @@
+"""``python -m eshpc bench``: how fast the controllers are, measured on this machine.
+
+A benchmark, not a test: it reports numbers (median, p95, p99, max per control step,
+where the time goes, an N sweep, first-build and cached-start times) and never fails on
+them. The 150 Hz real-time budget is 6.67 ms per step.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from eshpc.sim.provenance import environment_info
+
+if TYPE_CHECKING:
+    from typing import Any
+
+__all__ = ["run_bench", "format_bench"]
+
+BUDGET_MS = 1000.0 / 150.0
+
+
+def _stats(ms) -> dict:
+    a = np.asarray(ms, float)
+    a = a[np.isfinite(a)]
+    return {"median_ms": float(np.median(a)), "p95_ms": float(np.percentile(a, 95)),
+            "p99_ms": float(np.percentile(a, 99)), "max_ms": float(a.max()), "steps": int(a.size)}
+
+
+def _flight_timing(controller: str, N: int, duration: float) -> dict:
+    from eshpc.study.flights import fly
+    from eshpc.control.mpc import MpcConfig
+
+    rec, _ = fly(controller, "lissajous", disturbance="force", duration=duration,
+                 controller_options={"cfg": MpcConfig(N=N), "verbose": False})
+    c = rec.controller
+    out = _stats(np.asarray(c["solve_ms"])[1:])
+    for part in ("t_linearize_ms", "t_condense_ms", "t_qp_ms"):
+        out[part.replace("t_", "").replace("_ms", "") + "_median_ms"] = float(np.nanmedian(c[part]))
+    out["qp_iterations_median"] = float(np.nanmedian(c["qp_iterations"]))
+    out["failures"] = int(np.nansum(np.asarray(c["fallback"]) > 0))
+    return out
+
+
+def _converged_timing(duration: float) -> dict:
+    from eshpc.study.flights import fly
+
+    rec, _ = fly("es-hpc-mpc", "lissajous", disturbance="force", disturbance_start=0.5, duration=duration,
+                 controller_options={"solver": "ipopt", "verbose": False})
+    return _stats(np.asarray(rec.controller["solve_ms"])[1:])
+
+
+def _qp_solvers(n: int) -> dict:
+    """DAQP against Clarabel (interior point) on QPs captured from a disturbed flight."""
+    import daqp
+
+    from eshpc.reference.flatness import flat_reference
+    from eshpc.control.mpc import EsHpcMpc
+    from eshpc.params import SystemParams
+    from eshpc.sim.plant import Plant
+    from eshpc.sim.disturbances import StepForce
+    from eshpc.sim.runner import simulate
+    from eshpc.reference.trajectories import Lissajous
+
+    p = SystemParams()
+    ref = flat_reference(p, Lissajous(duration=4.0))
+    c = EsHpcMpc(p, ref, verbose=False)
+    c.solver.keep_qp = True
+    qps = []
+    orig = c.solver.solve
+
+    def spy(*a: Any) -> np.ndarray:
+        u = orig(*a)
+        qps.append(c.solver.last_qp)
+        return u
+
+    c.solver.solve = spy
+    simulate(c, ref.state(0.0), n / 150.0 + 0.01, plant=Plant(p, disturbances=[StepForce(0.6, start=0.3)]))
+    out = {"daqp_ms": [], "clarabel_ms": []}
+    try:
+        import clarabel
+        import scipy.sparse as sp
+    except ImportError:
+        clarabel = None
+    for H, f, A, bu, bl in qps:
+        t = time.perf_counter()
+        daqp.solve(H, f, A, bu, bl, np.zeros(len(bu), dtype=np.int32), iter_limit=2000)
+        out["daqp_ms"].append(1e3 * (time.perf_counter() - t))
+        if clarabel is not None:
+            nvar = len(f)
+            M = np.vstack([np.eye(nvar), A])
+            fu, fl = bu < 1e29, bl > -1e29
+            G = sp.csc_matrix(np.vstack([M[fu], -M[fl]]))
+            h = np.concatenate([bu[fu], -bl[fl]])
+            st = clarabel.DefaultSettings()
+            st.verbose = False
+            t = time.perf_counter()
+            clarabel.DefaultSolver(sp.csc_matrix(np.triu(H)), f, G, h, [clarabel.NonnegativeConeT(len(h))], st).solve()
+            out["clarabel_ms"].append(1e3 * (time.perf_counter() - t))
+    return {k: (_stats(v) if v else None) for k, v in out.items()}
+
+
+_STARTUP = """
+import time; t0 = time.perf_counter()
+import eshpc
+from eshpc.reference.flatness import flat_reference
+from eshpc.control.mpc import EsHpcMpc
+p = eshpc.SystemParams()
+EsHpcMpc(p, flat_reference(p, eshpc.Lissajous(duration=2.0)), verbose=False)
+print(time.perf_counter() - t0)
+"""
+
+
+def _startup(cache: str) -> float:
+    env = dict(os.environ, ESHPC_CACHE=cache)
+    out = subprocess.run([sys.executable, "-c", _STARTUP], env=env, capture_output=True, text=True, timeout=600)
+    if out.returncode != 0:
+        raise RuntimeError(f"start-up benchmark failed:\n{out.stderr[-2000:]}")
+    return float(out.stdout.strip().splitlines()[-1])
+
+
+def run_bench(quick: bool = False, progress: bool = True) -> dict:
+    """Run every measurement; returns a JSON-serialisable dict."""
+    duration = 3.0 if quick else 10.0
+    log = (lambda m: print(m, file=sys.stderr, flush=True)) if progress else (lambda m: None)
+    result = {"budget_ms": BUDGET_MS, "machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
+                                                  "processor": platform.processor() or platform.machine()},
+              "environment": environment_info(), "flight": "Lissajous 2.4 m/s, 0.6 N payload push, "
+                                                            f"{duration:.0f} s at 150 Hz"}
+    with tempfile.TemporaryDirectory() as cache:
+        log("bench: first build (empty cache) ...")
+        result["first_build_s"] = _startup(cache)
+        log("bench: cached start ...")
+        result["cached_start_s"] = _startup(cache)
+    result["controllers"] = {}
+    for name in ("es-hpc-mpc", "baseline"):
+        log(f"bench: {name} at N = 20 ...")
+        result["controllers"][name] = _flight_timing(name, 20, duration)
+    log("bench: converged IPOPT solve of the same OCP ...")
+    result["converged_ipopt"] = _converged_timing(1.0 if quick else 2.0)
+    log("bench: QP solvers on the same condensed QPs ...")
+    result["qp_solvers"] = _qp_solvers(60 if quick else 200)
+    result["horizon_sweep"] = {}
+    for N in (10, 20, 40):
+        log(f"bench: es-hpc-mpc at N = {N} ...")
+        result["horizon_sweep"][str(N)] = _flight_timing("es-hpc-mpc", N, min(duration, 4.0))
+    return result
+
+
+def format_bench(r: dict) -> str:
+    """The result of :func:`run_bench` as a plain-text report."""
+    lines = [f"machine: {r['machine']['platform']}, {r['machine']['cpus']} CPUs; budget {r['budget_ms']:.2f} ms (150 Hz); run it on an otherwise idle machine",
+             f"flight: {r['flight']}",
+             f"first build (empty cache): {r['first_build_s']:.1f} s; cached start: {r['cached_start_s']:.1f} s", "",
+             f"{'controller':14s} {'median':>8s} {'p95':>8s} {'p99':>8s} {'max':>8s}   linearize condense  QP   [ms]"]
+    for name, s in r["controllers"].items():
+        lines.append(f"{name:14s} {s['median_ms']:8.2f} {s['p95_ms']:8.2f} {s['p99_ms']:8.2f} {s['max_ms']:8.2f}   "
+                     f"{s['linearize_median_ms']:8.2f} {s['condense_median_ms']:8.2f} {s['qp_median_ms']:5.2f}")
+    ci = r["converged_ipopt"]
+    lines.append(f"{'IPOPT (conv.)':14s} {ci['median_ms']:8.2f} {ci['p95_ms']:8.2f} {ci['p99_ms']:8.2f} {ci['max_ms']:8.2f}")
+    q = r["qp_solvers"]
+    lines.append("")
+    lines.append(f"QP alone (same condensed QPs): DAQP median {q['daqp_ms']['median_ms']:.2f} ms"
+                 + (f", Clarabel median {q['clarabel_ms']['median_ms']:.2f} ms" if q.get("clarabel_ms") else ""))
+    lines += ["", "ES-HPC-MPC horizon sweep:"]
+    for N, s in r["horizon_sweep"].items():
+        lines.append(f"  N = {N:>3s}: median {s['median_ms']:.2f} ms, p99 {s['p99_ms']:.2f} ms, max {s['max_ms']:.2f} ms")
+    return "\n".join(lines)

@@ -1,0 +1,343 @@
+"""The paper's experiments (Section VI), as functions that fly them and return the flights.
+
+* :func:`lissajous_disturbance` - the simulation figure: Lissajous up to 2.4 m/s, a 0.6 N
+  step force on the payload for 0.5 s; ES-HPC-MPC against the baseline.
+* :func:`line_with_pushes` - robot experiment VI-C1: a straight line up to 2.0 m/s while
+  the payload is pushed upward (the cable goes slack and snaps taut again).
+* :func:`infeasible_step` - robot experiment VI-C2: 1.5 m in 1.5 s; ES-HPC-MPC with the
+  aspect-ratio barrier K against the same controller with a symmetric K (the ablation).
+* :func:`payload_manipulation` - robot experiment VI-C3: hover while a gripper grasps the
+  payload and moves it in all three directions.
+
+Every flight runs on the onboard estimator by default (``state='estimated'``), as on the
+robot. In FAST mode (``ESHPC_FAST=1``) the flights are shortened where that keeps the
+experiment's point (the disturbance still happens); the full durations are the defaults.
+The choices the paper does not state (push strength and timing, gripper path, step
+direction) are the documented defaults of each function.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from eshpc.study.metrics import cbf_series, clf_series
+from eshpc.model.camera import CameraIntrinsics, render_payload_image
+from eshpc.runmode import fast_or_full
+from eshpc.sim.disturbances import PayloadMotion, StepForce
+from eshpc.reference.flatness import FlatReference
+from eshpc.study.flights import fly, summarize
+from eshpc.control.mpc import MpcConfig
+from eshpc.params import SystemParams
+from eshpc.control.perception import PerceptionBarrier, default_barrier
+from eshpc.sim.provenance import environment_info
+from eshpc.sim.record import Record
+from eshpc.state import X
+from eshpc.reference.trajectories import Hover, Lissajous, PointToPoint, StraightLine
+
+if TYPE_CHECKING:
+    from collections.abc import Iterable, Sequence
+
+    from numpy.typing import ArrayLike
+
+__all__ = ["Flight", "Experiment", "lissajous_disturbance", "line_with_pushes", "infeasible_step",
+           "payload_manipulation", "symmetric_barrier", "camera_images", "heading_deg",
+           "robot_verdicts", "hover_push", "swing_angle_deg", "EXPERIMENTS"]
+
+LABELS = {"es-hpc-mpc": "ES-HPC-MPC", "baseline": "baseline (HPA-MPC)", "geometric": "geometric"}
+
+
+@dataclass
+class Flight:
+    """One flight of an experiment with what it is judged by."""
+
+    label: str
+    controller: str
+    record: Record
+    reference: FlatReference
+    barrier: PerceptionBarrier
+    summary: dict = field(default_factory=dict)
+
+    def clf(self) -> dict:
+        """ES-CLF series along the flight (:func:`eshpc.study.metrics.clf_series`) with the MPC's
+        gains: the V that ES-HPC-MPC enforces, evaluated on any controller's flight."""
+        return clf_series(self.record, self.reference, gains=MpcConfig().gains)
+
+    def cbf(self) -> dict:
+        """Barrier h(x) along the flight, for this flight's K."""
+        return cbf_series(self.record, self.reference.params, self.barrier)
+
+    def payload_error(self) -> np.ndarray:
+        """Payload position error x_L - x_L,d (K, 3) [m]."""
+        return self.record.x[:, X.xL] - self.reference.payload_positions(self.record.t)
+
+    def payload_velocity_error(self) -> np.ndarray:
+        """Payload velocity error v_L - v_L,d (K, 3) [m/s]."""
+        ref = self.reference.table(self.record.t)["r"][:, 3:6]
+        return self.record.x[:, X.vL] - ref
+
+
+@dataclass
+class Experiment:
+    """Flights of one experiment plus the settings that define it."""
+
+    name: str
+    title: str
+    flights: dict
+    settings: dict
+    windows: list = field(default_factory=list)  # (start, end, label) of the disturbances [s]
+
+    def table(self) -> list[dict]:
+        """One row of numbers per flight."""
+        rows = []
+        for key, f in self.flights.items():
+            s = f.summary
+            rows.append({"flight": key, "controller": f.label, "payload RMSE [m]": round(s["payload_rmse_m"], 4),
+                         "min h [m^2]": round(s["min_h"], 4), "h < 0 at some time": s["violation"],
+                         "slack share": round(s["slack_share"], 3), "impacts": s["impacts"],
+                         "QP fallbacks": s["solver_failures"], "median step [ms]": round(s["median_step_ms"], 2)})
+        return rows
+
+    def save(self, directory: Path | str) -> Path:
+        """Write each flight's record (``<name>_<flight>.npz``) and a JSON summary with the
+        settings and provenance; returns the JSON path."""
+        d = Path(directory)
+        d.mkdir(parents=True, exist_ok=True)
+        for key, f in self.flights.items():
+            f.record.save(d / f"{self.name}_{key}.npz")
+        out = d / f"{self.name}.json"
+        out.write_text(json.dumps({"experiment": self.name, "title": self.title, "settings": self.settings,
+                                   "windows": self.windows, "flights": {k: {"label": f.label, **f.summary}
+                                                                         for k, f in self.flights.items()},
+                                   "environment": environment_info()}, indent=2, default=str), encoding="utf-8")
+        return out
+
+
+def symmetric_barrier(params: SystemParams = SystemParams()) -> PerceptionBarrier:
+    """The ablation's barrier: K = diag(1, 1, 0), the circle inscribed in the default
+    ellipse (same r_max, so the image's short half-extent bounds every direction)."""
+    b = default_barrier(params)
+    return PerceptionBarrier(r_max=b.r_max, kappa_x=1.0, kappa_y=1.0, alpha=b.alpha)
+
+
+def camera_images(record: Record, times: ArrayLike, intrinsics: CameraIntrinsics = CameraIntrinsics(),
+                  scale: int = 4) -> list[np.ndarray]:
+    """Simulated onboard camera images of the payload at ``times`` [s] (true positions)."""
+    idx = np.clip(np.searchsorted(record.t, np.asarray(times, float)), 0, len(record) - 1)
+    return [render_payload_image(intrinsics, record.x[k, X.xLC], scale=scale) for k in idx]
+
+
+def _flight(key, controller, trajectory, *, barrier=None, cfg: MpcConfig | None = None, label: str | None = None,
+            state="estimated", seed=0, params=SystemParams(), progress=False, **kw) -> tuple[str, Flight]:
+    """One flight judged against its own barrier (``cfg.barrier`` or ``barrier``, else the default)."""
+    cfg = cfg or MpcConfig(barrier=barrier)
+    barrier = cfg.resolved_barrier(params)
+    opts = {} if controller == "geometric" else {"controller_options": {"verbose": False, "cfg": cfg}}
+    rec, ref = fly(controller, trajectory, state=state, seed=seed, params=params, progress=progress, **opts, **kw)
+    summ = summarize(rec, ref, params)
+    cb = cbf_series(rec, params, barrier)
+    summ.update({"min_h": cb["min_h"], "violation": cb["violation"]})
+    return key, Flight(label or LABELS.get(controller, controller), controller, rec, ref, barrier, summ)
+
+
+def _check_state(state):
+    if state not in ("ideal", "estimated"):
+        raise ValueError(f"state must be 'ideal' or 'estimated', got {state!r}")
+
+
+def lissajous_disturbance(*, speed: float = 2.4, magnitude: float = 0.6, push_duration: float = 0.5,
+                          duration: float | None = None, start: float | None = None, state: str = "estimated",
+                          controllers: Sequence[str] = ("es-hpc-mpc", "baseline"), seed: int = 0,
+                          progress: bool = False) -> Experiment:
+    """Section VI-B's figure: both controllers on a Lissajous with peak speed ``speed`` and a
+    ``magnitude`` N step force on the payload along world +x from ``start`` for
+    ``push_duration`` s (defaults: a 12 s flight, force at 6 s; FAST: 7 s, force at 3 s)."""
+    _check_state(state)
+    duration = fast_or_full(7.0, 12.0) if duration is None else duration
+    start = fast_or_full(3.0, 6.0) if start is None else start
+    traj = Lissajous(peak_speed=speed, duration=duration)
+    push = [StepForce(magnitude, (1.0, 0.0, 0.0), start=start, duration=push_duration)]
+    flights = dict(_flight(c, c, traj, disturbance=push, state=state, seed=seed, progress=progress)
+                   for c in controllers)
+    return Experiment("lissajous_disturbance", f"Lissajous up to {speed} m/s, {magnitude} N step force for "
+                      f"{push_duration} s", flights,
+                      {"speed": speed, "magnitude": magnitude, "push_duration": push_duration, "duration": duration,
+                       "start": start, "state": state, "seed": seed, "controllers": list(controllers)},
+                      [(start, start + push_duration, f"{magnitude} N push")])
+
+
+def line_with_pushes(*, max_speed: float = 2.0, push_times: Iterable[float] | None = None, push_force: float = 1.6,
+                     push_duration: float = 0.15, state: str = "estimated",
+                     controllers: Sequence[str] = ("es-hpc-mpc", "baseline"), seed: int = 0,
+                     progress: bool = False) -> Experiment:
+    """Section VI-C1: a straight line along world x accelerating to ``max_speed`` m/s, with
+    upward pushes of ``push_force`` N on the payload for ``push_duration`` s at ``push_times``
+    (default 2.0 and 4.0 s: during the acceleration and the cruise). The payload weighs
+    m_L g = 1.01 N, so a 1.6 N push lifts it at ~5.7 m/s^2: the cable goes slack for a few
+    tenths of a second and snaps taut again with an inelastic impact."""
+    _check_state(state)
+    push_times = (2.0, 4.0) if push_times is None else tuple(push_times)
+    traj = StraightLine(max_speed=max_speed, length=max(6.0, 3.2 * max_speed), duration=7.0)
+    pushes = [StepForce(push_force, (0.0, 0.0, 1.0), start=t0, duration=push_duration) for t0 in push_times]
+    flights = dict(_flight(c, c, traj, disturbance=pushes, state=state, seed=seed, progress=progress)
+                   for c in controllers)
+    return Experiment("line_with_pushes", f"Straight line up to {max_speed} m/s with upward pushes on the payload",
+                      flights, {"max_speed": max_speed, "push_times": list(push_times), "push_force": push_force,
+                                "push_duration": push_duration, "state": state, "seed": seed,
+                                "controllers": list(controllers)},
+                      [(t0, t0 + push_duration, "push") for t0 in push_times])
+
+
+def infeasible_step(*, distance: float = 1.5, move_time: float = 1.5, state: str = "estimated", seed: int = 0,
+                    include_baseline: bool = True, progress: bool = False) -> Experiment:
+    """Section VI-C2: a rest-to-rest move of ``distance`` m in ``move_time`` s along world x
+    with the yaw reference fixed at 0, so the payload swings along the body x axis, which
+    the downward camera sees along its *short* image axis (camera y = -body x). Flights:
+    ES-HPC-MPC with the aspect-ratio K, ES-HPC-MPC with a symmetric K (the ablation), and
+    (optionally) the baseline."""
+    _check_state(state)
+    traj = PointToPoint(distance=distance, move_time=move_time, t0=1.0, duration=fast_or_full(4.0, 5.0))
+    p = SystemParams()
+    specs = [("aspect_K", "es-hpc-mpc", default_barrier(p), "ES-HPC-MPC, aspect-ratio K"),
+             ("symmetric_K", "es-hpc-mpc", symmetric_barrier(p), "ES-HPC-MPC, symmetric K")]
+    if include_baseline:
+        specs.append(("baseline", "baseline", default_barrier(p), LABELS["baseline"]))
+    flights = dict(_flight(key, c, traj, barrier=b, label=label, state=state, seed=seed, progress=progress)
+                   for key, c, b, label in specs)
+    return Experiment("infeasible_step", f"{distance} m in {move_time} s", flights,
+                      {"distance": distance, "move_time": move_time, "state": state, "seed": seed,
+                       "barriers": {k: b.to_dict() for k, _, b, _ in specs}},
+                      [(1.0, 1.0 + move_time, "move")])
+
+
+def payload_manipulation(*, offsets: Sequence[Sequence[float]] | None = None, state: str = "estimated",
+                         controllers: Sequence[str] = ("es-hpc-mpc", "baseline"), seed: int = 0,
+                         progress: bool = False) -> Experiment:
+    """Section VI-C3: hover at (0, 0, 1) m while a gripper grasps the payload at t = 1 s and
+    moves it (minimum-jerk segments of 1.5 s, 1 s pauses) up by 0.25 m (the cable goes
+    slack), then +0.3 m in x, +0.3 m in y, and back, and releases it."""
+    _check_state(state)
+    offsets = ((0.0, 0.0, 0.25), (0.3, 0.0, 0.25), (0.3, 0.3, 0.25), (0.0, 0.0, 0.0)) if offsets is None else offsets
+    motion = PayloadMotion(offsets=offsets, grasp_time=1.0, segment_time=1.5, hold_time=1.0)
+    duration = motion.release_time + 2.0
+    traj = Hover(position=(0.0, 0.0, 1.0), duration=duration)
+    flights = dict(_flight(c, c, traj, payload_motion=motion, state=state, seed=seed, progress=progress)
+                   for c in controllers)
+    return Experiment("payload_manipulation", "Hover while a gripper moves the payload", flights,
+                      {"motion": motion.to_dict(), "state": state, "seed": seed, "controllers": list(controllers)},
+                      [(motion.grasp_time, motion.release_time, "payload held")])
+
+
+def hover_push(*, magnitude: float = 0.6, duration: float | None = None, state: str = "ideal", seed: int = 0,
+               progress: bool = False) -> Experiment:
+    """A diagnostic, not a paper experiment: the Table I push (0.6 N on the payload along +x
+    for 0.5 s, at t = 1 s) while hovering, for ES-HPC-MPC, ES-HPC-MPC without its barrier
+    (CBF slack penalties ~0) and the baseline. Separates what the barrier does to the swing
+    from what the moving reference does."""
+    _check_state(state)
+    duration = fast_or_full(6.0, 10.0) if duration is None else duration
+    traj = Hover(position=(0.0, 0.0, 1.0), duration=duration)
+    push = [StepForce(magnitude, (1.0, 0.0, 0.0), start=1.0, duration=0.5)]
+    flights = dict(_flight(key, c, traj, cfg=cfg, label=label, disturbance=push, state=state, seed=seed,
+                           progress=progress)
+                   for key, c, cfg, label in (("es-hpc-mpc", "es-hpc-mpc", MpcConfig(), "ES-HPC-MPC"),
+                                              ("es-no-cbf", "es-hpc-mpc", MpcConfig(cbf_slack=(1e-6, 1e-6)),
+                                               "ES-HPC-MPC without CBF"),
+                                              ("baseline", "baseline", MpcConfig(), LABELS["baseline"])))
+    return Experiment("hover_push", f"Hover, {magnitude} N push on the payload at 1 s", flights,
+                      {"magnitude": magnitude, "duration": duration, "state": state, "seed": seed},
+                      [(1.0, 1.5, f"{magnitude} N push")])
+
+
+def swing_angle_deg(record: Record) -> np.ndarray:
+    """Angle between the cable and the vertical [deg] at each sample."""
+    d = record.x[:, X.xL] - record.x[:, X.xQ]
+    return np.degrees(np.arctan2(np.linalg.norm(d[:, :2], axis=1), -d[:, 2]))
+
+
+#: experiment name -> the function that runs it (``python -m eshpc experiment NAME``)
+EXPERIMENTS = {"lissajous_disturbance": lissajous_disturbance, "line_with_pushes": line_with_pushes,
+               "infeasible_step": infeasible_step, "payload_manipulation": payload_manipulation,
+               "hover_push": hover_push}
+
+
+def _visible_share(f: Flight, intrinsics: CameraIntrinsics = CameraIntrinsics()) -> float:
+    """Share of samples at which the payload projects inside the image (true state)."""
+    from eshpc.model.camera import project
+
+    return float(np.mean([project(intrinsics, p)[1] for p in f.record.x[:, X.xLC]]))
+
+
+def heading_deg(record: Record) -> np.ndarray:
+    """Unwrapped heading of the body x axis projected on the ground [deg]."""
+    w, x, y, z = record.x[:, X.q].T
+    r10, r00 = 2 * (x * y + w * z), 1 - 2 * (y * y + z * z)  # the body x axis in the world frame
+    return np.degrees(np.unwrap(np.arctan2(r10, r00)))
+
+
+def _v(ok: bool, partly: bool = False) -> str:
+    return "reproduced" if ok else ("partly" if partly else "not reproduced")
+
+
+def robot_verdicts(line: Experiment | None = None, step: Experiment | None = None,
+                   manip: Experiment | None = None) -> list[dict]:
+    """The claims of Section VI-C, each with a verdict computed from the flights by a fixed
+    rule (stated in the claim's ``test`` column)."""
+    out = []
+    if line is not None:
+        f = line.flights["es-hpc-mpc"]
+        V = f.clf()["V"]
+        t = f.record.t
+        settled = []
+        for t0, t1, _ in line.windows:
+            win = (t >= t0) & (t < t1 + 0.5)
+            later = (t >= t1 + 1.5) & (t < t1 + 1.7)
+            settled.append(bool(later.any() and V[later].max() < 0.25 * V[win].max()))
+        h = f.cbf()["h"]
+        slack = bool((f.record.s == 0).any()) and len(f.record.impacts()) > 0
+        out.append({"experiment": "line with pushes", "claim": "stable through the slack-to-taut transitions",
+                    "test": "V 1.5 s after each push below 25 % of its peak during it",
+                    "result": f"{sum(settled)}/{len(settled)} pushes" + ("" if slack else " (no slack occurred)"),
+                    "verdict": _v(all(settled) and slack, any(settled))})
+        out.append({"experiment": "line with pushes", "claim": "the perception constraint is maintained",
+                    "test": "min h >= 0 over the flight", "result": f"min h = {h.min():.4f}",
+                    "verdict": _v(h.min() >= 0, h.min() > -0.01)})
+        vis = _visible_share(f)
+        out.append({"experiment": "line with pushes", "claim": "the camera images always contain the payload",
+                    "test": "payload projects inside the 1280 x 720 image at every sample",
+                    "result": f"{100 * vis:.1f} % of samples", "verdict": _v(vis == 1.0, vis > 0.95)})
+    if step is not None:
+        a, s = step.flights["aspect_K"], step.flights["symmetric_K"]
+        ya, ys = np.abs(heading_deg(a.record)).max(), np.abs(heading_deg(s.record)).max()
+        wa = np.abs(a.record.x[:, X.omega][:, 2]).max()
+        out.append({"experiment": "infeasible step", "claim": "the controller raises omega_z to turn the camera's "
+                    "wide axis into the motion", "test": "heading change >= 30 deg with the aspect-ratio K",
+                    "result": f"peak yaw rate {wa:.2f} rad/s, heading change {ya:.0f} deg (symmetric K: {ys:.0f} deg)",
+                    "verdict": _v(ya >= 30.0, ya >= 10.0)})
+        h = a.cbf()["h"]
+        below = (h < 0).sum() / a.record.metadata["plant_rate_hz"]
+        out.append({"experiment": "infeasible step", "claim": "the perception constraint is met during the move",
+                    "test": "min h >= 0 (aspect-ratio K); partly: below 0 for less than 0.2 s",
+                    "result": f"min h = {h.min():.4f}, {1e3 * below:.0f} ms below 0",
+                    "verdict": _v(h.min() >= 0, below < 0.2)})
+    if manip is not None:
+        es = manip.flights["es-hpc-mpc"]
+        h = es.cbf()["h"]
+        out.append({"experiment": "payload manipulation", "claim": "the payload stays in the field of view",
+                    "test": "min h >= 0 while the payload is moved", "result": f"min h = {h.min():.4f}",
+                    "verdict": _v(h.min() >= 0, _visible_share(es) == 1.0)})
+        if "baseline" in manip.flights:
+            def follow(f: Flight) -> float:
+                held = (f.record.t > manip.windows[0][0]) & (f.record.t < manip.windows[0][1])
+                off = np.linalg.norm((f.record.x[:, X.xQ] - f.record.x[:, X.xL])[:, :2], axis=1)
+                return float(np.sqrt(np.mean(off[held] ** 2)))
+            fe, fb = follow(es), follow(manip.flights["baseline"])
+            out.append({"experiment": "payload manipulation", "claim": "the quadrotor follows the payload faster "
+                        "than HPA-MPC", "test": "RMS horizontal quadrotor-payload offset while held: smaller",
+                        "result": f"ES-HPC-MPC {100 * fe:.1f} cm, baseline {100 * fb:.1f} cm",
+                        "verdict": _v(fe < 0.9 * fb, fe < fb)})
+    return out

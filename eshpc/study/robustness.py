@@ -1,0 +1,256 @@
+"""Where the controllers and the estimator stop working: fault injection, disturbance
+limits and long flights. Every flight that goes wrong is a result (counted, classified),
+never an exception or a NaN in a table.
+
+* :func:`fault_flights` - ES-HPC-MPC on a Lissajous under one injected fault per flight:
+  camera blackouts, spurious detections (with and without the EKF's gate), a VIO dropout,
+  IMU bias steps, and QP failures or NaN solutions injected into the MPC's solver.
+* :func:`limit_map` - force magnitude x direction (and moment magnitude) x payload-mass
+  mismatch, per controller: each flight classified ``ok``, ``left view``, ``diverged`` or
+  ``crashed``.
+* :func:`long_flight` - one long flight: taut-constraint and quaternion drift, step times
+  early against late, and the process's memory.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from eshpc.study.metrics import cbf_series, payload_estimate_error, payload_rmse
+from eshpc.runmode import fast_or_full
+from eshpc.sim.disturbances import StepForce, StepMoment
+from eshpc.params import SystemParams
+from eshpc.control.perception import default_barrier
+from eshpc.estimation.sensors import SensorConfig
+from eshpc.state import X
+from eshpc.reference.trajectories import Lissajous
+
+if TYPE_CHECKING:
+    from collections.abc import Iterable, Sequence
+
+__all__ = ["FAULTS", "fault_flights", "OUTCOMES", "limit_map", "classify", "long_flight", "run_specs",
+           "detector_chatter"]
+
+#: name -> (sensor configuration, estimator options, solver fault) of each injected fault; the
+#: windowed faults start at t = 3 s, the spurious detections are on for the whole flight
+FAULTS = {
+    "none": (SensorConfig(), {}, None),
+    "camera blackout 0.5 s": (SensorConfig(blackouts=((3.0, 3.5),)), {}, None),
+    "camera blackout 2 s": (SensorConfig(blackouts=((3.0, 5.0),)), {}, None),
+    "10 % spurious detections": (SensorConfig(camera_outlier_rate=0.1), {}, None),
+    "10 % spurious detections, gated EKF": (SensorConfig(camera_outlier_rate=0.1), {"outlier_gate": 50.0}, None),
+    "VIO dropout 1 s": (SensorConfig(vio_dropouts=((3.0, 4.0),)), {}, None),
+    "gyro bias step 0.05 rad/s": (SensorConfig(imu_bias_steps=((3.0, (0.05, 0.0, 0.0), (0.0, 0.0, 0.0)),)), {}, None),
+    "accel bias step 0.3 m/s^2": (SensorConfig(imu_bias_steps=((3.0, (0.0, 0.0, 0.0), (0.3, 0.0, 0.0)),)), {}, None),
+    "QP fails for 0.1 s": (SensorConfig(), {}, ("fail", 3.0, 3.1)),
+    "NaN solution for 0.1 s": (SensorConfig(), {}, ("nan", 3.0, 3.1)),
+    "QP fails for 1 s": (SensorConfig(), {}, ("fail", 3.0, 4.0)),
+}
+
+
+def _inject(controller, fault) -> None:
+    """Make the MPC's solver fail (raise) or return NaN inside a time window [s]."""
+    from eshpc.control.mpc.rti import QpFailure
+
+    kind, a, b = fault
+    real = controller.solver.solve
+
+    def solve(x0: np.ndarray, s: int, R: np.ndarray, RD: np.ndarray, UREF: np.ndarray) -> np.ndarray:
+        if a <= controller._t_prev < b:  # the controller stamps the time before it solves
+            if kind == "fail":
+                raise QpFailure("injected failure")
+            return np.full(4, np.nan)
+        return real(x0, s, R, RD, UREF)
+
+    controller.solver.solve = solve
+
+
+def _flight(spec: dict) -> dict:
+    """One flight of a sweep from a picklable spec; never raises."""
+    from eshpc.study.flights import fly
+
+    start = time.perf_counter()
+    out = {k: v for k, v in spec.items()
+           if k not in ("disturbances", "sensor_config", "estimator_options", "keep_record")}
+    try:
+        p = SystemParams()
+        state = spec.get("state", "estimated")
+        fault = spec.get("solver_fault")
+        rec, ref = fly(spec["controller"], Lissajous(peak_speed=spec.get("speed", 2.0), duration=spec["duration"]),
+                       disturbance=spec.get("disturbances", ()), mass_factor=spec.get("mass_factor", 1.0),
+                       seed=spec.get("seed", 0), state=state, sensor_config=spec.get("sensor_config"),
+                       estimator_options=spec.get("estimator_options"),
+                       controller_options=None if spec["controller"] == "geometric" else {"verbose": False},
+                       controller_hook=(lambda c: _inject(c, fault)) if fault else None)
+        cb = cbf_series(rec, p, default_barrier(p))
+        err = np.linalg.norm(rec.x[:, X.xL] - ref.payload_positions(rec.t), axis=1)
+        fb = np.asarray(rec.controller.get("fallback", [0.0]))
+        out.update({"payload_rmse_m": payload_rmse(rec, ref), "final_error_m": float(err[-50:].mean()),
+                    "min_h": cb["min_h"], "violation": cb["violation"], "diverged": bool(rec.metadata["diverged"]),
+                    "min_quad_height_m": float(rec.x[:, X.xQ][:, 2].min()),
+                    "fallbacks": int(np.nansum(fb > 0)), "hover_fallbacks": int(np.nansum(fb == 2)),
+                    "controller_failures": int(rec.metadata["controller_failures"]), "error": None})
+        if spec.get("keep_record"):
+            out["record"] = rec
+            out["reference"] = ref
+        if state == "estimated":
+            out["max_payload_estimate_error_m"] = float(np.abs(payload_estimate_error(rec)[1]).max())
+    except Exception as exc:  # noqa: BLE001 - a flight that cannot even run is reported
+        out.update({"payload_rmse_m": math.nan, "error": f"{type(exc).__name__}: {exc}", "diverged": True})
+    out["outcome"] = classify(out)
+    out["wall_s"] = time.perf_counter() - start
+    return out
+
+
+#: the outcome classes of a limit-map flight, in order of severity (rules in :func:`classify`)
+OUTCOMES = ("ok", "left view", "diverged", "crashed")
+
+
+def classify(r: dict) -> str:
+    """``crashed``: the plant diverged or the quadrotor fell below 0.3 m (1.2 m under the
+    reference); ``diverged``: the payload ends more than 0.5 m off its reference;
+    ``left view``: h < 0 at some time; ``ok`` otherwise."""
+    if r.get("error") or r.get("diverged") or r.get("min_quad_height_m", 1.0) < 0.3:
+        return "crashed"
+    if not (r.get("final_error_m", math.inf) < 0.5):
+        return "diverged"
+    if r.get("violation"):
+        return "left view"
+    return "ok"
+
+
+def run_specs(specs: Iterable[dict], jobs: int = 1, progress: bool = False) -> list[dict]:
+    """Fly every spec (a dict: controller, duration, disturbances, mass_factor, state,
+    sensor_config, estimator_options, solver_fault, seed), in parallel over ``jobs``."""
+    from eshpc.sim.parallel import map_flights
+    from eshpc.study.table1 import _warm_cache
+
+    if isinstance(jobs, bool) or not (isinstance(jobs, int) and jobs >= 1):
+        raise ValueError(f"jobs must be a whole number >= 1, got {jobs!r}")
+    _warm_cache()
+    return map_flights(_flight, specs, jobs=jobs, progress=progress)
+
+
+def fault_flights(*, faults: Iterable[str] = tuple(FAULTS), controller: str = "es-hpc-mpc",
+                  duration: float | None = None, jobs: int = 1, seed: int = 0) -> list[dict]:
+    """One flight per fault (Lissajous at 2.0 m/s, on the estimator; windowed faults from
+    t = 3 s, spurious detections throughout); each result keeps its ``record`` and
+    ``reference`` for plotting."""
+    duration = fast_or_full(6.0, 10.0) if duration is None else duration
+    specs = []
+    for name in faults:
+        if name not in FAULTS:
+            raise ValueError(f"unknown fault {name!r}; valid: {', '.join(FAULTS)}")
+        cfg, est_opts, solver_fault = FAULTS[name]
+        specs.append({"fault": name, "controller": controller, "duration": duration, "sensor_config": cfg,
+                      "estimator_options": est_opts, "solver_fault": solver_fault, "seed": seed, "speed": 2.0,
+                      "keep_record": True})
+    return run_specs(specs, jobs=jobs)
+
+
+_DIRS = {"+x": (1.0, 0.0, 0.0), "+y": (0.0, 1.0, 0.0), "+z": (0.0, 0.0, 1.0), "-z": (0.0, 0.0, -1.0)}
+
+
+def limit_map(*, controllers: Iterable[str] = ("es-hpc-mpc", "baseline", "geometric"),
+              forces: Sequence[float] = (0.6, 1.2, 1.8, 2.4), directions: Sequence[str] = ("+x", "+y", "+z", "-z"),
+              moments: Sequence[float] = (0.04, 0.08, 0.16), mass_factors: Sequence[float] = (1.0, 1.5),
+              duration: float | None = None, state: str = "estimated", jobs: int = 1) -> list[dict]:
+    """Every controller against payload forces (magnitude x direction, 0.5 s at t = 3 s) and
+    quadrotor moments (about body x), at each payload-mass factor; Lissajous at 2.0 m/s."""
+    duration = fast_or_full(6.0, 8.0) if duration is None else duration
+    for d in directions:
+        if d not in _DIRS:
+            raise ValueError(f"unknown direction {d!r}; valid: {', '.join(_DIRS)}")
+    specs = []
+    for c in controllers:
+        for m in mass_factors:
+            for f in forces:
+                for d in directions:
+                    specs.append({"controller": c, "mass_factor": m, "kind": "force", "magnitude": f, "direction": d,
+                                  "duration": duration, "state": state, "speed": 2.0,
+                                  "disturbances": [StepForce(f, _DIRS[d], start=3.0, duration=0.5)]})
+            for mo in moments:
+                specs.append({"controller": c, "mass_factor": m, "kind": "moment", "magnitude": mo, "direction": "body x",
+                              "duration": duration, "state": state, "speed": 2.0,
+                              "disturbances": [StepMoment(mo, (1.0, 0.0, 0.0), start=3.0, duration=0.5)]})
+    return run_specs(specs, jobs=jobs)
+
+
+@dataclass
+class LongFlightResult:
+    """What :func:`long_flight` measured: drifts, step times early and late, memory, error and wall time."""
+
+    controller: str
+    duration_s: float
+    max_taut_length_error_m: float
+    max_quaternion_norm_error: float
+    step_ms_first_minute: tuple  # (median, p99)
+    step_ms_last_minute: tuple
+    rss_mb_start: float
+    rss_mb_end: float
+    record_mb: float
+    payload_rmse_m: float
+    wall_s: float
+
+
+def _rss_mb() -> float:
+    try:
+        with open("/proc/self/statm") as fh:
+            return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+    except OSError:
+        return math.nan
+
+
+def long_flight(controller: str = "es-hpc-mpc", minutes: float | None = None, state: str = "ideal",
+                speed: float = 2.0) -> LongFlightResult:
+    """A Lissajous flown for ``minutes`` (default 10; FAST 1): does anything drift or grow?"""
+    from eshpc.study.flights import fly
+
+    minutes = fast_or_full(1.0, 10.0) if minutes is None else minutes
+    if not (isinstance(minutes, (int, float)) and math.isfinite(minutes) and minutes > 0):
+        raise ValueError(f"minutes must be a positive number, got {minutes!r}")
+    rss0 = _rss_mb()
+    start = time.perf_counter()
+    opts = {} if controller == "geometric" else {"controller_options": {"verbose": False}}
+    rec, ref = fly(controller, Lissajous(peak_speed=speed, duration=60.0 * minutes), state=state, **opts)
+    wall = time.perf_counter() - start
+    d = np.linalg.norm(rec.x[:, X.xL] - rec.x[:, X.xQ], axis=1)
+    taut = rec.s == 1
+    steps = np.asarray(rec.controller["step_ms"])[1:]
+    tc = np.asarray(rec.controller["t"])[1:]
+    first, last = steps[tc < 60.0], steps[tc >= tc[-1] - 60.0]
+    stat = lambda a: (float(np.median(a)), float(np.percentile(a, 99)))  # noqa: E731
+    rec_mb = sum(a.nbytes for a in (rec.t, rec.x, rec.u, rec.s, rec.tension)) / 2**20
+    return LongFlightResult(controller, float(rec.t[-1]), float(np.abs(d[taut] - ref.params.l).max()) if taut.any() else 0.0,
+                            float(np.abs(np.linalg.norm(rec.x[:, X.q], axis=1) - 1).max()), stat(first), stat(last),
+                            rss0, _rss_mb(), rec_mb, payload_rmse(rec, ref), wall)
+
+
+def detector_chatter(*, amplitude: float = 0.01, frequency: float = 1.0, noise: float = 0.01,
+                     duration: float | None = None, seed: int = 0, l: float = SystemParams().l) -> dict:
+    """The mode detector fed a cable length hovering at its threshold: d(t) = l - eps +
+    amplitude sin(2 pi frequency t) + white noise of ``noise`` m at the estimator's 150 Hz.
+    Counts the switches of a bare threshold (the paper's condition without the filter),
+    of the threshold after the low-pass filter, and of the detector (filter + hysteresis)."""
+    from eshpc.estimation.filters import ModeDetector
+
+    duration = fast_or_full(5.0, 20.0) if duration is None else duration
+    rng = np.random.default_rng(seed)
+    det = ModeDetector(l)
+    lowpass = ModeDetector(l, hysteresis=0.0)
+    dt = 1.0 / 150.0
+    t = np.arange(0.0, duration, dt)
+    d = l - det.eps + amplitude * np.sin(2 * np.pi * frequency * t) + rng.normal(0.0, noise, len(t))
+    bare = (d >= l - det.eps).astype(int)
+    filt = np.array([lowpass.update(v, dt) for v in d])
+    s_hat = np.array([det.update(v, dt) for v in d])
+    count = lambda a: int(np.abs(np.diff(a)).sum())  # noqa: E731
+    return {"t": t, "distance": d, "bare": bare, "lowpass": filt, "detector": s_hat, "threshold": l - det.eps,
+            "hysteresis": det.hysteresis, "switches": {"bare threshold": count(bare), "low-pass only": count(filt),
+                                                         "low-pass + hysteresis": count(s_hat)}}

@@ -1,0 +1,350 @@
+"""The simulation study of the paper's Table I: Lissajous trajectories with peak speeds spread
+over 1.5-3.5 m/s, four scenarios, each controller; payload RMSE (mean +- std over trials) and
+the perception violation rate (share of trials with h(x) < 0 at some time).
+
+Scenarios (Section VI-B): ``ideal`` (plant = model), ``mass`` (plant payload mass +50 %),
+``force`` (0.6 N step on the payload along world +x for 0.5 s, at ``disturbance_start``),
+``moment`` (0.04 N m step on the quadrotor about its body x axis for 0.5 s).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from eshpc.sim.provenance import environment_info
+
+if TYPE_CHECKING:
+    from collections.abc import Iterable, Sequence
+
+    from numpy.typing import ArrayLike
+
+__all__ = ["PAPER_TABLE1", "SCENARIOS", "Trial", "trials", "run_trial", "run_table1", "aggregate", "write_results",
+           "load_results", "load_rows"]
+
+#: the four scenarios of Table I: nominal, +50 % payload mass, 0.6 N force on the payload, 0.04 N m moment
+SCENARIOS = ("ideal", "mass", "force", "moment")
+
+#: the paper's Table I: (ES-HPC-MPC mean, std, baseline mean, std, reduction %, violations ES, baseline)
+PAPER_TABLE1 = {
+    "ideal": {"es-hpc-mpc": (0.049, 0.001, 0.0), "baseline": (0.076, 0.004, 0.0), "reduction": 35.5},
+    "mass": {"es-hpc-mpc": (0.091, 0.003, 0.0), "baseline": (0.085, 0.003, 0.0), "reduction": -7.1},
+    "force": {"es-hpc-mpc": (0.052, 0.001, 0.0), "baseline": (0.120, 0.040, 0.10), "reduction": 56.7},
+    "moment": {"es-hpc-mpc": (0.049, 0.001, 0.0), "baseline": (0.0855, 0.013, 0.10), "reduction": 42.7},
+}
+
+
+@dataclass(frozen=True)
+class Trial:
+    """One flight of the Table I grid: scenario, controller, peak speed, seed and settings."""
+
+    scenario: str
+    controller: str
+    speed: float
+    index: int
+    seed: int
+    duration: float
+    state: str
+    disturbance_start: float
+    variant: str = "default"
+
+
+#: Departures from the settings of record, for investigating where the reproduction and the
+#: paper disagree (the chapter *Simulation study*). Each is one change; none is the default.
+VARIANTS = {
+    "default": "the settings of record",
+    "true-state": "fly on the true state instead of the onboard estimate",
+    "horizon-N40": "MPC horizon N = 40 (0.8 s) instead of 20 (0.4 s)",
+    "horizon-N10-1s": "N = 10 steps of 0.1 s (1 s), like the group's acados payload MPC",
+    "force-0.5N": "the lower end of the paper's force range: 0.5 N instead of 0.6 N",
+    "force-0.7N": "the upper end of the paper's force range: 0.7 N instead of 0.6 N",
+    "force-on-quadrotor": "the step force acts on the quadrotor instead of the payload",
+    "payload-loop-x2": "ES-CLF payload gains from a payload loop twice as fast (w_load 4.4 rad/s)",
+    "payload-loop-x4": "ES-CLF payload gains from a payload loop four times as fast (w_load 8.8 rad/s)",
+    "no-cbf": "CBF slack penalties ~0 (1e-6): the barrier switched off, only the ES-CLF parts remain",
+    "no-clf-constraint": "CLF slack penalties ~0 (1e-8): the decay constraint switched off, the ES-CLF cost kept",
+    "light-inputs": "ES-HPC-MPC's input weights / 100: the ES-CLF cost dominates the input regularisation",
+    "hard-cbf": "CBF slack penalties x100 (1e2, 1e2): the barrier nearly hard",
+    "cbf-first-node": "the CBF row only at the first predicted node (a safety filter) instead of all N",
+    "cbf-alpha-5": "CBF rate alpha = 5 1/s instead of 1 (the barrier lets h fall faster)",
+    "barrier-dev-code": "the development code's barrier: a circle, r_max = 0.30 m, K = diag(1, 1, 0)",
+}
+
+
+def variant_options(variant: str, controller: str) -> tuple[dict, dict]:
+    """(extra arguments of :func:`eshpc.study.flights.fly`, controller options) of a variant."""
+    if variant not in VARIANTS:
+        raise ValueError(f"unknown variant {variant!r}; valid: {', '.join(VARIANTS)}")
+    from dataclasses import replace
+
+    from eshpc.control.payload_geometric import GeometricGains, clf_gains_for
+    from eshpc.control.mpc import MpcConfig
+    from eshpc.params import SystemParams
+    from eshpc.control.perception import PerceptionBarrier, default_barrier
+
+    fly_kw, cfg = {}, None
+    if variant == "true-state":
+        fly_kw["state"] = "ideal"
+    elif variant == "horizon-N40":
+        cfg = MpcConfig(N=40)
+    elif variant == "horizon-N10-1s":
+        cfg = MpcConfig(N=10, dt=0.1)
+    elif variant in ("payload-loop-x2", "payload-loop-x4") and controller == "es-hpc-mpc":
+        f = 2.0 if variant.endswith("x2") else 4.0
+        g = GeometricGains()
+        cfg = MpcConfig(gains=clf_gains_for(replace(g, w_load=f * g.w_load), SystemParams()))
+    elif variant == "no-cbf" and controller == "es-hpc-mpc":
+        cfg = MpcConfig(cbf_slack=(1e-6, 1e-6))
+    elif variant == "no-clf-constraint" and controller == "es-hpc-mpc":
+        cfg = MpcConfig(clf_slack=(1e-8, 1e-8))
+    elif variant == "light-inputs" and controller == "es-hpc-mpc":
+        cfg = MpcConfig(input_weight=tuple(w / 100 for w in MpcConfig().input_weight))
+    elif variant == "hard-cbf" and controller == "es-hpc-mpc":
+        cfg = MpcConfig(cbf_slack=(100.0, 100.0))
+    elif variant == "cbf-first-node" and controller == "es-hpc-mpc":
+        cfg = MpcConfig(cbf_nodes=1)
+    elif variant == "cbf-alpha-5" and controller == "es-hpc-mpc":
+        cfg = MpcConfig(barrier=replace(default_barrier(SystemParams()), alpha=5.0))
+    elif variant == "barrier-dev-code" and controller == "es-hpc-mpc":
+        cfg = MpcConfig(barrier=PerceptionBarrier(r_max=0.30, kappa_x=1.0, kappa_y=1.0, alpha=1.0))
+    if controller == "geometric":
+        return fly_kw, {}
+    opts = {"verbose": False}
+    if cfg is not None:
+        opts["cfg"] = cfg
+    return fly_kw, opts
+
+
+def trials(n_trials: int = 20, controllers: Sequence[str] = ("es-hpc-mpc", "baseline", "geometric"),
+           scenarios: Sequence[str] = SCENARIOS, duration: float = 12.0, state: str = "estimated",
+           disturbance_start: float = 6.0, seed: int = 0, variant: str = "default",
+           speeds: ArrayLike | None = None) -> list[Trial]:
+    """The grid of trials: ``n_trials`` peak speeds evenly over 1.5-3.5 m/s (or the given
+    ``speeds``) per scenario and controller, each trial seeded from ``seed`` and its index
+    (the same sensor noise for every controller)."""
+    if not (isinstance(n_trials, int) and n_trials >= 1):
+        raise ValueError(f"n_trials must be a whole number >= 1, got {n_trials!r}")
+    if variant not in VARIANTS:
+        raise ValueError(f"unknown variant {variant!r}; valid: {', '.join(VARIANTS)}")
+    for s in scenarios:
+        if s not in SCENARIOS:
+            raise ValueError(f"unknown scenario {s!r}; valid: {', '.join(SCENARIOS)}")
+    if speeds is None:
+        speeds = np.linspace(1.5, 3.5, n_trials) if n_trials > 1 else np.array([2.5])
+    speeds = np.asarray(speeds, dtype=float).reshape(-1)
+    if len(speeds) != n_trials or not np.all(np.isfinite(speeds) & (speeds > 0)):
+        raise ValueError(f"speeds must be {n_trials} positive peak speeds [m/s], got {list(speeds)!r}")
+    return [Trial(s, c, float(v), i, seed * 1000 + i, duration, state, disturbance_start, variant)
+            for s in scenarios for c in controllers for i, v in enumerate(speeds)]
+
+
+def run_trial(trial: Trial) -> dict:
+    """One flight; never raises for a flight that goes wrong (it is reported)."""
+    from eshpc.study.flights import fly, summarize
+
+    from eshpc.sim.disturbances import StepForce
+
+    fly_kw, opts = variant_options(trial.variant, trial.controller)
+    kw = {"disturbance": {"force": "force", "moment": "moment"}.get(trial.scenario, "none"),
+          "mass_factor": 1.5 if trial.scenario == "mass" else 1.0, "state": trial.state,
+          "disturbance_start": trial.disturbance_start}
+    if trial.variant == "force-on-quadrotor" and trial.scenario == "force":
+        kw["disturbance"] = [StepForce(0.6, (1.0, 0.0, 0.0), start=trial.disturbance_start, duration=0.5,
+                                       target="quadrotor")]
+    if trial.variant in ("force-0.5N", "force-0.7N") and trial.scenario == "force":
+        kw["magnitude"] = float(trial.variant[6:9])
+    kw.update(fly_kw)
+    opts = {"controller_options": opts} if opts else {}
+    start = time.perf_counter()
+    try:
+        rec, ref = fly(trial.controller, "lissajous", speed=trial.speed, duration=trial.duration, seed=trial.seed,
+                       **kw, **opts)
+        out = summarize(rec, ref)
+        out["error"] = None
+    except Exception as exc:  # noqa: BLE001 - a trial that fails is a result, not a crash
+        out = {"payload_rmse_m": math.nan, "min_cbf": math.nan, "cbf_violation": None, "error": f"{type(exc).__name__}: {exc}"}
+    out.update(asdict(trial))
+    out["wall_s"] = time.perf_counter() - start
+    return out
+
+
+def _warm_cache(trial_list=()):
+    """Compile the MPC functions of every (controller, variant) once before the workers
+    start (they then only load them)."""
+    from eshpc.reference.flatness import flat_reference
+    from eshpc.study.flights import make_controller
+    from eshpc.params import SystemParams
+    from eshpc.reference.trajectories import Lissajous
+
+    p = SystemParams()
+    ref = flat_reference(p, Lissajous(duration=1.0))
+    pairs = {("es-hpc-mpc", "default"), ("baseline", "default")} | {(t.controller, t.variant) for t in trial_list}
+    for ctrl, variant in sorted(pairs):
+        if ctrl != "geometric":
+            make_controller(ctrl, p, ref, **variant_options(variant, ctrl)[1])
+
+
+def run_table1(trial_list: Sequence[Trial], jobs: int = 1, progress: bool = True) -> list[dict]:
+    """Run every trial, in parallel over ``jobs`` processes, with a progress bar; results in
+    the order of ``trial_list``."""
+    from eshpc.sim.parallel import map_flights
+
+    if isinstance(jobs, bool) or not (isinstance(jobs, int) and jobs >= 1):
+        raise ValueError(f"jobs must be a whole number >= 1, got {jobs!r}")
+    _warm_cache(trial_list)
+    return map_flights(run_trial, trial_list, jobs=jobs, progress=progress, desc="Table I")
+
+
+def aggregate(results: list[dict]) -> list[dict]:
+    """Per scenario and controller: RMSE mean and std, violation rate, the paper's values,
+    the error reduction of ES-HPC-MPC against the baseline, and the failed trials."""
+    rows = []
+    groups = {}
+    for r in results:
+        groups.setdefault((r["scenario"], r["controller"], r.get("variant", "default")), []).append(r)
+    for (scen, ctrl, variant), rs in groups.items():
+        rm = np.array([r["payload_rmse_m"] for r in rs], float)
+        ok = np.isfinite(rm)
+        viol = [bool(r["cbf_violation"]) for r in rs if r["cbf_violation"] is not None]
+        paper = PAPER_TABLE1.get(scen, {}).get(ctrl)
+        rows.append({"scenario": scen, "controller": ctrl, "variant": variant, "trials": len(rs),
+                     "failed": int((~ok).sum()),
+                     "rmse_mean_m": float(rm[ok].mean()) if ok.any() else math.nan,
+                     "rmse_std_m": float(rm[ok].std(ddof=1)) if ok.sum() > 1 else 0.0,
+                     "violation_rate": float(np.mean(viol)) if viol else math.nan,
+                     "paper_rmse_mean_m": paper[0] if paper else None, "paper_rmse_std_m": paper[1] if paper else None,
+                     "paper_violation_rate": paper[2] if paper else None})
+    by = {(r["scenario"], r["controller"], r["variant"]): r for r in rows}
+    for r in rows:
+        if r["controller"] == "es-hpc-mpc" and (r["scenario"], "baseline", r["variant"]) in by:
+            b = by[(r["scenario"], "baseline", r["variant"])]["rmse_mean_m"]
+            r["reduction_pct"] = float(100 * (b - r["rmse_mean_m"]) / b) if b and np.isfinite(b) else math.nan
+            r["paper_reduction_pct"] = PAPER_TABLE1[r["scenario"]]["reduction"]
+    return rows
+
+
+def _md_table(rows) -> str:
+    head = "| scenario | controller | RMSE [m] (mean +- std) | paper | violations | paper | reduction | paper |"
+    lines = [head, "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        paper = (f"{r['paper_rmse_mean_m']:.3f} +- {r['paper_rmse_std_m']:.3f}" if r["paper_rmse_mean_m"] is not None else "-")
+        pv = f"{r['paper_violation_rate'] * 100:.0f} %" if r["paper_violation_rate"] is not None else "-"
+        red = f"{r['reduction_pct']:.1f} %" if "reduction_pct" in r else ""
+        pred = f"{r['paper_reduction_pct']:.1f} %" if "paper_reduction_pct" in r else ""
+        lines.append(f"| {r['scenario']} | {r['controller']} | {r['rmse_mean_m']:.3f} +- {r['rmse_std_m']:.3f} | {paper} | "
+                     f"{r['violation_rate'] * 100:.0f} % | {pv} | {red} | {pred} |")
+    return "\n".join(lines)
+
+
+def write_results(results: Sequence[dict], rows: Sequence[dict], out_dir: Path | str, config: dict) -> dict[str, str]:
+    """CSV (per trial and aggregated), Markdown and JSON with provenance; returns the paths."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {"trials_csv": out / "table1_trials.csv", "table_csv": out / "table1.csv",
+             "markdown": out / "table1.md", "json": out / "table1.json"}
+    with open(paths["trials_csv"], "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=sorted({k for r in results for k in r}))
+        w.writeheader()
+        w.writerows(results)
+    with open(paths["table_csv"], "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=sorted({k for r in rows for k in r}))
+        w.writeheader()
+        w.writerows(rows)
+    paths["markdown"].write_text(_md_table(rows) + "\n")
+    paths["json"].write_text(json.dumps({"format": "eshpc-table1/1", "config": config, "rows": rows, "trials": results,
+                                         "environment": environment_info()}, indent=1, default=str))
+    return {k: str(v) for k, v in paths.items()}
+
+
+def load_results(path: Path | str) -> dict:
+    """Read a ``table1.json`` written by :func:`write_results` (plain JSON: nothing is
+    executed). Raises ValueError saying what is wrong with a foreign or damaged file."""
+    p = Path(path)
+    if p.is_dir():
+        p = p / "table1.json"
+    try:
+        data = json.loads(p.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ValueError(f"no Table I results at {p}; run `python -m eshpc table1 --out {p.parent}` first") from None
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{p} is not a JSON file written by eshpc table1 ({exc})") from None
+    if not isinstance(data, dict) or data.get("format") != "eshpc-table1/1":
+        raise ValueError(f"{p} is not an eshpc Table I result (expected format 'eshpc-table1/1')")
+    rows = data.get("rows")
+    need = {"scenario", "controller", "rmse_mean_m", "rmse_std_m", "violation_rate"}
+    if not isinstance(rows, list) or not all(isinstance(r, dict) and need <= set(r) for r in rows):
+        raise ValueError(f"{p}: 'rows' must be a list of rows with {sorted(need)}")
+    return data
+
+
+def load_rows(path: Path | str) -> list[dict]:
+    """The aggregated rows of a saved Table I (see :func:`load_results`)."""
+    return load_results(path)["rows"]
+
+
+def run_variants(variants: Iterable[str] = tuple(VARIANTS), *, speeds: Sequence[float] = (1.5, 2.5, 3.5),
+                 scenarios: Sequence[str] = ("ideal", "force"), controllers: Sequence[str] = ("es-hpc-mpc", "baseline"),
+                 duration: float = 12.0, state: str = "estimated", jobs: int = 1,
+                 progress: bool = True) -> list[dict]:
+    """Table I's rows again under each variant (:data:`VARIANTS`), on a subset of speeds and
+    scenarios: how much each unpublished choice moves the comparison. Returns aggregated rows
+    with a ``variant`` column."""
+    tl = []
+    for v in variants:
+        tl += trials(len(speeds), controllers=controllers, scenarios=scenarios, duration=duration, state=state,
+                     variant=v, speeds=np.asarray(speeds, float))
+    return aggregate(run_table1(tl, jobs=jobs, progress=progress))
+
+
+def _tracking_verdict(ours: float, paper: float) -> str:
+    if not np.isfinite(ours):
+        return "not measured"
+    if np.sign(ours) != np.sign(paper):
+        return "not reproduced"
+    return "reproduced" if abs(ours - paper) <= 15.0 else "partly (same sign, different size)"
+
+
+def verdicts(rows: Iterable[dict]) -> list[dict]:
+    """The claims of Section VI-B, each with the paper's number, this reproduction's and a
+    verdict by a fixed rule: tracking claims are *reproduced* when the error reduction has
+    the paper's sign and lies within 15 percentage points of it, *partly* with the sign
+    only, *not reproduced* otherwise; perception claims compare violation rates."""
+    by = {(r["scenario"], r["controller"]): r for r in rows if r.get("variant", "default") == "default"}
+    names = {"ideal": "ideal model", "mass": "payload mass +50 %", "force": "0.6 N force", "moment": "0.04 N m moment"}
+    out = []
+    for s in SCENARIOS:
+        es, bl = by.get((s, "es-hpc-mpc")), by.get((s, "baseline"))
+        if not es or not bl:
+            continue
+        paper = PAPER_TABLE1[s]["reduction"]
+        ours = es.get("reduction_pct", math.nan)
+        better = "ES-HPC-MPC" if paper > 0 else "the baseline"
+        out.append({"claim": f"{names[s]}: {better} tracks the payload better ({paper:+.1f} % error reduction)",
+                    "paper": f"{paper:+.1f} %", "this reproduction": f"{ours:+.1f} %",
+                    "verdict": _tracking_verdict(ours, paper)})
+    es_rates = {s: by[(s, "es-hpc-mpc")]["violation_rate"] for s in SCENARIOS if (s, "es-hpc-mpc") in by}
+    bl_rates = {s: by[(s, "baseline")]["violation_rate"] for s in SCENARIOS if (s, "baseline") in by}
+    if es_rates:
+        zero = all(v == 0 for v in es_rates.values())
+        fewer = all(es_rates[s] <= bl_rates.get(s, 1.0) for s in es_rates)
+        out.append({"claim": "ES-HPC-MPC keeps the payload in view in every trial (0 % violations everywhere)",
+                    "paper": "0 % in all four", "this reproduction": ", ".join(f"{s} {100 * v:.0f} %" for s, v in es_rates.items()),
+                    "verdict": "reproduced" if zero else ("partly (fewer violations than the baseline)" if fewer
+                                                          else "not reproduced")})
+    for s in ("force", "moment"):
+        if s in bl_rates and s in es_rates:
+            paper_b = PAPER_TABLE1[s]["baseline"][2]
+            worse = bl_rates[s] > es_rates[s]
+            out.append({"claim": f"{names[s]}: the baseline loses the payload from view, ES-HPC-MPC does not",
+                        "paper": f"baseline {100 * paper_b:.0f} %, ES-HPC-MPC 0 %",
+                        "this reproduction": f"baseline {100 * bl_rates[s]:.0f} %, ES-HPC-MPC {100 * es_rates[s]:.0f} %",
+                        "verdict": ("reproduced" if worse and es_rates[s] == 0 else
+                                    "partly (the baseline violates more)" if worse else "not reproduced")})
+    return out
