@@ -18,7 +18,7 @@ if TYPE_CHECKING:
 
 __all__ = ["main"]
 
-SCENARIOS = ("hover", "swing", "drop")
+INITIAL_STATE_NAMES = ("hover", "swing", "drop")  # eshpc.sim.initial_states.INITIAL_STATES, without importing it
 
 
 class _Parser(argparse.ArgumentParser):
@@ -36,12 +36,85 @@ def _positive(text: str) -> float:
     return v
 
 
+def _seed(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"a seed must be a whole number >= 0, got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"a seed must be a whole number >= 0, got {text!r}")
+    return v
+
+
+def _count(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
+    return v
+
+
+def _strict(obj):
+    """``obj`` with NaN and infinities as None, so that ``--json`` prints strict JSON."""
+    import math
+
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _strict(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_strict(v) for v in obj]
+    if hasattr(obj, "item") and hasattr(obj, "dtype"):  # numpy scalars
+        return _strict(obj.item())
+    return obj
+
+
+def _json(obj, **kw) -> str:
+    """Strict JSON (no NaN, no Infinity): what ``--json`` prints."""
+    return json.dumps(_strict(obj), allow_nan=False, default=str, **kw)
+
+
+class _UsageError(Exception):
+    """A value the parser let through but the command cannot use: exit 2, one line."""
+
+
+def _out_file(path: str | None) -> str | None:
+    """Check an ``--out`` file before any flying: not a folder, its folder creatable and writable."""
+    if path is None:
+        return None
+    from pathlib import Path
+
+    from eshpc.atomic import check_output_dir
+
+    p = Path(path)
+    if p.is_dir():
+        raise _UsageError(f"--out {path} is a folder; give a file name (.npz)")
+    try:
+        check_output_dir(p.parent if str(p.parent) else ".")
+    except ValueError as exc:
+        raise _UsageError(f"--out {path}: {exc}") from None
+    return path
+
+
+def _out_dir(path: str) -> str:
+    """Check an ``--out`` folder before any flying: creatable, writable, not an existing file."""
+    from eshpc.atomic import check_output_dir
+
+    try:
+        check_output_dir(path)
+    except ValueError as exc:
+        raise _UsageError(f"--out: {exc}") from None
+    return path
+
+
 def _cmd_info(args) -> int:
     from eshpc import SystemParams
     from eshpc.sim.provenance import environment_info
 
     out = {"params": SystemParams().to_dict(), "environment": environment_info()}
-    print(json.dumps(out, indent=2))
+    print(_json(out, indent=2))
     return 0
 
 
@@ -66,22 +139,24 @@ def _cmd_show(args) -> int:
         "max_taut_length_error_m": float(np.abs(d[rec.s == 1] - l).max()) if (rec.s == 1).any() else 0.0,
         "controller_failures": rec.metadata.get("controller_failures"), "diverged": rec.metadata.get("diverged"),
     }
-    print(json.dumps(summary, indent=2))
+    print(_json(summary, indent=2))
     return 0
 
 
 def _cmd_simulate(args) -> int:
-    from eshpc import (QuadrotorSE3Controller, SystemParams, drop_state, hover_state, simulate, swing_state)
+    from eshpc import QuadrotorSE3Controller, SystemParams, simulate
+    from eshpc.sim.initial_states import INITIAL_STATES
 
+    _out_file(args.out)
     params = SystemParams()
-    x0 = {"hover": hover_state, "swing": swing_state, "drop": drop_state}[args.scenario](params)
+    x0 = INITIAL_STATES[args.initial](params)
     rec = simulate(QuadrotorSE3Controller(params), x0, args.duration, seed=args.seed, progress=not args.json,
-                   metadata={"scenario": args.scenario, "command": " ".join(sys.argv)})
+                   metadata={"initial_state": args.initial, "command": " ".join(sys.argv)})
     path = rec.save(args.out) if args.out else None
-    summary = {"scenario": args.scenario, "duration_s": args.duration, "samples": len(rec),
+    summary = {"initial_state": args.initial, "duration_s": args.duration, "samples": len(rec),
                "impacts": len(rec.impacts()), "slack_share": float((rec.s == 0).mean()),
                "saved": str(path) if path else None}
-    print(json.dumps(summary) if args.json else "\n".join(f"{k}: {v}" for k, v in summary.items()))
+    print(_json(summary) if args.json else "\n".join(f"{k}: {v}" for k, v in summary.items()))
     return 0
 
 
@@ -96,18 +171,20 @@ def _nonneg(text: str) -> float:
 
 
 def _cmd_fly(args) -> int:
-    from eshpc.study.flights import fly, summarize
+    from eshpc.study.flights import fly
+    from eshpc.study.metrics import flight_summary
 
+    _out_file(args.out)
     rec, ref = fly(args.controller, args.trajectory, speed=args.speed, disturbance=args.disturbance,
                    magnitude=args.magnitude, disturbance_duration=args.disturbance_duration,
                    disturbance_start=args.disturbance_start, mass_factor=args.mass_factor,
                    duration=args.duration, seed=args.seed, progress=not args.json, state=args.state)
-    summary = summarize(rec, ref)
+    summary = flight_summary(rec, ref)
     if args.out:
         rec.metadata["summary"] = summary
         summary["saved"] = str(rec.save(args.out))
     if args.json:
-        print(json.dumps(summary))
+        print(_json(summary))
     else:
         for k, v in summary.items():
             print(f"{k:22s} {v}")
@@ -119,7 +196,7 @@ def _cmd_bench(args) -> int:
 
     result = run_bench(quick=args.quick, progress=not args.json)
     if args.json:
-        print(json.dumps(result, indent=2))
+        print(_json(result, indent=2))
     else:
         from eshpc.study.bench import format_bench
         print(format_bench(result))
@@ -127,24 +204,45 @@ def _cmd_bench(args) -> int:
 
 
 def _cmd_table1(args) -> int:
-    from eshpc.study.table1 import aggregate, run_table1, trials, write_results, _md_table
+    from pathlib import Path
 
-    if args.trials < 1 or args.jobs < 1:
-        print("eshpc table1: error: --trials and --jobs must be >= 1", file=sys.stderr)
-        return 2
+    from eshpc.sim.trial_store import TrialStore
+    from eshpc.study.table1 import aggregate, run_table1, table1_markdown, trials, write_results
+
+    _out_dir(args.out)
     tl = trials(args.trials, duration=args.duration, state=args.state, seed=args.seed)
+    store = TrialStore(Path(args.out) / "trials", "table1")
     start = time.perf_counter()
-    results = run_table1(tl, jobs=args.jobs, progress=not args.json)
+    try:
+        results = run_table1(tl, jobs=args.jobs, progress=not args.json, store=store)
+    except KeyboardInterrupt:
+        print(f"eshpc table1: interrupted; {store.saved + store.reused} of {len(tl)} trials are kept in "
+              f"{store.directory}; run the same command again to continue", file=sys.stderr)
+        return 130
     rows = aggregate(results)
+    failures = [r for r in results if r.get("error")]
     config = {"trials": args.trials, "jobs": args.jobs, "duration_s": args.duration, "state": args.state,
-              "seed": args.seed, "wall_s": time.perf_counter() - start}
+              "seed": args.seed, "wall_s": time.perf_counter() - start, "reused_trials": store.reused,
+              "failed_trials": len(failures)}
     paths = write_results(results, rows, args.out, config)
+    reasons: dict[str, int] = {}
+    for r in failures:
+        reasons[r["error"]] = reasons.get(r["error"], 0) + 1
     if args.json:
-        print(json.dumps([{k: r.get(k) for k in ("scenario", "controller", "rmse_mean_m", "rmse_std_m", "violation_rate")}
-                          for r in rows]))
+        print(_json({"rows": [{k: r.get(k) for k in ("scenario", "controller", "rmse_mean_m", "rmse_std_m",
+                                                        "violation_rate", "reduction_pct")} for r in rows],
+                     "trials": len(results), "failed_trials": len(failures), "failure_reasons": reasons,
+                     "reused_trials": store.reused, "saved": paths}))
     else:
-        print(_md_table(rows))
-        print(f"\nsaved: {paths['markdown']}, {paths['table_csv']}, {paths['json']} ({config['wall_s']:.0f} s)")
+        print(table1_markdown(rows))
+        print(f"\nsaved: {paths['markdown']}, {paths['table_csv']}, {paths['json']} ({config['wall_s']:.0f} s, "
+              f"{store.reused} trials reused)")
+    if failures and len(failures) == len(results):
+        print(f"eshpc table1: error: every trial failed; first reason: {failures[0]['error']}", file=sys.stderr)
+        return 1
+    if failures:
+        print(f"eshpc table1: warning: {len(failures)} of {len(results)} trials failed "
+              f"(see {paths['trials_csv']}, column 'error')", file=sys.stderr)
     return 0
 
 
@@ -153,6 +251,7 @@ def _cmd_experiment(args) -> int:
     from eshpc.viz.figures import FIGURES
     from eshpc.viz.plotting import save_figure
 
+    _out_dir(args.out)
     exp = EXPERIMENTS[args.name](state=args.state, seed=args.seed, progress=not args.json)
     out = exp.save(args.out)
     summary = {"experiment": args.name, "saved": str(out), "flights": exp.table()}
@@ -167,7 +266,7 @@ def _cmd_experiment(args) -> int:
             anim.append(str(animate_record(f.record, f"{args.out}/{args.name}_{key}.html", reference=ref)))
         summary["animations"] = anim
     if args.json:
-        print(json.dumps(summary, default=str))
+        print(_json(summary))
     else:
         from eshpc.viz.notebook import table_markdown
 
@@ -176,8 +275,45 @@ def _cmd_experiment(args) -> int:
     return 0
 
 
+def write_figures(directory: str, names: list[str] | None = None, *, state: str = "estimated",
+                  table1_rows: list[dict] | None = None, records_dir: str | None = None,
+                  progress: bool = True) -> list:
+    """Run the experiments ``names`` (default: all), draw each figure of record
+    (:data:`eshpc.viz.figures.FIGURES`) and save it to ``directory`` as PNG and SVG; with
+    ``table1_rows`` (aggregated Table I rows) also the Table I figure. ``records_dir`` also keeps
+    each experiment's records and JSON summary. Returns the written PNG paths."""
+    import matplotlib.pyplot as plt
+
+    from eshpc.study.experiments import EXPERIMENTS
+    from eshpc.viz.figures import FIGURES, table1_figure
+    from eshpc.viz.plotting import save_figure
+
+    names = list(EXPERIMENTS) if names is None else list(names)
+    for n in names:
+        if n not in EXPERIMENTS:
+            raise ValueError(f"unknown experiment {n!r}; valid: {', '.join(EXPERIMENTS)}")
+    written = []
+    it = names
+    if progress:
+        from tqdm.auto import tqdm
+        it = tqdm(names, desc="experiments", unit="experiment")
+    for n in it:
+        exp = EXPERIMENTS[n](state=state)
+        if records_dir is not None:
+            exp.save(records_dir)
+        fig = FIGURES[n](exp)
+        written.append(save_figure(fig, f"experiment_{n}", directory))
+        plt.close(fig)
+    if table1_rows is not None:
+        fig = table1_figure(table1_rows)
+        written.append(save_figure(fig, "table1", directory))
+        plt.close(fig)
+    return written
+
+
 def _cmd_figures(args) -> int:
-    from eshpc.viz.figures import write_figures
+    _out_dir(args.out)
+    _out_dir(args.records)
 
     rows = None
     if args.table1:
@@ -192,7 +328,7 @@ def _cmd_figures(args) -> int:
         from eshpc.study.table1 import aggregate, run_table1, trials, write_results
 
         tl = trials(args.trials, seed=0)
-        results = run_table1(tl, jobs=args.jobs, progress=True)
+        results = run_table1(tl, jobs=args.jobs, progress=True, store=args.records + "/table1/trials")
         rows = aggregate(results)
         write_results(results, rows, args.records + "/table1", {"trials": args.trials, "jobs": args.jobs,
                                                                 "command": "figures"})
@@ -212,11 +348,12 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("show", help="summarise a saved flight record (.npz)")
     s.add_argument("file", help="a record written by eshpc (Record.save / --out)")
     s.set_defaults(func=_cmd_show)
-    s = sub.add_parser("simulate", help="fly one of the first chapter's scenarios with the SE(3) controller")
-    s.add_argument("--scenario", choices=SCENARIOS, default="drop", help="initial condition (default: drop)")
+    s = sub.add_parser("simulate", help="fly one of the first chapter's initial states with the SE(3) controller")
+    s.add_argument("--initial", choices=INITIAL_STATE_NAMES, default="drop",
+                   help="initial state: hover, swing (30 deg) or drop (slack cable; default)")
     s.add_argument("--duration", type=_positive, default=5.0, help="seconds to simulate (default: 5)")
-    s.add_argument("--seed", type=int, default=0, help="recorded with the result (the flight is deterministic)")
-    s.add_argument("--out", help="save the record to this .npz file")
+    s.add_argument("--seed", type=_seed, default=0, help="recorded with the result (the flight is deterministic)")
+    s.add_argument("--out", help="save the record to this .npz file (an existing file is replaced atomically)")
     s.add_argument("--json", action="store_true", help="print a one-line JSON summary, no progress bar")
     s.set_defaults(func=_cmd_simulate)
     from eshpc.study.flights import CONTROLLERS, DISTURBANCES, TRAJECTORY_NAMES
@@ -232,20 +369,24 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--disturbance-start", type=_nonneg, default=4.0, help="seconds (default 4.0)")
     s.add_argument("--mass-factor", type=_positive, default=1.0, help="plant payload mass / model mass (1.5 = +50 %%)")
     s.add_argument("--duration", type=_positive, help="flight length [s] (default: the trajectory's)")
-    s.add_argument("--seed", type=int, default=0, help="seeds the sensors' noise (the plant is deterministic)")
+    s.add_argument("--seed", type=_seed, default=0, help="seeds the sensors' noise (the plant is deterministic)")
     s.add_argument("--state", choices=("ideal", "estimated"), default="ideal",
                    help="fly on the true state or on the onboard estimator (IMU+VIO UKF, camera EKF, detector)")
-    s.add_argument("--out", help="save the record (.npz)")
+    s.add_argument("--out", help="save the record (.npz; an existing file is replaced atomically)")
     s.add_argument("--json", action="store_true", help="print the summary as JSON")
     s.set_defaults(func=_cmd_fly)
     s = sub.add_parser("table1", help="the simulation study of Table I (parallel, seeded, saved with provenance)")
-    s.add_argument("--trials", type=int, default=20, help="Lissajous peak speeds over 1.5-3.5 m/s (default 20)")
-    s.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="worker processes (default: all cores)")
+    s.add_argument("--trials", type=_count, default=20, help="Lissajous peak speeds over 1.5-3.5 m/s (default 20)")
+    s.add_argument("--jobs", type=_count, default=os.cpu_count() or 1, help="worker processes (default: all cores)")
     s.add_argument("--duration", type=_positive, default=12.0, help="seconds per flight (default 12)")
     s.add_argument("--state", choices=("estimated", "ideal"), default="estimated",
                    help="fly on the onboard estimator (default, as on the robot) or on the true state")
-    s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--out", default="results/table1", help="output folder (default results/table1)")
+    s.add_argument("--seed", type=_seed, default=0, help="seeds the sensors' noise (default 0)")
+    s.add_argument("--out", default="results/table1",
+                   help="output folder (default results/table1). Each finished trial is saved in OUT/trials as it "
+                        "finishes; running the same command again reuses the trials whose configuration and code "
+                        "match (Ctrl-C keeps what is done) and recomputes the rest; the tables are replaced, all "
+                        "four files or none")
     s.add_argument("--json", action="store_true", help="print the aggregated rows as JSON")
     s.set_defaults(func=_cmd_table1)
     from eshpc.study.experiments import EXPERIMENTS
@@ -254,8 +395,9 @@ def build_parser() -> argparse.ArgumentParser:
                                    "estimator by default, as on the robot.")
     s.add_argument("name", choices=list(EXPERIMENTS))
     s.add_argument("--state", choices=("estimated", "ideal"), default="estimated")
-    s.add_argument("--seed", type=int, default=0, help="seeds the sensors' noise")
-    s.add_argument("--out", default="results/experiments", help="folder for records, JSON and figure")
+    s.add_argument("--seed", type=_seed, default=0, help="seeds the sensors' noise")
+    s.add_argument("--out", default="results/experiments",
+                   help="folder for records, JSON and figure (existing files of this experiment are replaced atomically)")
     s.add_argument("--figure", action="store_true", help="also save the figure (PNG and SVG) in --out")
     s.add_argument("--animate", action="store_true", help="also write a meshcat HTML animation per flight")
     s.add_argument("--json", action="store_true", help="print the summary as JSON")
@@ -264,14 +406,16 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Writes figures/experiment_<name>.png/.svg and figures/table1.png/.svg. "
                                    "Table I is rerun (--trials, --jobs) unless --table1 gives saved results "
                                    "or --skip-table1 is set.")
-    s.add_argument("--out", default="figures", help="output folder (default figures/)")
+    s.add_argument("--out", default="figures", help="output folder (default figures/; figures are replaced atomically)")
     s.add_argument("--only", nargs="+", choices=list(EXPERIMENTS), help="only these experiments")
     s.add_argument("--state", choices=("estimated", "ideal"), default="estimated")
     s.add_argument("--table1", help="plot Table I from a saved table1.json instead of rerunning it")
     s.add_argument("--skip-table1", action="store_true", help="no Table I figure")
-    s.add_argument("--trials", type=int, default=20, help="Table I trials when rerun (default 20)")
-    s.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="worker processes for Table I")
-    s.add_argument("--records", default="results/figures", help="where the flights behind the figures are saved")
+    s.add_argument("--trials", type=_count, default=20, help="Table I trials when rerun (default 20)")
+    s.add_argument("--jobs", type=_count, default=os.cpu_count() or 1, help="worker processes for Table I")
+    s.add_argument("--records", default="results/figures",
+                   help="where the flights behind the figures are saved (Table I's finished trials in "
+                        "RECORDS/table1/trials are reused on a rerun with the same code)")
     s.set_defaults(func=_cmd_figures)
     s = sub.add_parser("bench", help="solver timing: median, p95, p99, max per step; N sweep; build and start times")
     s.add_argument("--json", action="store_true", help="machine-readable output")
@@ -283,7 +427,14 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Run the command in ``argv`` (default: the command line); returns the exit code."""
     args = build_parser().parse_args(argv)
-    return args.func(args)
+    try:
+        return args.func(args)
+    except _UsageError as exc:
+        print(f"eshpc {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"eshpc {args.command}: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -14,6 +14,8 @@ from typing import Any
 
 import numpy as np
 
+from eshpc.validate import finite_number
+
 __all__ = ["SystemParams"]
 
 _SQRT1_2 = math.sqrt(0.5)
@@ -30,16 +32,6 @@ def _as_vector(name: str, value: Any, size: int) -> np.ndarray:
         raise ValueError(f"SystemParams.{name} must be finite, got {arr.tolist()}")
     arr.setflags(write=False)
     return arr
-
-
-def _as_positive(name: str, value: Any) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"SystemParams.{name} must be a number, got {value!r}") from None
-    if not math.isfinite(v) or v <= 0.0:
-        raise ValueError(f"SystemParams.{name} must be finite and > 0, got {value!r}")
-    return v
 
 
 @dataclass(frozen=True)
@@ -73,7 +65,7 @@ class SystemParams:
 
     def __post_init__(self) -> None:
         for name in ("m_Q", "m_L", "l", "g"):
-            object.__setattr__(self, name, _as_positive(name, getattr(self, name)))
+            object.__setattr__(self, name, finite_number(f"SystemParams.{name}", getattr(self, name), positive=True))
         try:
             J = np.array(self.J, dtype=float)
         except (TypeError, ValueError):

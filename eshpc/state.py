@@ -15,7 +15,7 @@ import numpy as np
 if TYPE_CHECKING:
     from numpy.typing import ArrayLike
 
-__all__ = ["X", "U", "NX", "NU", "STATE_NAMES", "INPUT_NAMES", "check_state", "check_input"]
+__all__ = ["X", "U", "NX", "NU", "NR", "STATE_NAMES", "INPUT_NAMES", "check_state", "check_input"]
 
 
 class X:
@@ -41,6 +41,8 @@ class U:
 NX = 22
 #: size of the input vector u = (f, tau) (layout in :class:`U`)
 NU = 4
+#: size of a reference state r: the state's first entries, up to omega (x_L^C follows from them)
+NR = X.omega.stop
 
 #: a readable name for each of the NX state entries, in order
 STATE_NAMES = (

@@ -1,9 +1,6 @@
 """Every public entry point rejects bad input with a ValueError that names the problem
 (never an AttributeError from deep inside, never a silent NaN)."""
 
-import subprocess
-import sys
-
 import numpy as np
 import pytest
 
@@ -53,12 +50,3 @@ CASES = [
 def test_bad_input_gets_a_clear_value_error(call, words):
     with pytest.raises(ValueError, match=words):
         call()
-
-
-@pytest.mark.parametrize("args", [["fly", "--speed", "-2"], ["fly", "--controller", "pid"],
-                                  ["experiment", "nope"], ["figures", "--only", "nope"], ["table1", "--jobs", "0"],
-                                  ["show", "/nonexistent.npz"], ["fly", "--state", "truth"]])
-def test_cli_usage_errors_exit_2_with_one_line(args):
-    r = subprocess.run([sys.executable, "-m", "eshpc", *args], capture_output=True, text=True, timeout=120)
-    assert r.returncode == 2, (args, r.returncode, r.stderr)
-    assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) <= 2, r.stderr

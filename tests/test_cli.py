@@ -1,6 +1,18 @@
+"""The command line (``python -m eshpc ...``): every subcommand's output, and usage errors
+exit 2 with one line and no traceback."""
+
 import json
+import os
 import subprocess
 import sys
+
+import pytest
+
+import eshpc
+from eshpc.viz.figures import table1_figure
+from eshpc.study.table1 import aggregate, load_rows, verdicts, write_results
+
+from tests.helpers import labelled
 
 
 def run(*args):
@@ -10,7 +22,7 @@ def run(*args):
 def test_help_and_usage_errors():
     r = run("--help")
     assert r.returncode == 0 and "simulate" in r.stdout
-    r = run("simulate", "--scenario", "loop")
+    r = run("simulate", "--initial", "loop")
     assert r.returncode == 2 and "invalid choice" in r.stderr and "hover" in r.stderr
     assert "Traceback" not in r.stderr
     r = run("simulate", "--duration", "-3")
@@ -19,7 +31,7 @@ def test_help_and_usage_errors():
 
 def test_simulate_save_and_show(tmp_path):
     out = tmp_path / "drop.npz"
-    r = run("simulate", "--scenario", "drop", "--duration", "1.0", "--out", str(out), "--json")
+    r = run("simulate", "--initial", "drop", "--duration", "1.0", "--out", str(out), "--json")
     assert r.returncode == 0, r.stderr
     summary = json.loads(r.stdout)
     assert summary["impacts"] == 1 and out.is_file()
@@ -34,3 +46,85 @@ def test_show_rejects_foreign_files(tmp_path):
     bad.write_text("not a record")
     r = run("show", str(bad))
     assert r.returncode == 2 and "not a readable" in r.stderr and "Traceback" not in r.stderr
+
+
+@pytest.mark.slow
+def test_fly_cli_json_and_usage_errors(tmp_path):
+    out = tmp_path / "f.npz"
+    r = subprocess.run([sys.executable, "-m", "eshpc", "fly", "--controller", "baseline", "--trajectory", "hover",
+                        "--duration", "1.0", "--json", "--out", str(out)], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    s = json.loads(r.stdout)
+    for key in ("payload_rmse_m", "min_h", "violation", "max_step_ms", "median_step_ms", "fallbacks"):
+        assert key in s
+    assert eshpc.Record.load(out).metadata["summary"]["fallbacks"] == 0
+    r = subprocess.run([sys.executable, "-m", "eshpc", "fly", "--disturbance", "gust"], capture_output=True, text=True)
+    assert r.returncode == 2 and "force" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_saved_table1_round_trip_and_foreign_files(tmp_path):
+    res = [{"scenario": s, "controller": c, "index": i, "payload_rmse_m": 0.05 + 0.01 * i, "violation": i == 1}
+           for s in ("ideal", "mass", "force", "moment") for c in ("es-hpc-mpc", "baseline") for i in range(2)]
+    rows = aggregate(res)
+    write_results(res, rows, tmp_path, {"trials": 2})
+    assert load_rows(tmp_path) == rows
+    v = {x["claim"]: x["verdict"] for x in verdicts(rows)}
+    assert v and all(x in ("reproduced", "not reproduced") or x.startswith("partly") for x in v.values())
+    # equal errors: a reduction of 0 has neither the paper's positive nor its negative sign
+    assert sum(x == "not reproduced" for x in v.values()) >= 4
+    labelled(table1_figure(rows))
+    bad = tmp_path / "other.json"
+    bad.write_text(json.dumps({"format": "something-else"}))
+    with pytest.raises(ValueError, match="not an eshpc Table I"):
+        load_rows(bad)
+    r = subprocess.run([sys.executable, "-m", "eshpc", "figures", "--table1", str(bad)], capture_output=True,
+                       text=True)
+    assert r.returncode == 2 and "not an eshpc Table I" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_experiment_cli_help_and_usage():
+    r = subprocess.run([sys.executable, "-m", "eshpc", "experiment", "--help"], capture_output=True, text=True)
+    assert r.returncode == 0 and "infeasible_step" in r.stdout
+    r = subprocess.run([sys.executable, "-m", "eshpc", "experiment", "loop"], capture_output=True, text=True)
+    assert r.returncode == 2 and "invalid choice" in r.stderr
+
+
+@pytest.mark.slow
+def test_figures_command_writes_png_and_svg(tmp_path):
+    out, rec = tmp_path / "fig", tmp_path / "rec"
+    r = subprocess.run([sys.executable, "-m", "eshpc", "figures", "--skip-table1", "--only", "infeasible_step",
+                        "--state", "ideal", "--out", str(out), "--records", str(rec)],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    for ext in ("png", "svg"):
+        assert (out / f"experiment_infeasible_step.{ext}").stat().st_size > 10_000
+    saved = json.loads((rec / "infeasible_step.json").read_text())
+    assert set(saved["flights"]) == {"aspect_K", "symmetric_K", "baseline"} and saved["settings"]["state"] == "ideal"
+
+
+@pytest.mark.slow
+def test_experiment_command_saves_records_and_animations(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "eshpc", "experiment", "line_with_pushes", "--state", "ideal",
+                        "--animate", "--json", "--out", str(tmp_path)], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    summary = json.loads(r.stdout)
+    assert len(summary["animations"]) == 2
+    assert all(os.path.getsize(p) > 10_000 for p in summary["animations"])
+    from eshpc.sim.record import Record
+
+    rec = Record.load(tmp_path / "line_with_pushes_es-hpc-mpc.npz")
+    assert rec.impacts() and rec.metadata["flight"]["state"] == "ideal"
+
+
+def test_table1_cli_usage_error():
+    r = subprocess.run([sys.executable, "-m", "eshpc", "table1", "--trials", "0"], capture_output=True, text=True)
+    assert r.returncode == 2 and "--trials" in r.stderr and "Traceback" not in r.stderr
+
+
+@pytest.mark.parametrize("args", [["fly", "--speed", "-2"], ["fly", "--controller", "pid"],
+                                  ["experiment", "nope"], ["figures", "--only", "nope"], ["table1", "--jobs", "0"],
+                                  ["show", "/nonexistent.npz"], ["fly", "--state", "truth"]])
+def test_cli_usage_errors_exit_2_with_one_line(args):
+    r = subprocess.run([sys.executable, "-m", "eshpc", *args], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2, (args, r.returncode, r.stderr)
+    assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) <= 2, r.stderr

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
+from eshpc.validate import positive_fields
 
 if TYPE_CHECKING:
     from numpy.typing import ArrayLike
@@ -31,10 +32,7 @@ class RotorLimits:
     torque_coefficient: float = 0.013
 
     def __post_init__(self) -> None:
-        for k in ("thrust_max", "arm_length", "torque_coefficient"):
-            v = getattr(self, k)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"RotorLimits.{k} must be a positive number, got {v!r}")
+        positive_fields(self, ("thrust_max", "arm_length", "torque_coefficient"))
         if not (0 <= self.thrust_min < self.thrust_max):
             raise ValueError(f"RotorLimits needs 0 <= thrust_min < thrust_max, got {self.thrust_min}, {self.thrust_max}")
 

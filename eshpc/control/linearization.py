@@ -17,9 +17,9 @@ from typing import TYPE_CHECKING
 import casadi as ca
 import numpy as np
 
-from eshpc.model.dynamics import camera_position_expr, dynamics_expr
+from eshpc.model.dynamics import camera_position_expr, dynamics_expr, hover_input
 from eshpc.params import SystemParams
-from eshpc.state import NU, X
+from eshpc.state import NR, NU
 
 if TYPE_CHECKING:
     import control
@@ -42,7 +42,7 @@ def _chart(params: SystemParams, z, position):
     th = ca.sqrt(ca.dot(phi, phi) + 1e-30)
     q = ca.vertcat(ca.cos(th / 2), ca.sin(th / 2) * phi / th)
     x = ca.vertcat(xQ + params.l * xi, vQ + params.l * xi_dot, xQ, vQ, q, z[13:16], ca.DM.zeros(3))
-    x = ca.vertcat(x[0:19], camera_position_expr(params, x))
+    x = ca.vertcat(x[0:NR], camera_position_expr(params, x))
     return x
 
 
@@ -59,7 +59,7 @@ def hover_linearization(params: SystemParams = SystemParams(), position: ArrayLi
     fx = ca.Function("fx", [xs, u], [ca.jacobian(xdot, xs), ca.jacobian(xdot, u)])
     chart = ca.Function("chart", [z], [x])
     z0 = np.zeros(16)
-    u0 = np.array([params.total_mass * params.g, 0, 0, 0])
+    u0 = hover_input(params)
     Gm = np.asarray(G(z0))
     Ax, Bu = (np.asarray(M) for M in fx(chart(z0), u0))
     P = np.linalg.pinv(Gm)  # the flow is tangent to the chart's image, so this is exact

@@ -31,13 +31,13 @@ import numpy as np
 
 from eshpc.model.dynamics import dynamics_expr
 from eshpc.params import SystemParams
-from eshpc.model.so3 import quat_to_rot, vee
-from eshpc.state import NU, NX, X
+from eshpc.model.so3 import attitude_errors, quat_to_rot
+from eshpc.state import NR, NU, NX, X
+from eshpc.validate import positive_fields
 
-__all__ = ["ClfGains", "derive_gains", "matched_gains", "bound_matrices", "paper_bound_matrices", "check_gains",
-           "clf_expressions", "clf_functions", "NR", "PSI_MAX"]
+__all__ = ["ClfGains", "LoopBandwidths", "derive_gains", "matched_gains", "clf_gains_for", "bound_matrices", "paper_bound_matrices", "check_gains",
+           "clf_expressions", "clf_functions", "PSI_MAX"]
 
-NR = 19  #: size of the reference vector r
 #: largest Psi on which the rotational upper bound ``Psi <= 2 |e_R|^2`` holds (120 deg of error)
 PSI_MAX = 1.5
 
@@ -62,9 +62,7 @@ class ClfGains:
     k_vl: float = 2.35
 
     def __post_init__(self) -> None:
-        for name, v in asdict(self).items():
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"ClfGains.{name} must be a positive number, got {v!r}")
+        positive_fields(self, asdict(self))
 
     def to_dict(self) -> dict:
         """The gains as a dict (JSON-serialisable)."""
@@ -118,6 +116,37 @@ def matched_gains(k_q: float, k_vq: float, k_R: float, k_omega: float, k_l: floa
                     c_3=cross(k_l, k_vl, params.m_L), k_vq=k_vq, k_omega=k_omega, k_vl=k_vl)
 
 
+@dataclass(frozen=True)
+class LoopBandwidths:
+    """Natural frequencies [rad/s] and damping ratios of ideal closed loops: the payload
+    position, the attitude and the (slack-mode) quadrotor position. The defaults are the
+    geometric controller's (:class:`~eshpc.control.payload_geometric.GeometricGains` adds its
+    cable loop), loops a vehicle can deliver."""
+
+    w_load: float = 2.2
+    z_load: float = 0.9
+    w_att: float = 22.0
+    z_att: float = 0.9
+    w_quad: float = 3.0
+    z_quad: float = 0.9
+
+    def __post_init__(self) -> None:
+        positive_fields(self, asdict(self))
+
+
+def clf_gains_for(loops: LoopBandwidths, params: SystemParams, fraction: float = 0.5) -> ClfGains:
+    """ES-CLF gains matching ideal loops of the given bandwidths (:func:`matched_gains`): the
+    quadrotor loop (k_q = m_Q w_quad^2, k_vq = 2 m_Q z_quad w_quad), the attitude loop
+    (k_R = lambda_m w_att^2, ...) and the payload loop as the payload sees it
+    (k_l = m_L w_load^2, ...)."""
+    lam = params.inertia_eigenvalues[0]
+    return matched_gains(
+        k_q=params.m_Q * loops.w_quad**2, k_vq=2 * params.m_Q * loops.z_quad * loops.w_quad,
+        k_R=lam * loops.w_att**2, k_omega=2 * lam * loops.z_att * loops.w_att,
+        k_l=params.m_L * loops.w_load**2, k_vl=2 * params.m_L * loops.z_load * loops.w_load,
+        params=params, fraction=fraction)
+
+
 def paper_bound_matrices(gains: ClfGains = ClfGains(), params: SystemParams = SystemParams()) -> dict:
     """The matrices exactly as the paper prints them (Sections IV-C, IV-D, VI-A)."""
     g, m_Q, m_L = gains, params.m_Q, params.m_L
@@ -162,7 +191,7 @@ def bound_matrices(gains: ClfGains = ClfGains(), params: SystemParams = SystemPa
     """
     if not (0 < psi_max < 2):
         raise ValueError(f"psi_max must lie in (0, 2), got {psi_max!r}")
-    g, m_Q, m_L = gains, params.m_Q, params.m_L
+    g = gains
     lm, lM = params.inertia_eigenvalues
     out = paper_bound_matrices(gains, params)
     out["Q2_lower"] = 0.5 * np.array([[g.k_R, -g.c_2], [-g.c_2, lm]])
@@ -207,11 +236,11 @@ def clf_expressions(params: SystemParams, gains: ClfGains, x: ca.SX | ca.MX, r: 
     R = quat_to_rot(x[X.q])
     Rd = quat_to_rot(r[X.q])
     J = ca.DM(params.J)
+    e_R, e_w = attitude_errors(R, Rd, x[X.omega], r[X.omega])
     e = {
         "e_xQ": x[X.xQ] - r[X.xQ], "e_vQ": x[X.vQ] - r[X.vQ],
         "e_xL": x[X.xL] - r[X.xL], "e_vL": x[X.vL] - r[X.vL],
-        "e_R": 0.5 * vee(ca.mtimes(Rd.T, R) - ca.mtimes(R.T, Rd)),
-        "e_w": x[X.omega] - ca.mtimes(ca.mtimes(R.T, Rd), r[X.omega]),
+        "e_R": e_R, "e_w": e_w,
     }
     psi = 0.5 * (3 - ca.trace(ca.mtimes(Rd.T, R)))
     V_xQ = 0.5 * g.k_q * ca.dot(e["e_xQ"], e["e_xQ"]) + 0.5 * params.m_Q * ca.dot(e["e_vQ"], e["e_vQ"]) \

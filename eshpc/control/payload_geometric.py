@@ -24,57 +24,31 @@ until the cable catches it.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 
+from eshpc.control.lyapunov import LoopBandwidths
 from eshpc.reference.flatness import FlatReference
 from eshpc.params import SystemParams
-from eshpc.control.quadrotor_se3 import _R, _vee  # one numpy rotation helper for both geometric controllers
+from eshpc.model.so3 import attitude_error_np, quat_to_rot_np
 from eshpc.model.so3 import hat_np as _hat
 from eshpc.state import NU, U, X
 
-if TYPE_CHECKING:
-    from eshpc.control.lyapunov import ClfGains
-
-__all__ = ["GeometricGains", "GeometricPayloadController", "clf_gains_for"]
+__all__ = ["GeometricGains", "GeometricPayloadController"]
 
 _E3 = np.array([0.0, 0.0, 1.0])
 
 
 @dataclass(frozen=True)
-class GeometricGains:
-    """Natural frequencies [rad/s] and damping ratios of the three nested loops
-    (payload position, cable direction, attitude) and of the slack-mode quadrotor loop;
-    the controller scales them by the relevant masses and inertia."""
+class GeometricGains(LoopBandwidths):
+    """Natural frequencies [rad/s] and damping ratios of the three nested loops (payload
+    position, cable direction, attitude) and of the slack-mode quadrotor loop; the controller
+    scales them by the relevant masses and inertia. The payload, attitude and quadrotor loops
+    are those of :class:`~eshpc.control.lyapunov.LoopBandwidths` (the ES-CLF gains matched to
+    this controller are :func:`~eshpc.control.lyapunov.clf_gains_for` of these gains)."""
 
-    w_load: float = 2.2
-    z_load: float = 0.9
     w_cable: float = 7.0
     z_cable: float = 0.9
-    w_att: float = 22.0
-    z_att: float = 0.9
-    w_quad: float = 3.0
-    z_quad: float = 0.9
-
-    def __post_init__(self) -> None:
-        for k, v in asdict(self).items():
-            if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
-                raise ValueError(f"GeometricGains.{k} must be a positive number, got {v!r}")
-
-
-def clf_gains_for(gains: GeometricGains, params: SystemParams, fraction: float = 0.5) -> ClfGains:
-    """ES-CLF gains matching this controller's ideal loops: the slack-mode quadrotor loop
-    (k_q = m_Q w_quad^2, ...), the attitude loop (k_R = lambda w_att^2, ...) and the payload
-    loop as the payload sees it (k_l = m_L w_load^2, ...)."""
-    from eshpc.control.lyapunov import matched_gains
-
-    lam = params.inertia_eigenvalues[0]
-    return matched_gains(
-        k_q=params.m_Q * gains.w_quad**2, k_vq=2 * params.m_Q * gains.z_quad * gains.w_quad,
-        k_R=lam * gains.w_att**2, k_omega=2 * lam * gains.z_att * gains.w_att,
-        k_l=params.m_L * gains.w_load**2, k_vl=2 * params.m_L * gains.z_load * gains.w_load,
-        params=params, fraction=fraction)
 
 
 class GeometricPayloadController:
@@ -107,7 +81,7 @@ class GeometricPayloadController:
     def __call__(self, t: float, x: np.ndarray, s: int) -> np.ndarray:
         p, g = self.params, self.gains
         r = self.reference.at(t)
-        R = _R(x[X.q])
+        R = quat_to_rot_np(x[X.q])
         omega = x[X.omega]
         if s == 1:
             F, w_d, wdot_d = self._taut_force(x, r)
@@ -125,7 +99,7 @@ class GeometricPayloadController:
         b2 = np.cross(b3, b1c)
         b2 /= np.linalg.norm(b2)
         Rc = np.column_stack([np.cross(b2, b3), b2, b3])
-        e_R = 0.5 * _vee(Rc.T @ R - R.T @ Rc)
+        e_R = attitude_error_np(R, Rc)
         e_w = omega - R.T @ Rc @ w_d
         J = p.J
         tau = J @ (-g.w_att**2 * e_R - 2 * g.z_att * g.w_att * e_w) + np.cross(omega, J @ omega) \

@@ -32,13 +32,14 @@ from eshpc.model.camera import CameraIntrinsics, project
 from eshpc.model.dynamics import dynamics_expr
 from eshpc.params import SystemParams
 from eshpc.state import NU, NX, X
+from eshpc.validate import positive_fields
 
 if TYPE_CHECKING:
     from collections.abc import Sequence
 
     from numpy.typing import ArrayLike
 
-__all__ = ["PerceptionBarrier", "default_barrier", "barrier_functions", "h_numpy", "visibility_regions",
+__all__ = ["PerceptionBarrier", "default_barrier", "barrier_functions", "barrier_expressions", "h_numpy", "visibility_regions",
            "safe_ellipse_pixels"]
 
 
@@ -53,10 +54,7 @@ class PerceptionBarrier:
     alpha: float = 1.0
 
     def __post_init__(self) -> None:
-        for k in ("r_max", "kappa_x", "kappa_y", "alpha"):
-            v = getattr(self, k)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"PerceptionBarrier.{k} must be a positive number, got {v!r}")
+        positive_fields(self, ("r_max", "kappa_x", "kappa_y", "alpha"))
 
     @property
     def K(self) -> np.ndarray:
@@ -99,15 +97,24 @@ def barrier_functions(params: SystemParams, barrier: PerceptionBarrier) -> dict:
     x = ca.SX.sym("x", NX)
     u = ca.SX.sym("u", NU)
     s = ca.SX.sym("s")
-    xc = x[X.xLC]
-    K = ca.DM(barrier.K)
-    h = barrier.r_max**2 - ca.dot(xc, ca.mtimes(K, xc))
-    hdot = ca.mtimes(ca.jacobian(h, x), dynamics_expr(params, x, u, s))
+    e = barrier_expressions(params, barrier, x, u, s)
     return {
-        "h": ca.Function("h", [x], [h], ["x"], ["h"]),
-        "hdot": ca.Function("hdot", [x, u, s], [hdot], ["x", "u", "s"], ["hdot"]),
-        "cbf": ca.Function("cbf", [x, u, s], [hdot + barrier.alpha * h], ["x", "u", "s"], ["cbf"]),
+        "h": ca.Function("h", [x], [e["h"]], ["x"], ["h"]),
+        "hdot": ca.Function("hdot", [x, u, s], [e["hdot"]], ["x", "u", "s"], ["hdot"]),
+        "cbf": ca.Function("cbf", [x, u, s], [e["cbf"]], ["x", "u", "s"], ["cbf"]),
     }
+
+
+def barrier_expressions(params: SystemParams, barrier: PerceptionBarrier, x: ca.SX, u: ca.SX, s: ca.SX | float,
+                        xdot: ca.SX | None = None) -> dict:
+    """h(x) (eq. barrier_function_perception), its Lie derivative h-dot through the hybrid model
+    and the CBF row h-dot + alpha h (>= 0 required, eq. barrier_set_condition_perception) as
+    CasADi expressions; ``xdot`` reuses a model expression the caller already built."""
+    xc = x[X.xLC]
+    h = barrier.r_max**2 - ca.dot(xc, ca.mtimes(ca.DM(barrier.K), xc))
+    xdot = dynamics_expr(params, x, u, s) if xdot is None else xdot
+    hdot = ca.mtimes(ca.jacobian(h, x), xdot)
+    return {"h": h, "hdot": hdot, "cbf": hdot + barrier.alpha * h}
 
 
 def visibility_regions(barrier: PerceptionBarrier, intrinsics: CameraIntrinsics = CameraIntrinsics(),

@@ -14,24 +14,15 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from eshpc.model.so3 import attitude_error_np, quat_to_rot_np
 from eshpc.params import SystemParams
 from eshpc.state import NU, X, U
+from eshpc.validate import positive_fields
 
 if TYPE_CHECKING:
     from numpy.typing import ArrayLike
 
 __all__ = ["SE3Gains", "QuadrotorSE3Controller"]
-
-
-def _R(q):
-    w, x, y, z = q / np.linalg.norm(q)
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
-
-
-def _vee(M):
-    return np.array([M[2, 1], M[0, 2], M[1, 0]])
 
 
 @dataclass(frozen=True)
@@ -45,10 +36,7 @@ class SE3Gains:
     k_omega: float = 40.0
 
     def __post_init__(self) -> None:
-        for k in ("k_x", "k_v", "k_R", "k_omega"):
-            v = getattr(self, k)
-            if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
-                raise ValueError(f"SE3Gains.{k} must be a positive number, got {v!r}")
+        positive_fields(self, ("k_x", "k_v", "k_R", "k_omega"))
 
 
 class QuadrotorSE3Controller:
@@ -78,7 +66,7 @@ class QuadrotorSE3Controller:
         p, g = self.params, self.gains
         m = p.m_Q + s * p.m_L
         e3 = np.array([0.0, 0.0, 1.0])
-        R = _R(x[X.q])
+        R = quat_to_rot_np(x[X.q])
         omega = x[X.omega]
         e_x = x[X.xQ] - self.position
         e_v = x[X.vQ]
@@ -88,7 +76,7 @@ class QuadrotorSE3Controller:
         b2 = np.cross(b3, b1d)
         b2 /= np.linalg.norm(b2)
         Rd = np.column_stack([np.cross(b2, b3), b2, b3])
-        e_R = 0.5 * _vee(Rd.T @ R - R.T @ Rd)
+        e_R = attitude_error_np(R, Rd)
         e_w = omega  # set-point: omega_d = 0
         J = p.J
         tau = J @ (-g.k_R * e_R - g.k_omega * e_w) + np.cross(omega, J @ omega)

@@ -25,14 +25,12 @@ from typing import TYPE_CHECKING
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter, MerweScaledSigmaPoints, UnscentedKalmanFilter
 
-from eshpc.verify.lagrangian import rotation_matrix
 from eshpc.params import SystemParams
 from eshpc.estimation.sensors import CameraSample, Sensors
 from eshpc.model.so3 import exp_so3 as expm_so3
-from eshpc.model.so3 import exp_so3_batch, log_so3_batch
+from eshpc.model.so3 import exp_so3_batch, log_so3_batch, quat_to_rot_np, rot_to_quat
 from eshpc.model.so3 import hat_np as _hat
 from eshpc.model.so3 import log_so3 as _log_so3
-from eshpc.model.so3 import rot_to_quat
 from eshpc.state import NX, X
 
 if TYPE_CHECKING:
@@ -146,7 +144,7 @@ class PayloadEKF:
     def predict(self, f: float, q: ArrayLike, dt: float, s: int) -> None:
         """Propagate over ``dt`` with thrust ``f`` and attitude ``q`` in mode ``s``."""
         self._last_f = f
-        R = rotation_matrix(q)
+        R = quat_to_rot_np(q)
         x = self.ekf.x
         F = self._jacobian(x, f, R, s, dt)
         G = np.vstack([0.5 * dt * dt * np.eye(3), dt * np.eye(3)])
@@ -178,8 +176,8 @@ class PayloadEKF:
         None when there is no previous detection within 0.2 s to take the rate from (the first
         detection, or the first after a gap): that one is only stored, not fused."""
         p = self.params
-        R = rotation_matrix(q)
-        R_QC = rotation_matrix(p.camera_quaternion)
+        R = quat_to_rot_np(q)
+        R_QC = quat_to_rot_np(p.camera_quaternion)
         xq = p.camera_position + R_QC @ sample.x_c
         Rq = R_QC @ R_pos @ R_QC.T
         if self._last_meas is None or sample.t - self._last_meas[0] > 0.2:
@@ -253,7 +251,7 @@ class QuadrotorUKF:
     def reset(self, p: ArrayLike, v: ArrayLike, q: ArrayLike) -> None:
         """Start from position ``p``, velocity ``v`` and attitude ``q`` with zero biases."""
         u = self.ukf
-        u.x = np.concatenate([p, v, _log_so3(rotation_matrix(q)), np.zeros(6)])
+        u.x = np.concatenate([p, v, _log_so3(quat_to_rot_np(q)), np.zeros(6)])
         c = self.cfg
         u.P = np.diag(np.concatenate([np.full(3, 1e-4), np.full(3, 1e-4), np.full(3, 1e-4),
                                       np.full(3, max(c.gyro_bias, 1e-4) ** 2), np.full(3, max(c.accel_bias, 1e-3) ** 2)]))
@@ -297,7 +295,7 @@ class QuadrotorUKF:
 
     def update(self, vio: VioSample) -> None:
         """Correct with one VIO sample."""
-        z = np.concatenate([vio.position, vio.velocity, _log_so3(rotation_matrix(vio.quaternion))])
+        z = np.concatenate([vio.position, vio.velocity, _log_so3(quat_to_rot_np(vio.quaternion))])
         self.ukf.update(z)
 
     def estimate(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -384,8 +382,8 @@ class StateEstimator:
         x_hat[X.xQ], x_hat[X.vQ], x_hat[X.q], x_hat[X.omega] = pQ, vQ, q, omega
         x_hat[X.xL] = pQ + l * xi
         x_hat[X.vL] = vQ + l * xi_dot
-        R = rotation_matrix(q)
-        R_QC = rotation_matrix(self.params.camera_quaternion)
+        R = quat_to_rot_np(q)
+        R_QC = quat_to_rot_np(self.params.camera_quaternion)
         x_hat[X.xLC] = R_QC.T @ (R.T @ (x_hat[X.xL] - pQ) - self.params.camera_position)
         # the detector watches the estimated distance; a fresh detection measures it directly
         # (|x_L^Q| from the camera), between detections the EKF's prediction stands in

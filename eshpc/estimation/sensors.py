@@ -18,9 +18,10 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from eshpc.model.camera import CameraIntrinsics, project
-from eshpc.verify.lagrangian import rotation_matrix
+from eshpc.model.so3 import quat_to_rot_np
 from eshpc.params import SystemParams
 from eshpc.state import X
+from eshpc.validate import seed as check_seed
 
 __all__ = ["SensorConfig", "Sensors", "ImuSample", "VioSample", "CameraSample"]
 
@@ -133,8 +134,7 @@ class Sensors:
                               ("intrinsics", intrinsics, CameraIntrinsics)):
             if not isinstance(v, kind):
                 raise ValueError(f"Sensors: {name} must be a {kind.__name__}, got {type(v).__name__}")
-        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
-            raise ValueError(f"Sensors: seed must be a whole number, got {seed!r}")
+        seed = check_seed(seed, "Sensors: seed")
         self.params, self.config, self.intrinsics = params, config, intrinsics
         self.seed = int(seed)
         self.reset()
@@ -162,7 +162,7 @@ class Sensors:
             self.b_g += np.asarray(dg, float)
             self.b_a += np.asarray(da, float)
             self._steps_done += 1
-        R = rotation_matrix(x[X.q])
+        R = quat_to_rot_np(x[X.q])
         f_spec = R.T @ (xdot[X.vQ] + np.array([0.0, 0.0, self.params.g]))
         return ImuSample(t, x[X.omega] + self.b_g + self.rng.normal(0, c.gyro_noise, 3),
                          f_spec + self.b_a + self.rng.normal(0, c.accel_noise, 3))

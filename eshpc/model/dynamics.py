@@ -19,15 +19,17 @@ import functools
 from typing import TYPE_CHECKING
 
 import casadi as ca
+import numpy as np
 
 from eshpc.params import SystemParams
-from eshpc.model.so3 import hamilton_plus, hat, quat_to_rot
+from eshpc.model.so3 import hamilton_plus, quat_to_rot
 from eshpc.state import NU, NX, U, X
 
 if TYPE_CHECKING:
     from typing import Any
 
 __all__ = [
+    "hover_input",
     "dynamics_expr",
     "tension_expr",
     "camera_position_expr",
@@ -40,6 +42,14 @@ __all__ = [
     "held_payload_tension",
     "NW",
 ]
+
+
+def hover_input(params: SystemParams) -> np.ndarray:
+    """The input that holds the whole system still, taut cable at rest: f = (m_Q + m_L) g, tau = 0
+    (the equilibrium of eq. hybrid_dynamics_control_affine with s = 1)."""
+    u = np.zeros(NU)
+    u[U.f] = params.total_mass * params.g
+    return u
 
 #: number of exogenous inputs w = [F_L (3), F_Q (3), tau_ext (3)]
 NW = 9
@@ -121,7 +131,7 @@ def dynamics_expr(params: SystemParams, x: ca.SX | ca.MX, u: ca.SX | ca.MX, s: c
     x_L_dot = v_L,   v_L_dot = -f_c/m_L xi s - g e3 (+ F_L/m_L)
     x_Q_dot = v_Q,   v_Q_dot = f/m_Q R e3 - g e3 + f_c/m_Q xi s (+ F_Q/m_Q)
     q_dot = 1/2 Lambda^+(q) [0; omega],  omega_dot = J^-1 (tau - omega x J omega) (+ tau_ext)
-    x_L^C_dot as in eq. (loadvel_c).
+    x_L^C_dot as the time derivative of eq. loadpos_in_cam_fram (the paper's unlabelled eq. 9).
     ``w`` = [F_L, F_Q, tau_ext] or None for the paper's undisturbed model.
     """
     F_L, F_Q, tau_ext = _split_w(w)

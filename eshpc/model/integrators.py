@@ -5,9 +5,25 @@ dominates the arithmetic of a 22-state model)."""
 
 from __future__ import annotations
 
+from typing import Callable
+
 import casadi as ca
 
-__all__ = ["rk4_step"]
+__all__ = ["rk4", "rk4_step"]
+
+
+def rk4(f: Callable, x: ca.SX, dt: float | ca.SX, f_mid: Callable | None = None, f_end: Callable | None = None) -> ca.SX:
+    """One classical Runge-Kutta step x + dt/6 (k1 + 2 k2 + 2 k3 + k4) of x' = f(x), the one RK4
+    formula of the package (the plant's step and the MPC's discretisation, paper eq. dynamics).
+    ``f_mid`` and ``f_end`` evaluate the right-hand side at the step's middle and end when it
+    depends on time through an exogenous input (default: ``f``)."""
+    f_mid = f if f_mid is None else f_mid
+    f_end = f if f_end is None else f_end
+    k1 = f(x)
+    k2 = f_mid(x + dt / 2 * k1)
+    k3 = f_mid(x + dt / 2 * k2)
+    k4 = f_end(x + dt * k3)
+    return x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
 def rk4_step(xdot: ca.Function, name: str = "rk4") -> ca.Function:
@@ -22,10 +38,7 @@ def rk4_step(xdot: ca.Function, name: str = "rk4") -> ca.Function:
     s = ca.SX.sym("s")
     w0, wm, w1 = ca.SX.sym("w0", nw), ca.SX.sym("wm", nw), ca.SX.sym("w1", nw)
     dt = ca.SX.sym("dt")
-    k1 = xdot(x, u, s, w0)
-    k2 = xdot(x + dt / 2 * k1, u, s, wm)
-    k3 = xdot(x + dt / 2 * k2, u, s, wm)
-    k4 = xdot(x + dt * k3, u, s, w1)
-    x_next = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    x_next = rk4(lambda y: xdot(y, u, s, w0), x, dt, f_mid=lambda y: xdot(y, u, s, wm),
+                 f_end=lambda y: xdot(y, u, s, w1))
     return ca.Function(name, [x, u, s, w0, wm, w1, dt], [x_next],
                        ["x", "u", "s", "w0", "wm", "w1", "dt"], ["x_next"])

@@ -14,8 +14,9 @@ import numpy as np
 if TYPE_CHECKING:
     from numpy.typing import ArrayLike
 
-__all__ = ["hat", "vee", "quat_to_rot", "quat_mul", "hamilton_plus", "quat_from_axis_angle",
-           "rot_to_quat", "quat_conj", "hat_np", "exp_so3", "exp_so3_minus_identity", "log_so3"]
+__all__ = ["hat", "vee", "quat_to_rot", "attitude_errors", "quat_mul", "hamilton_plus", "quat_from_axis_angle",
+           "rot_to_quat", "quat_conj", "hat_np", "vee_np", "quat_to_rot_np", "attitude_error_np", "exp_so3",
+           "exp_so3_minus_identity", "exp_so3_batch", "log_so3", "log_so3_batch"]
 
 
 def hat(v: ca.SX | ca.MX | ca.DM | ArrayLike) -> ca.SX | ca.MX | ca.DM:
@@ -42,6 +43,16 @@ def quat_to_rot(q: ca.SX | ca.MX | ca.DM | ArrayLike) -> ca.SX | ca.MX | ca.DM:
         ca.horzcat(2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
         ca.horzcat(2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)),
     )
+
+
+def attitude_errors(R: ca.SX | ca.MX, Rd: ca.SX | ca.MX, omega: ca.SX | ca.MX, omega_d: ca.SX | ca.MX
+                    ) -> tuple[ca.SX | ca.MX, ca.SX | ca.MX]:
+    """The attitude and rate errors of Lee, Leok and McClamroch (2010), used by the ES-CLF
+    (paper eq. lyapunov_rotational_quad) and by the baseline's cost:
+    e_R = 1/2 (R_d^T R - R^T R_d)^vee,  e_omega = omega - R^T R_d omega_d."""
+    e_R = 0.5 * vee(ca.mtimes(Rd.T, R) - ca.mtimes(R.T, Rd))
+    e_w = omega - ca.mtimes(ca.mtimes(R.T, Rd), omega_d)
+    return e_R, e_w
 
 
 def hamilton_plus(q: ca.SX | ca.MX | ca.DM | ArrayLike) -> ca.SX | ca.MX | ca.DM:
@@ -101,6 +112,30 @@ def rot_to_quat(R: np.ndarray) -> np.ndarray:
 def hat_np(v: ArrayLike) -> np.ndarray:
     """numpy skew-symmetric matrix with hat(a) b = a x b."""
     return np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+
+
+def vee_np(M: np.ndarray) -> np.ndarray:
+    """numpy inverse of :func:`hat_np`."""
+    return np.array([M[2, 1], M[0, 2], M[1, 0]])
+
+
+def quat_to_rot_np(q: ArrayLike) -> np.ndarray:
+    """numpy R(q) of :func:`quat_to_rot` (same formula, q normalised first) for one quaternion
+    (4,) -> (3, 3) or many (..., 4) -> (..., 3, 3)."""
+    q = np.asarray(q, dtype=float)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    w, x, y, z = np.moveaxis(q, -1, 0)
+    R = np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], axis=-1),
+        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], axis=-1),
+        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=-1),
+    ], axis=-2)
+    return R
+
+
+def attitude_error_np(R: np.ndarray, Rd: np.ndarray) -> np.ndarray:
+    """numpy e_R = 1/2 (R_d^T R - R^T R_d)^vee of :func:`attitude_errors`."""
+    return 0.5 * vee_np(Rd.T @ R - R.T @ Rd)
 
 
 def exp_so3_minus_identity(w: np.ndarray) -> np.ndarray:

@@ -24,7 +24,7 @@ import numpy as np
 
 from eshpc.params import SystemParams
 from eshpc.model.so3 import rot_to_quat, vee
-from eshpc.state import NX, X
+from eshpc.state import NR, NX, X
 from eshpc.reference.trajectories import Trajectory
 
 if TYPE_CHECKING:
@@ -94,7 +94,7 @@ class FlatReference:
         u = np.column_stack([o["f"].T, o["tau_d"].T])
         cam = payload_in_camera(self.params).map(K, "serial")
         x22 = np.zeros((K, NX))
-        x22[:, :19] = r
+        x22[:, :NR] = r
         xlc = np.asarray(cam(x22.T)).T
         return {"t": times, "r": r, "r_dot": r_dot, "u": u, "x_LC": xlc}
 

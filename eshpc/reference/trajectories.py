@@ -22,6 +22,8 @@ from typing import TYPE_CHECKING
 import casadi as ca
 import numpy as np
 
+from eshpc.validate import finite_number
+
 if TYPE_CHECKING:
     from typing import Any
 
@@ -89,21 +91,21 @@ def ramped_time(t: ca.SX | ca.MX | float, ramp: float) -> ca.SX | ca.MX | ca.DM:
     return ramp * _smoothstep_integral(t / ramp)
 
 
+def _set_start_and_direction(line: StraightLine | PointToPoint) -> None:
+    """Validate a straight move's ``start`` and normalise its ``direction`` (in place, frozen)."""
+    name = type(line).__name__
+    object.__setattr__(line, "start", tuple(_vec3(f"{name}.start", line.start)))
+    d = _vec3(f"{name}.direction", line.direction)
+    if np.linalg.norm(d) == 0:
+        raise ValueError(f"{name}.direction must be non-zero")
+    object.__setattr__(line, "direction", tuple(d / np.linalg.norm(d)))
+
+
 def _vec3(name, v):
     a = np.asarray(v, dtype=float).reshape(-1)
     if a.shape != (3,) or not np.all(np.isfinite(a)):
         raise ValueError(f"{name} must be a finite 3-vector, got {v!r}")
     return a
-
-
-def _pos(name, v):
-    try:
-        f = float(v)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number, got {v!r}") from None
-    if not (math.isfinite(f) and f > 0):
-        raise ValueError(f"{name} must be a positive number, got {v!r}")
-    return f
 
 
 @dataclass(frozen=True)
@@ -147,10 +149,10 @@ class Lissajous(Trajectory):
     yaw: float = 0.0
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "peak_speed", _pos("Lissajous.peak_speed", self.peak_speed))
-        object.__setattr__(self, "amplitude", _pos("Lissajous.amplitude", self.amplitude))
+        object.__setattr__(self, "peak_speed", finite_number("Lissajous.peak_speed", self.peak_speed, positive=True))
+        object.__setattr__(self, "amplitude", finite_number("Lissajous.amplitude", self.amplitude, positive=True))
         object.__setattr__(self, "center", tuple(_vec3("Lissajous.center", self.center)))
-        object.__setattr__(self, "duration", _pos("Lissajous.duration", self.duration))
+        object.__setattr__(self, "duration", finite_number("Lissajous.duration", self.duration, positive=True))
         if not (math.isfinite(self.ramp) and self.ramp >= 0):
             raise ValueError(f"Lissajous.ramp must be >= 0 s, got {self.ramp!r}")
 
@@ -187,12 +189,8 @@ class StraightLine(Trajectory):
 
     def __post_init__(self) -> None:
         for k in ("length", "max_speed", "accel_time", "duration"):
-            object.__setattr__(self, k, _pos(f"StraightLine.{k}", getattr(self, k)))
-        object.__setattr__(self, "start", tuple(_vec3("StraightLine.start", self.start)))
-        d = _vec3("StraightLine.direction", self.direction)
-        if np.linalg.norm(d) == 0:
-            raise ValueError("StraightLine.direction must be non-zero")
-        object.__setattr__(self, "direction", tuple(d / np.linalg.norm(d)))
+            object.__setattr__(self, k, finite_number(f"StraightLine.{k}", getattr(self, k), positive=True))
+        _set_start_and_direction(self)
         accel_dist = self.max_speed * self.accel_time * float(np.polyval(_S_INT, 1.0))
         if 2 * accel_dist > self.length:
             raise ValueError(
@@ -229,12 +227,8 @@ class PointToPoint(Trajectory):
 
     def __post_init__(self) -> None:
         for k in ("distance", "move_time", "duration"):
-            object.__setattr__(self, k, _pos(f"PointToPoint.{k}", getattr(self, k)))
-        object.__setattr__(self, "start", tuple(_vec3("PointToPoint.start", self.start)))
-        d = _vec3("PointToPoint.direction", self.direction)
-        if np.linalg.norm(d) == 0:
-            raise ValueError("PointToPoint.direction must be non-zero")
-        object.__setattr__(self, "direction", tuple(d / np.linalg.norm(d)))
+            object.__setattr__(self, k, finite_number(f"PointToPoint.{k}", getattr(self, k), positive=True))
+        _set_start_and_direction(self)
 
     def expr(self, t: ca.SX | ca.MX | float) -> tuple[ca.SX | ca.MX | ca.DM, ca.SX | ca.MX | float]:
         """(x_L(t), psi(t)) of the rest-to-rest move as CasADi expressions."""
@@ -252,7 +246,7 @@ class Hover(Trajectory):
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "position", tuple(_vec3("Hover.position", self.position)))
-        object.__setattr__(self, "duration", _pos("Hover.duration", self.duration))
+        object.__setattr__(self, "duration", finite_number("Hover.duration", self.duration, positive=True))
 
     def expr(self, t: ca.SX | ca.MX | float) -> tuple[ca.SX | ca.MX | ca.DM, ca.SX | ca.MX | float]:
         """(x_L(t), psi(t)) of the fixed point as CasADi expressions."""

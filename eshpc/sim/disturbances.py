@@ -14,13 +14,27 @@ plant sees exactly the same inputs whatever the controller rate.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Any, Sequence
 
 import numpy as np
 
-__all__ = ["StepForce", "StepMoment", "PayloadMotion", "disturbance_from_dict"]
+from eshpc.validate import finite_number
+
+__all__ = ["StepForce", "StepMoment", "PayloadMotion", "disturbance_from_dict", "PAPER_PUSH_FORCE_N",
+           "PAPER_PUSH_FORCE_RANGE_N", "PAPER_PUSH_MOMENT_NM", "PAPER_PUSH_DURATION_S", "DEFAULT_PUSH_START_S"]
+
+#: the simulation study's push on the payload [N] (paper Section VI-B)
+PAPER_PUSH_FORCE_N = 0.6
+#: the range of push magnitudes the paper's text gives [N]
+PAPER_PUSH_FORCE_RANGE_N = (0.5, 0.7)
+#: the simulation study's moment on the quadrotor [N m]
+PAPER_PUSH_MOMENT_NM = 0.04
+#: how long each push lasts [s]
+PAPER_PUSH_DURATION_S = 0.5
+#: when a named push starts by default [s]: the paper does not say; this is after the reference's
+#: ramp-in (Table I starts its pushes later, at ``eshpc.study.table1.TABLE1_PUSH_START_S``)
+DEFAULT_PUSH_START_S = 4.0
 
 
 def _unit(name: str, v: Any) -> np.ndarray:
@@ -33,36 +47,22 @@ def _unit(name: str, v: Any) -> np.ndarray:
     return a / n
 
 
-def _finite(name: str, v: Any, *, positive: bool = False, nonneg: bool = False) -> float:
-    try:
-        f = float(v)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number, got {v!r}") from None
-    if not math.isfinite(f):
-        raise ValueError(f"{name} must be finite, got {v!r}")
-    if positive and f <= 0:
-        raise ValueError(f"{name} must be > 0, got {v!r}")
-    if nonneg and f < 0:
-        raise ValueError(f"{name} must be >= 0, got {v!r}")
-    return f
-
-
 @dataclass(frozen=True)
 class StepForce:
     """Force ``magnitude`` [N] along ``direction`` (world frame) on ``target``
     ('payload' or 'quadrotor') for ``start <= t < start + duration`` [s]."""
 
-    magnitude: float = 0.6
+    magnitude: float = PAPER_PUSH_FORCE_N
     direction: Any = (1.0, 0.0, 0.0)
     start: float = 2.0
-    duration: float = 0.5
+    duration: float = PAPER_PUSH_DURATION_S
     target: str = "payload"
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "magnitude", _finite("StepForce.magnitude", self.magnitude, nonneg=True))
+        object.__setattr__(self, "magnitude", finite_number("StepForce.magnitude", self.magnitude, nonneg=True))
         object.__setattr__(self, "direction", _unit("StepForce.direction", self.direction))
-        object.__setattr__(self, "start", _finite("StepForce.start", self.start, nonneg=True))
-        object.__setattr__(self, "duration", _finite("StepForce.duration", self.duration, positive=True))
+        object.__setattr__(self, "start", finite_number("StepForce.start", self.start, nonneg=True))
+        object.__setattr__(self, "duration", finite_number("StepForce.duration", self.duration, positive=True))
         if self.target not in ("payload", "quadrotor"):
             raise ValueError(f"StepForce.target must be 'payload' or 'quadrotor', got {self.target!r}")
 
@@ -89,16 +89,16 @@ class StepMoment:
     """Moment ``magnitude`` [N m] about ``axis`` (quadrotor body frame) for
     ``start <= t < start + duration`` [s]."""
 
-    magnitude: float = 0.04
+    magnitude: float = PAPER_PUSH_MOMENT_NM
     axis: Any = (1.0, 0.0, 0.0)
     start: float = 2.0
-    duration: float = 0.5
+    duration: float = PAPER_PUSH_DURATION_S
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "magnitude", _finite("StepMoment.magnitude", self.magnitude, nonneg=True))
+        object.__setattr__(self, "magnitude", finite_number("StepMoment.magnitude", self.magnitude, nonneg=True))
         object.__setattr__(self, "axis", _unit("StepMoment.axis", self.axis))
-        object.__setattr__(self, "start", _finite("StepMoment.start", self.start, nonneg=True))
-        object.__setattr__(self, "duration", _finite("StepMoment.duration", self.duration, positive=True))
+        object.__setattr__(self, "start", finite_number("StepMoment.start", self.start, nonneg=True))
+        object.__setattr__(self, "duration", finite_number("StepMoment.duration", self.duration, positive=True))
 
     def active(self, t: float) -> bool:
         """Whether the moment acts at time t."""
@@ -147,11 +147,11 @@ class PayloadMotion:
         if off.ndim != 2 or off.shape[1] != 3 or off.shape[0] < 1 or not np.all(np.isfinite(off)):
             raise ValueError(f"PayloadMotion.offsets must be a non-empty list of finite 3-vectors, got {self.offsets!r}")
         object.__setattr__(self, "_offsets", np.vstack([np.zeros(3), off]))
-        object.__setattr__(self, "grasp_time", _finite("PayloadMotion.grasp_time", self.grasp_time, nonneg=True))
-        object.__setattr__(self, "segment_time", _finite("PayloadMotion.segment_time", self.segment_time, positive=True))
-        object.__setattr__(self, "hold_time", _finite("PayloadMotion.hold_time", self.hold_time, nonneg=True))
+        object.__setattr__(self, "grasp_time", finite_number("PayloadMotion.grasp_time", self.grasp_time, nonneg=True))
+        object.__setattr__(self, "segment_time", finite_number("PayloadMotion.segment_time", self.segment_time, positive=True))
+        object.__setattr__(self, "hold_time", finite_number("PayloadMotion.hold_time", self.hold_time, nonneg=True))
         end = self.grasp_time + len(off) * (self.segment_time + self.hold_time)
-        rel = end if self.release_time is None else _finite("PayloadMotion.release_time", self.release_time)
+        rel = end if self.release_time is None else finite_number("PayloadMotion.release_time", self.release_time)
         if rel <= self.grasp_time:
             raise ValueError(f"PayloadMotion.release_time must be after grasp_time, got {rel!r}")
         object.__setattr__(self, "release_time", rel)

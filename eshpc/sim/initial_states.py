@@ -13,7 +13,7 @@ from eshpc.state import NX, X
 if TYPE_CHECKING:
     from numpy.typing import ArrayLike
 
-__all__ = ["make_state", "hover_state", "swing_state", "drop_state"]
+__all__ = ["make_state", "hover_state", "swing_state", "drop_state", "INITIAL_STATES"]
 
 
 def make_state(params: SystemParams, x_Q: ArrayLike = (0.0, 0.0, 1.0), v_Q: ArrayLike = (0.0, 0.0, 0.0),
@@ -55,3 +55,7 @@ def drop_state(params: SystemParams = SystemParams(), drop: float = 0.3,
     p = np.asarray(position, float)
     x_L = p + np.array([offset_x, 0.0, -(params.l - drop)])
     return make_state(params, x_Q=p, x_L=x_L)
+
+
+#: the first chapter's initial states by name (``python -m eshpc simulate --initial NAME``)
+INITIAL_STATES = {"hover": hover_state, "swing": swing_state, "drop": drop_state}

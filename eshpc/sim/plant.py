@@ -32,6 +32,7 @@ from eshpc.model.dynamics import (NW, held_payload_dynamics, held_payload_tensio
                     plant_dynamics, tension_expr)
 from eshpc.params import SystemParams
 from eshpc.state import NX, NU, X, check_input, check_state
+from eshpc.validate import finite_number
 
 if TYPE_CHECKING:
     from numpy.typing import ArrayLike
@@ -125,12 +126,7 @@ class Plant:
                  disturbances: Iterable[StepForce | StepMoment] = (), payload_motion: PayloadMotion | None = None):
         if not isinstance(params, SystemParams):
             raise ValueError(f"params must be a SystemParams, got {type(params).__name__}")
-        try:
-            rate_hz = float(rate_hz)
-        except (TypeError, ValueError):
-            raise ValueError(f"rate_hz must be a number, got {rate_hz!r}") from None
-        if not math.isfinite(rate_hz) or rate_hz <= 0:
-            raise ValueError(f"rate_hz must be a positive number of Hz, got {rate_hz!r}")
+        rate_hz = finite_number("rate_hz [Hz]", rate_hz, positive=True)
         self.params = params
         self.rate_hz = rate_hz
         self.dt = 1.0 / rate_hz

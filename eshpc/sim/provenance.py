@@ -16,7 +16,7 @@ PACKAGES = ("eshpc", "casadi", "numpy", "scipy", "control", "filterpy", "matplot
 
 
 def _git_commit() -> str | None:
-    root = Path(__file__).resolve().parent.parent
+    root = Path(__file__).resolve().parents[2]  # the repository: eshpc/sim/provenance.py -> ../../
     if not (root / ".git").exists():
         return None
     try:

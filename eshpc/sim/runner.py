@@ -14,18 +14,20 @@ from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from eshpc.model.dynamics import hover_input
 from eshpc.params import SystemParams
 from eshpc.sim.plant import Plant, SimulationDiverged
 from eshpc.sim.provenance import environment_info
 from eshpc.sim.record import Record
-from eshpc.state import NU, U
+from eshpc.validate import finite_number
+from eshpc.state import NU
 
 if TYPE_CHECKING:
     from collections.abc import Callable
 
     from numpy.typing import ArrayLike
 
-__all__ = ["Controller", "Estimator", "simulate", "hover_input"]
+__all__ = ["Controller", "Estimator", "simulate"]
 
 
 @runtime_checkable
@@ -57,13 +59,6 @@ class Estimator(Protocol):
         """The estimate (x_hat[22], s_hat) at ``t`` from this control period's measurements."""
 
 
-def hover_input(params: SystemParams) -> np.ndarray:
-    """u that holds the whole system still: f = (m_Q + m_L) g, tau = 0."""
-    u = np.zeros(NU)
-    u[U.f] = params.total_mass * params.g
-    return u
-
-
 def _rate(name: str, value: Any) -> int:
     try:
         f = float(value)
@@ -92,12 +87,7 @@ def simulate(controller: Controller | Callable[[float, np.ndarray, int], ArrayLi
     """
     if not callable(controller):
         raise ValueError(f"controller must be callable as controller(t, x, s), got {type(controller).__name__}")
-    try:
-        duration = float(duration)
-    except (TypeError, ValueError):
-        raise ValueError(f"duration must be a number of seconds, got {duration!r}") from None
-    if not math.isfinite(duration) or duration <= 0:
-        raise ValueError(f"duration must be a positive number of seconds, got {duration!r}")
+    duration = finite_number("duration [s]", duration, positive=True)
     plant = Plant(params) if plant is None else plant
     plant_rate = _rate("plant rate_hz", plant.rate_hz)
     ctrl_rate = _rate("control_rate_hz", control_rate_hz)

@@ -25,13 +25,16 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from eshpc.study.metrics import cbf_series, clf_series
+from eshpc.atomic import write_text
+from eshpc.validate import state_kind
+from eshpc.study.metrics import cbf_series, clf_series, flight_summary
 from eshpc.model.camera import CameraIntrinsics, render_payload_image
 from eshpc.runmode import fast_or_full
 from eshpc.sim.disturbances import PayloadMotion, StepForce
 from eshpc.reference.flatness import FlatReference
-from eshpc.study.flights import fly, summarize
+from eshpc.study.flights import fly
 from eshpc.control.mpc import MpcConfig
+from eshpc.model.so3 import quat_to_rot_np
 from eshpc.params import SystemParams
 from eshpc.control.perception import PerceptionBarrier, default_barrier
 from eshpc.sim.provenance import environment_info
@@ -99,7 +102,7 @@ class Experiment:
             rows.append({"flight": key, "controller": f.label, "payload RMSE [m]": round(s["payload_rmse_m"], 4),
                          "min h [m^2]": round(s["min_h"], 4), "h < 0 at some time": s["violation"],
                          "slack share": round(s["slack_share"], 3), "impacts": s["impacts"],
-                         "QP fallbacks": s["solver_failures"], "median step [ms]": round(s["median_step_ms"], 2)})
+                         "QP fallbacks": s["fallbacks"], "median step [ms]": round(s["median_step_ms"], 2)})
         return rows
 
     def save(self, directory: Path | str) -> Path:
@@ -110,10 +113,10 @@ class Experiment:
         for key, f in self.flights.items():
             f.record.save(d / f"{self.name}_{key}.npz")
         out = d / f"{self.name}.json"
-        out.write_text(json.dumps({"experiment": self.name, "title": self.title, "settings": self.settings,
-                                   "windows": self.windows, "flights": {k: {"label": f.label, **f.summary}
-                                                                         for k, f in self.flights.items()},
-                                   "environment": environment_info()}, indent=2, default=str), encoding="utf-8")
+        write_text(out, json.dumps({"experiment": self.name, "title": self.title, "settings": self.settings,
+                                    "windows": self.windows, "flights": {k: {"label": f.label, **f.summary}
+                                                                          for k, f in self.flights.items()},
+                                    "environment": environment_info()}, indent=2, default=str))
         return out
 
 
@@ -136,17 +139,10 @@ def _flight(key, controller, trajectory, *, barrier=None, cfg: MpcConfig | None 
     """One flight judged against its own barrier (``cfg.barrier`` or ``barrier``, else the default)."""
     cfg = cfg or MpcConfig(barrier=barrier)
     barrier = cfg.resolved_barrier(params)
-    opts = {} if controller == "geometric" else {"controller_options": {"verbose": False, "cfg": cfg}}
-    rec, ref = fly(controller, trajectory, state=state, seed=seed, params=params, progress=progress, **opts, **kw)
-    summ = summarize(rec, ref, params)
-    cb = cbf_series(rec, params, barrier)
-    summ.update({"min_h": cb["min_h"], "violation": cb["violation"]})
+    rec, ref = fly(controller, trajectory, state=state, seed=seed, params=params, progress=progress,
+                   controller_options={"verbose": False, "cfg": cfg}, **kw)
+    summ = flight_summary(rec, ref, params, barrier)
     return key, Flight(label or LABELS.get(controller, controller), controller, rec, ref, barrier, summ)
-
-
-def _check_state(state):
-    if state not in ("ideal", "estimated"):
-        raise ValueError(f"state must be 'ideal' or 'estimated', got {state!r}")
 
 
 def lissajous_disturbance(*, speed: float = 2.4, magnitude: float = 0.6, push_duration: float = 0.5,
@@ -156,7 +152,7 @@ def lissajous_disturbance(*, speed: float = 2.4, magnitude: float = 0.6, push_du
     """Section VI-B's figure: both controllers on a Lissajous with peak speed ``speed`` and a
     ``magnitude`` N step force on the payload along world +x from ``start`` for
     ``push_duration`` s (defaults: a 12 s flight, force at 6 s; FAST: 7 s, force at 3 s)."""
-    _check_state(state)
+    state_kind(state)
     duration = fast_or_full(7.0, 12.0) if duration is None else duration
     start = fast_or_full(3.0, 6.0) if start is None else start
     traj = Lissajous(peak_speed=speed, duration=duration)
@@ -179,7 +175,7 @@ def line_with_pushes(*, max_speed: float = 2.0, push_times: Iterable[float] | No
     (default 2.0 and 4.0 s: during the acceleration and the cruise). The payload weighs
     m_L g = 1.01 N, so a 1.6 N push lifts it at ~5.7 m/s^2: the cable goes slack for a few
     tenths of a second and snaps taut again with an inelastic impact."""
-    _check_state(state)
+    state_kind(state)
     push_times = (2.0, 4.0) if push_times is None else tuple(push_times)
     traj = StraightLine(max_speed=max_speed, length=max(6.0, 3.2 * max_speed), duration=7.0)
     pushes = [StepForce(push_force, (0.0, 0.0, 1.0), start=t0, duration=push_duration) for t0 in push_times]
@@ -199,7 +195,7 @@ def infeasible_step(*, distance: float = 1.5, move_time: float = 1.5, state: str
     the downward camera sees along its *short* image axis (camera y = -body x). Flights:
     ES-HPC-MPC with the aspect-ratio K, ES-HPC-MPC with a symmetric K (the ablation), and
     (optionally) the baseline."""
-    _check_state(state)
+    state_kind(state)
     traj = PointToPoint(distance=distance, move_time=move_time, t0=1.0, duration=fast_or_full(4.0, 5.0))
     p = SystemParams()
     specs = [("aspect_K", "es-hpc-mpc", default_barrier(p), "ES-HPC-MPC, aspect-ratio K"),
@@ -220,7 +216,7 @@ def payload_manipulation(*, offsets: Sequence[Sequence[float]] | None = None, st
     """Section VI-C3: hover at (0, 0, 1) m while a gripper grasps the payload at t = 1 s and
     moves it (minimum-jerk segments of 1.5 s, 1 s pauses) up by 0.25 m (the cable goes
     slack), then +0.3 m in x, +0.3 m in y, and back, and releases it."""
-    _check_state(state)
+    state_kind(state)
     offsets = ((0.0, 0.0, 0.25), (0.3, 0.0, 0.25), (0.3, 0.3, 0.25), (0.0, 0.0, 0.0)) if offsets is None else offsets
     motion = PayloadMotion(offsets=offsets, grasp_time=1.0, segment_time=1.5, hold_time=1.0)
     duration = motion.release_time + 2.0
@@ -238,7 +234,7 @@ def hover_push(*, magnitude: float = 0.6, duration: float | None = None, state: 
     for 0.5 s, at t = 1 s) while hovering, for ES-HPC-MPC, ES-HPC-MPC without its barrier
     (CBF slack penalties ~0) and the baseline. Separates what the barrier does to the swing
     from what the moving reference does."""
-    _check_state(state)
+    state_kind(state)
     duration = fast_or_full(6.0, 10.0) if duration is None else duration
     traj = Hover(position=(0.0, 0.0, 1.0), duration=duration)
     push = [StepForce(magnitude, (1.0, 0.0, 0.0), start=1.0, duration=0.5)]
@@ -274,9 +270,8 @@ def _visible_share(f: Flight, intrinsics: CameraIntrinsics = CameraIntrinsics())
 
 def heading_deg(record: Record) -> np.ndarray:
     """Unwrapped heading of the body x axis projected on the ground [deg]."""
-    w, x, y, z = record.x[:, X.q].T
-    r10, r00 = 2 * (x * y + w * z), 1 - 2 * (y * y + z * z)  # the body x axis in the world frame
-    return np.degrees(np.unwrap(np.arctan2(r10, r00)))
+    b1 = quat_to_rot_np(record.x[:, X.q])[:, :, 0]  # the body x axis in the world frame
+    return np.degrees(np.unwrap(np.arctan2(b1[:, 1], b1[:, 0])))
 
 
 def _v(ok: bool, partly: bool = False) -> str:

@@ -10,17 +10,17 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-import numpy as np
 
-from eshpc.study.metrics import cbf_series, payload_rmse
-from eshpc.sim.disturbances import PayloadMotion, StepForce, StepMoment
+from eshpc.sim.disturbances import (DEFAULT_PUSH_START_S, PAPER_PUSH_DURATION_S, PAPER_PUSH_FORCE_N, PAPER_PUSH_MOMENT_NM,
+                                    PayloadMotion, StepForce, StepMoment)
 from eshpc.reference.flatness import flat_reference
 from eshpc.control.payload_geometric import GeometricPayloadController
 from eshpc.params import SystemParams
-from eshpc.control.perception import default_barrier
 from eshpc.sim.plant import Plant
 from eshpc.sim.runner import simulate
 from eshpc.reference.trajectories import Hover, Lissajous, PointToPoint, StraightLine, Trajectory
+from eshpc.validate import finite_number, state_kind
+from eshpc.validate import seed as check_seed
 
 if TYPE_CHECKING:
     from collections.abc import Callable, Iterable
@@ -31,8 +31,7 @@ if TYPE_CHECKING:
     from eshpc.sim.record import Record
     from eshpc.estimation.sensors import SensorConfig
 
-__all__ = ["CONTROLLERS", "TRAJECTORY_NAMES", "DISTURBANCES", "make_trajectory", "make_controller", "fly",
-           "summarize"]
+__all__ = ["CONTROLLERS", "TRAJECTORY_NAMES", "DISTURBANCES", "make_trajectory", "make_controller", "compile_controllers", "fly"]
 
 #: controller names :func:`fly` knows
 CONTROLLERS = ("es-hpc-mpc", "baseline", "geometric")
@@ -58,32 +57,46 @@ def make_trajectory(name: str, speed: float | None = None, duration: float | Non
 
 
 def make_controller(name: str, params: SystemParams, reference: FlatReference,
-                    **kw: Any) -> GeometricPayloadController | MpcController:
-    """The controller named ``name`` (one of ``CONTROLLERS``) tracking ``reference``; ``kw`` go to the MPC."""
+                    **mpc_options: Any) -> GeometricPayloadController | MpcController:
+    """The controller named ``name`` (one of ``CONTROLLERS``) tracking ``reference``.
+    ``mpc_options`` (``cfg``, ``verbose``, ``solver``, ...) go to the MPCs; the geometric
+    controller has none and ignores them, so a sweep passes the same options to every controller."""
     if name not in CONTROLLERS:
         raise ValueError(f"unknown controller {name!r}; valid: {', '.join(CONTROLLERS)}")
     if name == "geometric":
         return GeometricPayloadController(params, reference)
     from eshpc.control.mpc import BaselineMpc, EsHpcMpc
 
-    return (EsHpcMpc if name == "es-hpc-mpc" else BaselineMpc)(params, reference, **kw)
+    return (EsHpcMpc if name == "es-hpc-mpc" else BaselineMpc)(params, reference, **mpc_options)
 
 
-def disturbances_for(name: str, magnitude: float | None = None, duration: float = 0.5,
-                     start: float = 4.0) -> list[StepForce | StepMoment]:
+def compile_controllers(configs: Iterable[tuple[str, dict]] = (("es-hpc-mpc", {}), ("baseline", {})),
+                        params: SystemParams = SystemParams()) -> None:
+    """Build each (controller name, MPC options) once, so that its CasADi functions are compiled
+    and cached before a parallel sweep starts (its workers then only load them)."""
+    from eshpc.reference.trajectories import Lissajous
+
+    ref = flat_reference(params, Lissajous(duration=1.0))
+    for name, options in configs:
+        make_controller(name, params, ref, **{"verbose": False, **options})
+
+
+def disturbances_for(name: str, magnitude: float | None = None, duration: float = PAPER_PUSH_DURATION_S,
+                     start: float = DEFAULT_PUSH_START_S) -> list[StepForce | StepMoment]:
     """The disturbance named ``name`` (one of ``DISTURBANCES``) as a list of steps (empty for ``none``)."""
     if name not in DISTURBANCES:
         raise ValueError(f"unknown disturbance {name!r}; valid: {', '.join(DISTURBANCES)}")
     if name == "force":
-        return [StepForce(0.6 if magnitude is None else magnitude, (1.0, 0.0, 0.0), start=start, duration=duration)]
+        return [StepForce(PAPER_PUSH_FORCE_N if magnitude is None else magnitude, (1.0, 0.0, 0.0), start=start, duration=duration)]
     if name == "moment":
-        return [StepMoment(0.04 if magnitude is None else magnitude, (1.0, 0.0, 0.0), start=start, duration=duration)]
+        return [StepMoment(PAPER_PUSH_MOMENT_NM if magnitude is None else magnitude, (1.0, 0.0, 0.0), start=start, duration=duration)]
     return []
 
 
 def fly(controller: str = "es-hpc-mpc", trajectory: str | Trajectory = "lissajous", *, speed: float | None = None,
         disturbance: str | Iterable[StepForce | StepMoment] = "none", magnitude: float | None = None,
-        disturbance_duration: float = 0.5, disturbance_start: float = 4.0, mass_factor: float = 1.0,
+        disturbance_duration: float = PAPER_PUSH_DURATION_S, disturbance_start: float = DEFAULT_PUSH_START_S,
+        mass_factor: float = 1.0,
         duration: float | None = None, seed: int = 0, params: SystemParams = SystemParams(), progress: bool = False,
         controller_options: dict | None = None, state: str = "ideal", payload_motion: PayloadMotion | None = None,
         sensor_config: SensorConfig | None = None, estimator_options: dict | None = None,
@@ -104,12 +117,9 @@ def fly(controller: str = "es-hpc-mpc", trajectory: str | Trajectory = "lissajou
 
     * controller_hook : called with the controller before the flight (e.g. to inject solver
       faults, :mod:`eshpc.study.robustness`)."""
-    if state not in ("ideal", "estimated"):
-        raise ValueError(f"state must be 'ideal' or 'estimated', got {state!r}")
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
-        raise ValueError(f"seed must be a whole number, got {seed!r}")
-    if not (isinstance(mass_factor, (int, float)) and mass_factor > 0 and np.isfinite(mass_factor)):
-        raise ValueError(f"mass_factor must be a positive number, got {mass_factor!r}")
+    state_kind(state)
+    seed = check_seed(seed)
+    mass_factor = finite_number("mass_factor", mass_factor, positive=True)
     if isinstance(trajectory, Trajectory):
         traj, traj_name = trajectory, type(trajectory).__name__
     else:
@@ -138,22 +148,3 @@ def fly(controller: str = "es-hpc-mpc", trajectory: str | Trajectory = "lissajou
     rec = simulate(ctrl, ref.state(0.0), traj.duration, plant=plant, seed=seed, progress=progress, metadata=meta,
                    estimator=estimator)
     return rec, ref
-
-
-def summarize(record: Record, reference: FlatReference, params: SystemParams = SystemParams()) -> dict:
-    """The numbers a flight is judged by."""
-    cb = cbf_series(record, params, default_barrier(params))
-    steps = np.asarray(record.controller.get("step_ms", [np.nan]))[1:]  # the first call builds the plan
-    fails = record.controller.get("fallback")
-    return {
-        "payload_rmse_m": payload_rmse(record, reference),
-        "min_cbf": cb["min_h"],
-        "cbf_violation": cb["violation"],
-        "max_step_ms": float(np.nanmax(steps)) if steps.size else float("nan"),
-        "median_step_ms": float(np.nanmedian(steps)) if steps.size else float("nan"),
-        "solver_failures": int(np.nansum(np.asarray(fails) > 0)) if fails is not None else 0,
-        "controller_failures": record.metadata.get("controller_failures", 0),
-        "slack_share": float(np.mean(record.s == 0)),
-        "impacts": len(record.impacts()),
-        "diverged": bool(record.metadata.get("diverged")),
-    }

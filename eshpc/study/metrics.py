@@ -1,4 +1,5 @@
-"""Quantities evaluated along a recorded flight: ES-CLF, its decay bound, the barrier."""
+"""Quantities evaluated along a recorded flight (ES-CLF, its decay bound, the barrier, errors) and
+:func:`flight_summary`, the one set of numbers every study judges a flight by."""
 
 from __future__ import annotations
 
@@ -7,10 +8,11 @@ import numpy as np
 from eshpc.reference.flatness import FlatReference
 from eshpc.control.lyapunov import ClfGains, clf_functions
 from eshpc.params import SystemParams
-from eshpc.control.perception import PerceptionBarrier, barrier_functions
+from eshpc.control.perception import PerceptionBarrier, barrier_functions, default_barrier
 from eshpc.sim.record import Record
+from eshpc.state import X
 
-__all__ = ["clf_series", "cbf_series", "payload_rmse", "payload_estimate_error"]
+__all__ = ["clf_series", "cbf_series", "payload_rmse", "payload_estimate_error", "flight_summary"]
 
 
 def clf_series(record: Record, reference: FlatReference, params: SystemParams | None = None,
@@ -52,7 +54,7 @@ def cbf_series(record: Record, params: SystemParams, barrier: PerceptionBarrier)
 def payload_rmse(record: Record, reference: FlatReference) -> float:
     """Root-mean-square payload position error [m] over the record."""
     ref = reference.payload_positions(record.t)
-    return float(np.sqrt(np.mean(np.sum((record.x[:, 0:3] - ref) ** 2, axis=1))))
+    return float(np.sqrt(np.mean(np.sum((record.x[:, X.xL] - ref) ** 2, axis=1))))
 
 
 def payload_estimate_error(record: Record) -> tuple[np.ndarray, np.ndarray]:
@@ -63,3 +65,45 @@ def payload_estimate_error(record: Record) -> tuple[np.ndarray, np.ndarray]:
     tc = np.asarray(record.controller["t"])
     k = np.clip(np.searchsorted(record.t, tc), 0, len(record) - 1)
     return tc, record.controller["x_hat"][:, 0:3] - record.x[k][:, 0:3]
+
+
+def flight_summary(record: Record, reference: FlatReference, params: SystemParams | None = None,
+                   barrier: PerceptionBarrier | None = None) -> dict:
+    """The numbers a flight is judged by, in every study (Table I, the experiments, robustness):
+
+    * payload_rmse_m : root-mean-square payload error over the flight [m];
+      final_error_m : mean payload error over its last 50 samples (0.1 s) [m];
+    * min_h, violation : the least barrier value h [m^2] and whether h < 0 ever happened
+      (``barrier``, default: the default barrier of ``params``);
+    * median_step_ms, max_step_ms : the controller's wall time per call (the first call,
+      which builds the plan, excluded) [ms];
+    * fallbacks, hover_fallbacks : control steps whose solve failed (the shifted plan or,
+      after several in a row, the hover command was applied) and those that fell back to hover;
+      controller_failures : calls that raised or returned a non-finite command;
+    * slack_share : share of samples with a slack cable; impacts : slack-to-taut impacts;
+    * diverged : the plant diverged; min_quad_height_m : the quadrotor's lowest height [m];
+    * max_payload_estimate_error_m : largest payload estimate error [m] (on the estimator only).
+    """
+    params = params or reference.params
+    cb = cbf_series(record, params, barrier or default_barrier(params))
+    err = np.linalg.norm(record.x[:, X.xL] - reference.payload_positions(record.t), axis=1)
+    steps = np.asarray(record.controller.get("step_ms", [np.nan]), float)[1:]
+    fb = np.asarray(record.controller.get("fallback", [0.0]), float)
+    out = {
+        "payload_rmse_m": float(np.sqrt(np.mean(err**2))),
+        "final_error_m": float(err[-50:].mean()),
+        "min_h": cb["min_h"],
+        "violation": cb["violation"],
+        "max_step_ms": float(np.nanmax(steps)) if steps.size and np.isfinite(steps).any() else float("nan"),
+        "median_step_ms": float(np.nanmedian(steps)) if steps.size and np.isfinite(steps).any() else float("nan"),
+        "fallbacks": int(np.nansum(fb > 0)),
+        "hover_fallbacks": int(np.nansum(fb == 2)),
+        "controller_failures": int(record.metadata.get("controller_failures", 0)),
+        "slack_share": float(np.mean(record.s == 0)),
+        "impacts": len(record.impacts()),
+        "diverged": bool(record.metadata.get("diverged")),
+        "min_quad_height_m": float(record.x[:, X.xQ][:, 2].min()),
+    }
+    if "x_hat" in record.controller:
+        out["max_payload_estimate_error_m"] = float(np.abs(payload_estimate_error(record)[1]).max())
+    return out

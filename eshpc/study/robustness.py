@@ -22,16 +22,17 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from eshpc.study.metrics import cbf_series, payload_estimate_error, payload_rmse
+from eshpc.study.metrics import flight_summary, payload_rmse
 from eshpc.runmode import fast_or_full
 from eshpc.sim.disturbances import StepForce, StepMoment
 from eshpc.params import SystemParams
-from eshpc.control.perception import default_barrier
 from eshpc.estimation.sensors import SensorConfig
 from eshpc.state import X
 from eshpc.reference.trajectories import Lissajous
+from eshpc.validate import jobs as check_jobs
 
 if TYPE_CHECKING:
+    from eshpc.sim.trial_store import TrialStore
     from collections.abc import Iterable, Sequence
 
 __all__ = ["FAULTS", "fault_flights", "OUTCOMES", "limit_map", "classify", "long_flight", "run_specs",
@@ -54,23 +55,6 @@ FAULTS = {
 }
 
 
-def _inject(controller, fault) -> None:
-    """Make the MPC's solver fail (raise) or return NaN inside a time window [s]."""
-    from eshpc.control.mpc.rti import QpFailure
-
-    kind, a, b = fault
-    real = controller.solver.solve
-
-    def solve(x0: np.ndarray, s: int, R: np.ndarray, RD: np.ndarray, UREF: np.ndarray) -> np.ndarray:
-        if a <= controller._t_prev < b:  # the controller stamps the time before it solves
-            if kind == "fail":
-                raise QpFailure("injected failure")
-            return np.full(4, np.nan)
-        return real(x0, s, R, RD, UREF)
-
-    controller.solver.solve = solve
-
-
 def _flight(spec: dict) -> dict:
     """One flight of a sweep from a picklable spec; never raises."""
     from eshpc.study.flights import fly
@@ -86,21 +70,13 @@ def _flight(spec: dict) -> dict:
                        disturbance=spec.get("disturbances", ()), mass_factor=spec.get("mass_factor", 1.0),
                        seed=spec.get("seed", 0), state=state, sensor_config=spec.get("sensor_config"),
                        estimator_options=spec.get("estimator_options"),
-                       controller_options=None if spec["controller"] == "geometric" else {"verbose": False},
-                       controller_hook=(lambda c: _inject(c, fault)) if fault else None)
-        cb = cbf_series(rec, p, default_barrier(p))
-        err = np.linalg.norm(rec.x[:, X.xL] - ref.payload_positions(rec.t), axis=1)
-        fb = np.asarray(rec.controller.get("fallback", [0.0]))
-        out.update({"payload_rmse_m": payload_rmse(rec, ref), "final_error_m": float(err[-50:].mean()),
-                    "min_h": cb["min_h"], "violation": cb["violation"], "diverged": bool(rec.metadata["diverged"]),
-                    "min_quad_height_m": float(rec.x[:, X.xQ][:, 2].min()),
-                    "fallbacks": int(np.nansum(fb > 0)), "hover_fallbacks": int(np.nansum(fb == 2)),
-                    "controller_failures": int(rec.metadata["controller_failures"]), "error": None})
+                       controller_options={"verbose": False},
+                       controller_hook=(lambda c: c.inject_solver_faults([fault])) if fault else None)
+        out.update(flight_summary(rec, ref, p))
+        out["error"] = None
         if spec.get("keep_record"):
             out["record"] = rec
             out["reference"] = ref
-        if state == "estimated":
-            out["max_payload_estimate_error_m"] = float(np.abs(payload_estimate_error(rec)[1]).max())
     except Exception as exc:  # noqa: BLE001 - a flight that cannot even run is reported
         out.update({"payload_rmse_m": math.nan, "error": f"{type(exc).__name__}: {exc}", "diverged": True})
     out["outcome"] = classify(out)
@@ -125,16 +101,21 @@ def classify(r: dict) -> str:
     return "ok"
 
 
-def run_specs(specs: Iterable[dict], jobs: int = 1, progress: bool = False) -> list[dict]:
+def run_specs(specs: Iterable[dict], jobs: int = 1, progress: bool = False,
+              store: TrialStore | None = None) -> list[dict]:
     """Fly every spec (a dict: controller, duration, disturbances, mass_factor, state,
-    sensor_config, estimator_options, solver_fault, seed), in parallel over ``jobs``."""
+    sensor_config, estimator_options, solver_fault, seed), in parallel over ``jobs``; with
+    ``store``, finished flights are saved as they finish and reused on a rerun (specs that keep
+    their record are never stored: a record is not JSON)."""
     from eshpc.sim.parallel import map_flights
-    from eshpc.study.table1 import _warm_cache
+    from eshpc.study.flights import compile_controllers
 
-    if isinstance(jobs, bool) or not (isinstance(jobs, int) and jobs >= 1):
-        raise ValueError(f"jobs must be a whole number >= 1, got {jobs!r}")
-    _warm_cache()
-    return map_flights(_flight, specs, jobs=jobs, progress=progress)
+    jobs = check_jobs(jobs)
+    specs = list(specs)
+    if store is not None and any(s.get("keep_record") for s in specs):
+        raise ValueError("specs with keep_record=True cannot be stored (a record is not JSON); pass store=None")
+    compile_controllers()
+    return map_flights(_flight, specs, jobs=jobs, progress=progress, store=store)
 
 
 def fault_flights(*, faults: Iterable[str] = tuple(FAULTS), controller: str = "es-hpc-mpc",
@@ -160,9 +141,11 @@ _DIRS = {"+x": (1.0, 0.0, 0.0), "+y": (0.0, 1.0, 0.0), "+z": (0.0, 0.0, 1.0), "-
 def limit_map(*, controllers: Iterable[str] = ("es-hpc-mpc", "baseline", "geometric"),
               forces: Sequence[float] = (0.6, 1.2, 1.8, 2.4), directions: Sequence[str] = ("+x", "+y", "+z", "-z"),
               moments: Sequence[float] = (0.04, 0.08, 0.16), mass_factors: Sequence[float] = (1.0, 1.5),
-              duration: float | None = None, state: str = "estimated", jobs: int = 1) -> list[dict]:
+              duration: float | None = None, state: str = "estimated", jobs: int = 1,
+              store: TrialStore | None = None) -> list[dict]:
     """Every controller against payload forces (magnitude x direction, 0.5 s at t = 3 s) and
-    quadrotor moments (about body x), at each payload-mass factor; Lissajous at 2.0 m/s."""
+    quadrotor moments (about body x), at each payload-mass factor; Lissajous at 2.0 m/s.
+    ``store`` keeps each finished flight (see :func:`run_specs`)."""
     duration = fast_or_full(6.0, 8.0) if duration is None else duration
     for d in directions:
         if d not in _DIRS:
@@ -179,7 +162,7 @@ def limit_map(*, controllers: Iterable[str] = ("es-hpc-mpc", "baseline", "geomet
                 specs.append({"controller": c, "mass_factor": m, "kind": "moment", "magnitude": mo, "direction": "body x",
                               "duration": duration, "state": state, "speed": 2.0,
                               "disturbances": [StepMoment(mo, (1.0, 0.0, 0.0), start=3.0, duration=0.5)]})
-    return run_specs(specs, jobs=jobs)
+    return run_specs(specs, jobs=jobs, store=store)
 
 
 @dataclass
@@ -217,8 +200,8 @@ def long_flight(controller: str = "es-hpc-mpc", minutes: float | None = None, st
         raise ValueError(f"minutes must be a positive number, got {minutes!r}")
     rss0 = _rss_mb()
     start = time.perf_counter()
-    opts = {} if controller == "geometric" else {"controller_options": {"verbose": False}}
-    rec, ref = fly(controller, Lissajous(peak_speed=speed, duration=60.0 * minutes), state=state, **opts)
+    rec, ref = fly(controller, Lissajous(peak_speed=speed, duration=60.0 * minutes), state=state,
+                   controller_options={"verbose": False})
     wall = time.perf_counter() - start
     d = np.linalg.norm(rec.x[:, X.xL] - rec.x[:, X.xQ], axis=1)
     taut = rec.s == 1

@@ -19,15 +19,21 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from eshpc.atomic import atomic_files
 from eshpc.sim.provenance import environment_info
+from eshpc.validate import jobs as check_jobs
 
 if TYPE_CHECKING:
+    from eshpc.sim.trial_store import TrialStore
     from collections.abc import Iterable, Sequence
 
     from numpy.typing import ArrayLike
 
-__all__ = ["PAPER_TABLE1", "SCENARIOS", "Trial", "trials", "run_trial", "run_table1", "aggregate", "write_results",
+__all__ = ["PAPER_TABLE1", "SCENARIOS", "TABLE1_PUSH_START_S", "Trial", "trials", "run_trial", "compile_trial_controllers", "run_table1", "aggregate", "table1_markdown", "write_results",
            "load_results", "load_rows"]
+
+#: when Table I's pushes start [s]: the paper does not say; after the 12 s flight's ramp-in
+TABLE1_PUSH_START_S = 6.0
 
 #: the four scenarios of Table I: nominal, +50 % payload mass, 0.6 N force on the payload, 0.04 N m moment
 SCENARIOS = ("ideal", "mass", "force", "moment")
@@ -84,7 +90,7 @@ def variant_options(variant: str, controller: str) -> tuple[dict, dict]:
         raise ValueError(f"unknown variant {variant!r}; valid: {', '.join(VARIANTS)}")
     from dataclasses import replace
 
-    from eshpc.control.payload_geometric import GeometricGains, clf_gains_for
+    from eshpc.control.lyapunov import LoopBandwidths, clf_gains_for
     from eshpc.control.mpc import MpcConfig
     from eshpc.params import SystemParams
     from eshpc.control.perception import PerceptionBarrier, default_barrier
@@ -98,7 +104,7 @@ def variant_options(variant: str, controller: str) -> tuple[dict, dict]:
         cfg = MpcConfig(N=10, dt=0.1)
     elif variant in ("payload-loop-x2", "payload-loop-x4") and controller == "es-hpc-mpc":
         f = 2.0 if variant.endswith("x2") else 4.0
-        g = GeometricGains()
+        g = LoopBandwidths()
         cfg = MpcConfig(gains=clf_gains_for(replace(g, w_load=f * g.w_load), SystemParams()))
     elif variant == "no-cbf" and controller == "es-hpc-mpc":
         cfg = MpcConfig(cbf_slack=(1e-6, 1e-6))
@@ -114,8 +120,6 @@ def variant_options(variant: str, controller: str) -> tuple[dict, dict]:
         cfg = MpcConfig(barrier=replace(default_barrier(SystemParams()), alpha=5.0))
     elif variant == "barrier-dev-code" and controller == "es-hpc-mpc":
         cfg = MpcConfig(barrier=PerceptionBarrier(r_max=0.30, kappa_x=1.0, kappa_y=1.0, alpha=1.0))
-    if controller == "geometric":
-        return fly_kw, {}
     opts = {"verbose": False}
     if cfg is not None:
         opts["cfg"] = cfg
@@ -124,7 +128,7 @@ def variant_options(variant: str, controller: str) -> tuple[dict, dict]:
 
 def trials(n_trials: int = 20, controllers: Sequence[str] = ("es-hpc-mpc", "baseline", "geometric"),
            scenarios: Sequence[str] = SCENARIOS, duration: float = 12.0, state: str = "estimated",
-           disturbance_start: float = 6.0, seed: int = 0, variant: str = "default",
+           disturbance_start: float = TABLE1_PUSH_START_S, seed: int = 0, variant: str = "default",
            speeds: ArrayLike | None = None) -> list[Trial]:
     """The grid of trials: ``n_trials`` peak speeds evenly over 1.5-3.5 m/s (or the given
     ``speeds``) per scenario and controller, each trial seeded from ``seed`` and its index
@@ -147,17 +151,17 @@ def trials(n_trials: int = 20, controllers: Sequence[str] = ("es-hpc-mpc", "base
 
 def run_trial(trial: Trial) -> dict:
     """One flight; never raises for a flight that goes wrong (it is reported)."""
-    from eshpc.study.flights import fly, summarize
-
-    from eshpc.sim.disturbances import StepForce
+    from eshpc.sim.disturbances import PAPER_PUSH_DURATION_S, PAPER_PUSH_FORCE_N, StepForce
+    from eshpc.study.flights import fly
+    from eshpc.study.metrics import flight_summary
 
     fly_kw, opts = variant_options(trial.variant, trial.controller)
     kw = {"disturbance": {"force": "force", "moment": "moment"}.get(trial.scenario, "none"),
           "mass_factor": 1.5 if trial.scenario == "mass" else 1.0, "state": trial.state,
           "disturbance_start": trial.disturbance_start}
     if trial.variant == "force-on-quadrotor" and trial.scenario == "force":
-        kw["disturbance"] = [StepForce(0.6, (1.0, 0.0, 0.0), start=trial.disturbance_start, duration=0.5,
-                                       target="quadrotor")]
+        kw["disturbance"] = [StepForce(PAPER_PUSH_FORCE_N, (1.0, 0.0, 0.0), start=trial.disturbance_start,
+                                       duration=PAPER_PUSH_DURATION_S, target="quadrotor")]
     if trial.variant in ("force-0.5N", "force-0.7N") and trial.scenario == "force":
         kw["magnitude"] = float(trial.variant[6:9])
     kw.update(fly_kw)
@@ -166,40 +170,38 @@ def run_trial(trial: Trial) -> dict:
     try:
         rec, ref = fly(trial.controller, "lissajous", speed=trial.speed, duration=trial.duration, seed=trial.seed,
                        **kw, **opts)
-        out = summarize(rec, ref)
+        out = flight_summary(rec, ref)
         out["error"] = None
     except Exception as exc:  # noqa: BLE001 - a trial that fails is a result, not a crash
-        out = {"payload_rmse_m": math.nan, "min_cbf": math.nan, "cbf_violation": None, "error": f"{type(exc).__name__}: {exc}"}
+        out = {"payload_rmse_m": math.nan, "min_h": math.nan, "violation": None, "error": f"{type(exc).__name__}: {exc}"}
     out.update(asdict(trial))
     out["wall_s"] = time.perf_counter() - start
     return out
 
 
-def _warm_cache(trial_list=()):
-    """Compile the MPC functions of every (controller, variant) once before the workers
-    start (they then only load them)."""
-    from eshpc.reference.flatness import flat_reference
-    from eshpc.study.flights import make_controller
-    from eshpc.params import SystemParams
-    from eshpc.reference.trajectories import Lissajous
+def compile_trial_controllers(trial_list: Iterable[Trial] = ()) -> None:
+    """Compile the MPC functions of every (controller, variant) of ``trial_list`` (and the two
+    MPCs' defaults) once, before the workers start."""
+    from eshpc.study.flights import compile_controllers
 
-    p = SystemParams()
-    ref = flat_reference(p, Lissajous(duration=1.0))
     pairs = {("es-hpc-mpc", "default"), ("baseline", "default")} | {(t.controller, t.variant) for t in trial_list}
-    for ctrl, variant in sorted(pairs):
-        if ctrl != "geometric":
-            make_controller(ctrl, p, ref, **variant_options(variant, ctrl)[1])
+    compile_controllers([(c, variant_options(v, c)[1]) for c, v in sorted(pairs)])
 
 
-def run_table1(trial_list: Sequence[Trial], jobs: int = 1, progress: bool = True) -> list[dict]:
+def run_table1(trial_list: Sequence[Trial], jobs: int = 1, progress: bool = True,
+               store: TrialStore | Path | str | None = None) -> list[dict]:
     """Run every trial, in parallel over ``jobs`` processes, with a progress bar; results in
-    the order of ``trial_list``."""
+    the order of ``trial_list``. With ``store`` (a :class:`~eshpc.sim.trial_store.TrialStore`
+    or its folder) each finished trial is saved as it finishes and trials already there for
+    this code are reused (an interrupted run continues)."""
     from eshpc.sim.parallel import map_flights
+    from eshpc.sim.trial_store import TrialStore
 
-    if isinstance(jobs, bool) or not (isinstance(jobs, int) and jobs >= 1):
-        raise ValueError(f"jobs must be a whole number >= 1, got {jobs!r}")
-    _warm_cache(trial_list)
-    return map_flights(run_trial, trial_list, jobs=jobs, progress=progress, desc="Table I")
+    jobs = check_jobs(jobs)
+    if store is not None and not isinstance(store, TrialStore):
+        store = TrialStore(store, "table1")
+    compile_trial_controllers(trial_list)
+    return map_flights(run_trial, trial_list, jobs=jobs, progress=progress, desc="Table I", store=store)
 
 
 def aggregate(results: list[dict]) -> list[dict]:
@@ -212,7 +214,7 @@ def aggregate(results: list[dict]) -> list[dict]:
     for (scen, ctrl, variant), rs in groups.items():
         rm = np.array([r["payload_rmse_m"] for r in rs], float)
         ok = np.isfinite(rm)
-        viol = [bool(r["cbf_violation"]) for r in rs if r["cbf_violation"] is not None]
+        viol = [bool(r["violation"]) for r in rs if r["violation"] is not None]
         paper = PAPER_TABLE1.get(scen, {}).get(ctrl)
         rows.append({"scenario": scen, "controller": ctrl, "variant": variant, "trials": len(rs),
                      "failed": int((~ok).sum()),
@@ -230,7 +232,8 @@ def aggregate(results: list[dict]) -> list[dict]:
     return rows
 
 
-def _md_table(rows) -> str:
+def table1_markdown(rows: Iterable[dict]) -> str:
+    """The aggregated Table I rows (:func:`aggregate`) as a Markdown table beside the paper's numbers."""
     head = "| scenario | controller | RMSE [m] (mean +- std) | paper | violations | paper | reduction | paper |"
     lines = [head, "|---|---|---|---|---|---|---|---|"]
     for r in rows:
@@ -244,22 +247,25 @@ def _md_table(rows) -> str:
 
 
 def write_results(results: Sequence[dict], rows: Sequence[dict], out_dir: Path | str, config: dict) -> dict[str, str]:
-    """CSV (per trial and aggregated), Markdown and JSON with provenance; returns the paths."""
+    """CSV (per trial and aggregated), Markdown and JSON with provenance, all four or none
+    (each written to a temporary file, all renamed into place at the end); returns the paths."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = {"trials_csv": out / "table1_trials.csv", "table_csv": out / "table1.csv",
              "markdown": out / "table1.md", "json": out / "table1.json"}
-    with open(paths["trials_csv"], "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=sorted({k for r in results for k in r}))
-        w.writeheader()
-        w.writerows(results)
-    with open(paths["table_csv"], "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=sorted({k for r in rows for k in r}))
-        w.writeheader()
-        w.writerows(rows)
-    paths["markdown"].write_text(_md_table(rows) + "\n")
-    paths["json"].write_text(json.dumps({"format": "eshpc-table1/1", "config": config, "rows": rows, "trials": results,
-                                         "environment": environment_info()}, indent=1, default=str))
+
+    def csv_writer(table: Sequence[dict]):
+        def write(fh) -> None:
+            w = csv.DictWriter(fh, fieldnames=sorted({k for r in table for k in r}))
+            w.writeheader()
+            w.writerows(table)
+        return write
+
+    doc = {"format": "eshpc-table1/1", "config": config, "rows": rows, "trials": results,
+           "environment": environment_info()}
+    atomic_files({paths["trials_csv"]: csv_writer(results), paths["table_csv"]: csv_writer(rows),
+                  paths["markdown"]: lambda fh: fh.write(table1_markdown(rows) + "\n"),
+                  paths["json"]: lambda fh: fh.write(json.dumps(doc, indent=1, default=str))})
     return {k: str(v) for k, v in paths.items()}
 
 

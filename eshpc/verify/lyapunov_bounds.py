@@ -23,6 +23,7 @@ from eshpc.control.lyapunov import ClfGains
 from eshpc.params import SystemParams
 from eshpc.model.so3 import exp_so3 as expm_so3  # re-exported: pages import it from here
 from eshpc.model.so3 import exp_so3_minus_identity as expm_so3_minus_identity
+from eshpc.model.so3 import quat_to_rot_np
 
 if TYPE_CHECKING:
     from numpy.typing import ArrayLike
@@ -84,10 +85,7 @@ def random_rotations(n: int, rng: np.random.Generator) -> np.ndarray:
         if kind == 0:
             q = rng.normal(size=4)
             q /= np.linalg.norm(q)
-            w, x, y, z = q
-            out[i] = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                               [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                               [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+            out[i] = quat_to_rot_np(q)
         elif kind == 1:
             out[i] = expm_so3(axis * 10 ** rng.uniform(-6, 0))
         else:

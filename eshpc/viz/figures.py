@@ -1,8 +1,9 @@
 """The figures of record of the experiments, one function per paper figure.
 
 Each ``*_figure`` takes an :class:`~eshpc.study.experiments.Experiment` (or Table I rows) and
-returns a matplotlib Figure; the chapters show them and :func:`write_figures` (the
-``python -m eshpc figures`` command) saves them to ``figures/`` as PNG and SVG.
+returns a matplotlib Figure: this module draws what it is given and runs no flight. The chapters
+show them; ``python -m eshpc figures`` runs the experiments and saves them to ``figures/`` as
+PNG and SVG.
 """
 
 from __future__ import annotations
@@ -18,7 +19,6 @@ from eshpc.state import X
 
 if TYPE_CHECKING:
     from collections.abc import Iterable, Sequence
-    from pathlib import Path
     from typing import Any
 
     from matplotlib.axes import Axes
@@ -301,39 +301,6 @@ def table1_figure(rows: Iterable[dict[str, Any]]) -> Figure:
 FIGURES = {"lissajous_disturbance": lissajous_disturbance_figure, "line_with_pushes": line_with_pushes_figure,
            "infeasible_step": infeasible_step_figure, "payload_manipulation": payload_manipulation_figure,
            "hover_push": hover_push_figure}
-
-
-def write_figures(directory: Path | str = "figures", names: Iterable[str] | None = None, *, state: str = "estimated",
-                  table1_rows: Iterable[dict[str, Any]] | None = None, records_dir: Path | str | None = None,
-                  progress: bool = True) -> list[Path]:
-    """Run the experiments ``names`` (default: all) and save each figure of record to
-    ``directory`` as PNG and SVG; with ``table1_rows`` (aggregated Table I rows) also the
-    Table I figure. ``records_dir`` also keeps each experiment's records and JSON summary.
-    Returns the written PNG paths."""
-    from eshpc.study.experiments import EXPERIMENTS
-    from eshpc.viz.plotting import save_figure
-
-    names = list(EXPERIMENTS) if names is None else list(names)
-    for n in names:
-        if n not in EXPERIMENTS:
-            raise ValueError(f"unknown experiment {n!r}; valid: {', '.join(EXPERIMENTS)}")
-    written = []
-    it = names
-    if progress:
-        from tqdm.auto import tqdm
-        it = tqdm(names, desc="experiments", unit="experiment")
-    for n in it:
-        exp = EXPERIMENTS[n](state=state)
-        if records_dir is not None:
-            exp.save(records_dir)
-        fig = FIGURES[n](exp)
-        written.append(save_figure(fig, f"experiment_{n}", directory))
-        plt.close(fig)
-    if table1_rows is not None:
-        fig = table1_figure(table1_rows)
-        written.append(save_figure(fig, "table1", directory))
-        plt.close(fig)
-    return written
 
 
 OUTCOME_COLORS = {"ok": "#2ca02c", "left view": "#f2d94e", "diverged": "#ff7f0e", "crashed": "#d62728"}

@@ -64,14 +64,19 @@ def plot_flight(record: Record, params: SystemParams, title: str = "") -> Figure
 
 
 def save_figure(fig: Figure, name: str, directory: Path | str | None = None) -> Path:
-    """Save ``fig`` as PNG and SVG under ``figures/`` (the figures of record)."""
+    """Save ``fig`` as PNG and SVG under ``figures/`` (the figures of record), both or neither
+    (written to temporary files and renamed into place)."""
     from pathlib import Path
 
-    root = Path(directory) if directory is not None else Path(__file__).resolve().parent.parent / "figures"
+    root = Path(directory) if directory is not None else Path(__file__).resolve().parents[2] / "figures"
     root.mkdir(parents=True, exist_ok=True)
     import matplotlib
 
+    from eshpc.atomic import atomic_files
+
     with matplotlib.rc_context({"svg.hashsalt": "eshpc"}):  # stable element ids: same figure, same file
-        fig.savefig(root / f"{name}.png", dpi=150, metadata={"Software": None})
-        fig.savefig(root / f"{name}.svg", metadata={"Date": None, "Creator": None})
+        atomic_files({root / f"{name}.png": lambda fh: fig.savefig(fh, format="png", dpi=150, metadata={"Software": None}),
+                      root / f"{name}.svg": lambda fh: fig.savefig(fh, format="svg",
+                                                                   metadata={"Date": None, "Creator": None})},
+                     binary=True)
     return root / f"{name}.png"

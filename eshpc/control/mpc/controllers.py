@@ -16,11 +16,13 @@ import numpy as np
 
 from eshpc.reference.flatness import FlatReference
 from eshpc.params import SystemParams
-from eshpc.state import NU, NX, U, X
+from eshpc.state import NR, NU, NX, X
 from eshpc.control.mpc.ocp import MpcConfig
-from eshpc.control.mpc.rti import RtiSolver
+from eshpc.control.mpc.rti import QpFailure, RtiSolver
+from eshpc.model.dynamics import hover_input
 
 if TYPE_CHECKING:
+    from collections.abc import Iterable
     from typing import Any
 
 __all__ = ["MpcController", "EsHpcMpc", "BaselineMpc"]
@@ -58,7 +60,8 @@ class MpcController:
         self.solver_name = solver
         horizon = reference.trajectory.duration + (cfg.N + 2) * cfg.dt + 1.0
         self._table = reference.table(np.arange(0.0, horizon, 1.0 / self.rate))
-        self._hover = np.array([params.total_mass * params.g, 0.0, 0.0, 0.0])
+        self._hover = hover_input(params)
+        self._faults: tuple[tuple[str, float, float], ...] = ()
         self.reset()
 
     def reset(self) -> None:
@@ -70,6 +73,27 @@ class MpcController:
         self.failures = 0
         self.hover_fallbacks = 0
         self.diagnostics: dict[str, float] = {}
+
+    def inject_solver_faults(self, windows: Iterable[tuple[str, float, float]]) -> None:
+        """Fault injection for robustness tests: within each window ``(kind, start, stop)`` [s]
+        of control time the solver fails (``kind`` 'fail': it raises :class:`QpFailure`) or
+        returns NaN ('nan'), so the fallbacks are exercised. Replaces earlier windows; kept
+        across :meth:`reset`."""
+        faults = []
+        for kind, a, b in windows:
+            if kind not in ("fail", "nan") or not (float(a) < float(b)):
+                raise ValueError(f"a solver fault is ('fail' or 'nan', start, stop) with start < stop, "
+                                 f"got {(kind, a, b)!r}")
+            faults.append((kind, float(a), float(b)))
+        self._faults = tuple(faults)
+
+    def _solve(self, t: float, x: np.ndarray, s: int, R: np.ndarray, RD: np.ndarray, UREF: np.ndarray) -> np.ndarray:
+        for kind, a, b in self._faults:
+            if a <= t < b:
+                if kind == "fail":
+                    raise QpFailure("injected failure")
+                return np.full(NU, np.nan)
+        return self.solver.solve(np.asarray(x, float), int(s), R, RD, UREF)
 
     def config(self) -> dict:
         """The MPC's settings, trajectory and build information as a dict (recorded with a flight)."""
@@ -83,7 +107,7 @@ class MpcController:
 
     def _initial_plan(self, x: np.ndarray, idx: np.ndarray):
         Xp = np.zeros((self.cfg.N + 1, NX))
-        Xp[:, :19] = self._table["r"][idx]
+        Xp[:, :NR] = self._table["r"][idx]
         Xp[:, X.xLC] = self._table["x_LC"][idx]
         Xp[0] = x
         return Xp, self._table["u"][idx[:-1]].copy()
@@ -103,7 +127,7 @@ class MpcController:
         self._t_prev = t
         fallback = 0.0
         try:
-            u = self.solver.solve(np.asarray(x, float), int(s), R, RD, UREF)
+            u = self._solve(t, x, s, R, RD, UREF)
             if not np.all(np.isfinite(u)):
                 raise FloatingPointError("non-finite input from the QP")
             self._fails = 0

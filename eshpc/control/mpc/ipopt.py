@@ -15,7 +15,7 @@ import casadi as ca
 import numpy as np
 
 from eshpc.params import SystemParams
-from eshpc.state import NU, NX, X
+from eshpc.state import NR, NU, NX, X
 from eshpc.control.mpc.ocp import MpcConfig, stage_parts
 
 if TYPE_CHECKING:
@@ -43,8 +43,8 @@ class IpoptSolver:
         Dc = ca.MX.sym("d_clf", N)
         Db = ca.MX.sym("d_cbf", N)
         P_x0 = ca.MX.sym("x0", NX)
-        P_R = ca.MX.sym("R", 19, N + 1)
-        P_RD = ca.MX.sym("RD", 19, N + 1)
+        P_R = ca.MX.sym("R", NR, N + 1)
+        P_RD = ca.MX.sym("RD", NR, N + 1)
         P_UR = ca.MX.sym("UREF", NU, N)
         P_s = ca.MX.sym("s")
         Ue = ca.horzcat(Us, Us[:, -1])

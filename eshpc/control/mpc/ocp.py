@@ -38,12 +38,13 @@ import casadi as ca
 import numpy as np
 
 from eshpc.control.actuators import RotorLimits
-from eshpc.control.lyapunov import ClfGains, bound_matrices, clf_expressions
+from eshpc.control.lyapunov import ClfGains, LoopBandwidths, clf_expressions, clf_gains_for
 from eshpc.model.dynamics import dynamics_expr
+from eshpc.model.integrators import rk4
 from eshpc.params import SystemParams
-from eshpc.control.perception import PerceptionBarrier, default_barrier
-from eshpc.model.so3 import quat_to_rot, vee
-from eshpc.state import NU, NX, X
+from eshpc.control.perception import PerceptionBarrier, barrier_expressions, default_barrier
+from eshpc.model.so3 import attitude_errors, quat_to_rot
+from eshpc.state import NR, NU, NX, X
 
 __all__ = ["MpcConfig", "BaselineWeights", "stage_function", "stage_parts", "STAGE_OUTPUTS"]
 
@@ -77,7 +78,7 @@ class MpcConfig:
       u_ref the flat reference's input.
     * clf_slack, cbf_slack : (linear, quadratic) penalties on the slack variables.
     * gains : the ES-CLF's gains. Default: matched to the geometric controller's loops
-      (:func:`eshpc.control.payload_geometric.clf_gains_for`), whose decay rates a vehicle can deliver.
+      (:func:`eshpc.control.lyapunov.clf_gains_for`), whose decay rates a vehicle can deliver.
       The development code's set (``ClfGains()``) asks the payload to converge at 62 rad/s;
       with it the CLF constraint is violated at every node after any disturbance, the
       slack gradient drives the inputs bang-bang and the RTI loop diverges (shown in the
@@ -121,18 +122,7 @@ class MpcConfig:
 
 
 def _default_mpc_gains() -> ClfGains:
-    from eshpc.control.payload_geometric import GeometricGains, clf_gains_for
-
-    return clf_gains_for(GeometricGains(), SystemParams())
-
-
-def _rk4(params, x, u, s, dt):
-    f = lambda y: dynamics_expr(params, y, u, s)  # noqa: E731
-    k1 = f(x)
-    k2 = f(x + dt / 2 * k1)
-    k3 = f(x + dt / 2 * k2)
-    k4 = f(x + dt * k3)
-    return x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return clf_gains_for(LoopBandwidths(), SystemParams())
 
 
 def _chol2(M):
@@ -158,10 +148,7 @@ def _es_cost(params, cfg, x, r, s):
 
 def _baseline_residual(params, cfg, x, r, s):
     w = cfg.baseline
-    R = quat_to_rot(x[X.q])
-    Rd = quat_to_rot(r[X.q])
-    e_R = 0.5 * vee(ca.mtimes(Rd.T, R) - ca.mtimes(R.T, Rd))
-    e_w = x[X.omega] - ca.mtimes(ca.mtimes(R.T, Rd), r[X.omega])
+    e_R, e_w = attitude_errors(quat_to_rot(x[X.q]), quat_to_rot(r[X.q]), x[X.omega], r[X.omega])
     sq = np.sqrt
     return ca.vertcat(
         s * sq(w.payload_position) * (x[X.xL] - r[X.xL]),
@@ -182,8 +169,8 @@ def stage_parts(params: SystemParams, cfg: MpcConfig, kind: str) -> ca.Function:
     full = stage_function(params, cfg, kind)
     x = ca.SX.sym("x", NX)
     u = ca.SX.sym("u", NU)
-    r = ca.SX.sym("r", 19)
-    rd = ca.SX.sym("r_dot", 19)
+    r = ca.SX.sym("r", NR)
+    rd = ca.SX.sym("r_dot", NR)
     s = ca.SX.sym("s")
     out = full(x=x, u=u, r=r, r_dot=rd, s=s)
     return ca.Function("stage_parts_" + kind.replace("-", "_"), [x, u, r, rd, s],
@@ -198,18 +185,15 @@ def stage_function(params: SystemParams, cfg: MpcConfig, kind: str) -> ca.Functi
         raise ValueError(f"unknown MPC kind {kind!r}; valid: es-hpc-mpc, baseline")
     x = ca.SX.sym("x", NX)
     u = ca.SX.sym("u", NU)
-    r = ca.SX.sym("r", 19)
-    rd = ca.SX.sym("r_dot", 19)
+    r = ca.SX.sym("r", NR)
+    rd = ca.SX.sym("r_dot", NR)
     s = ca.SX.sym("s")
-    xn = _rk4(params, x, u, s, cfg.dt)
+    xn = rk4(lambda y: dynamics_expr(params, y, u, s), x, cfg.dt)
     A = ca.jacobian(xn, x)
     B = ca.jacobian(xn, u)
-    barrier = cfg.resolved_barrier(params)
-    xc = x[X.xLC]
-    h = barrier.r_max**2 - ca.dot(xc, ca.mtimes(ca.DM(barrier.K), xc))
     xdot = dynamics_expr(params, x, u, s)
-    hdot = ca.mtimes(ca.jacobian(h, x), xdot)
-    cbf = hdot + barrier.alpha * h
+    bar = barrier_expressions(params, cfg.resolved_barrier(params), x, u, s, xdot)
+    h, cbf = bar["h"], bar["cbf"]
     if kind == "es-hpc-mpc":
         V, res, ex = _es_cost(params, cfg, x, r, s)
         Jr = ca.jacobian(res, x)

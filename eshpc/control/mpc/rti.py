@@ -17,7 +17,7 @@ import numpy as np
 from threadpoolctl import ThreadpoolController
 
 from eshpc.params import SystemParams
-from eshpc.state import NU, NX, X
+from eshpc.state import NR, NU, NX, X
 from eshpc.control.mpc.codegen import compiled
 from eshpc.control.mpc.ocp import MpcConfig, stage_function
 
@@ -59,7 +59,7 @@ class RtiSolver:
         self.alloc = cfg.limits.allocation
         # preallocated buffers, in CasADi's column-major layout (C-order transposes)
         n1 = N + 1
-        self._in = [np.zeros((n1, NX)), np.zeros((n1, NU)), np.zeros((n1, 19)), np.zeros((n1, 19)), np.zeros(n1)]
+        self._in = [np.zeros((n1, NX)), np.zeros((n1, NU)), np.zeros((n1, NR)), np.zeros((n1, NR)), np.zeros(n1)]
         shapes = [(n1, NX), (n1 * NX, NX), (n1 * NU, NX), (n1, NX), (n1 * NX, NX), (n1,), (n1 * NX,), (n1 * NU,),
                   (n1,), (n1 * NX,), (n1,), (n1,)]
         self._out = [np.zeros(sh) for sh in shapes]

@@ -1,6 +1,7 @@
 """The book: every page executes (FAST mode), its figures and animations exist, and
 a real browser shows them (headless Chromium)."""
 
+import importlib.util
 import os
 import shutil
 import subprocess
@@ -10,15 +11,26 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-ROOT = Path(__file__).resolve().parent.parent
+from tests.helpers import ROOT
+
 BUILD = ROOT / "_build" / "test-book"
 HTML = BUILD / "_build" / "html"
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 
-sys.path.insert(0, str(ROOT / "tools"))
-import check_book  # noqa: E402
 
-pytestmark = pytest.mark.book
+def _tool(name: str):
+    """Import tools/<name>.py (a script, not a package) by its path."""
+    if name not in sys.modules:
+        spec = importlib.util.spec_from_file_location(name, ROOT / "tools" / f"{name}.py")
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        spec.loader.exec_module(module)
+    return sys.modules[name]
+
+
+check_book = _tool("check_book")
+
+pytestmark = [pytest.mark.book, pytest.mark.slow]
 
 
 @pytest.fixture(scope="session")

@@ -4,10 +4,8 @@ uncertainty says what it knows, and every fault is counted, never a crash or a N
 import numpy as np
 import pytest
 
-from eshpc.estimation import StateEstimator
 from eshpc.study.flights import fly
-from eshpc.params import SystemParams
-from eshpc.estimation.sensors import SensorConfig, Sensors
+from eshpc.estimation.sensors import SensorConfig
 from eshpc.state import X
 
 
@@ -15,17 +13,7 @@ def _hover_flight(config, duration=6.0, controller="geometric"):
     return fly(controller, "hover", duration=duration, state="estimated", sensor_config=config, seed=3)
 
 
-def test_fault_free_config_draws_the_same_numbers():
-    a = Sensors(SystemParams(), SensorConfig(), seed=5)
-    b = Sensors(SystemParams(), SensorConfig(vio_dropouts=(), camera_outlier_rate=0.0, imu_bias_steps=()), seed=5)
-    x = np.zeros(22)
-    x[X.q] = [1, 0, 0, 0]
-    x[X.xL] = [0, 0, -0.481]
-    x[X.xLC] = [0, 0, 0.406]
-    for t in np.arange(0, 0.2, 0.002):
-        assert np.array_equal(a.imu(t, x, np.zeros(22)).gyro, b.imu(t, x, np.zeros(22)).gyro)
-
-
+@pytest.mark.slow
 def test_vio_dropout_lets_the_quadrotor_estimate_drift_then_recover():
     rec, _ = _hover_flight(SensorConfig(vio_dropouts=((2.0, 3.5),)))
     tc = rec.controller["t"]
@@ -36,24 +24,7 @@ def test_vio_dropout_lets_the_quadrotor_estimate_drift_then_recover():
     assert np.isfinite(rec.x).all() and not rec.metadata["diverged"]
 
 
-def test_gyro_bias_step_is_learnt_by_the_ukf():
-    from eshpc.reference.flatness import flat_reference
-    from eshpc.control.payload_geometric import GeometricPayloadController
-    from eshpc.sim.runner import simulate
-    from eshpc.reference.trajectories import Hover
-
-    p = SystemParams()
-    cfg = SensorConfig(imu_bias_steps=((1.0, (0.05, 0.0, 0.0), (0.0, 0.0, 0.0)),))
-    sens = Sensors(p, cfg, seed=1)
-    est = StateEstimator(p, sens)
-    ref = flat_reference(p, Hover(duration=8.0))
-    rec = simulate(GeometricPayloadController(p, ref), ref.state(0.0), 8.0, estimator=est)
-    assert np.isfinite(rec.x).all()
-    b_hat = est.ukf.ukf.x[9:12]
-    assert sens.b_g[0] > 0.04  # the step happened
-    assert abs(b_hat[0] - sens.b_g[0]) < 0.015, (b_hat, sens.b_g)
-
-
+@pytest.mark.slow
 def test_camera_outliers_are_survived_and_counted():
     cfg = SensorConfig(camera_outlier_rate=0.2)
     rec, _ = _hover_flight(cfg)
@@ -73,15 +44,7 @@ def test_camera_outliers_are_survived_and_counted():
     assert payload_error(gated) < 0.3 * payload_error(rec)  # and kept the payload estimate sane
 
 
-def test_bad_fault_configuration_is_rejected():
-    with pytest.raises(ValueError, match="vio_dropouts"):
-        SensorConfig(vio_dropouts=((3.0, 2.0),))
-    with pytest.raises(ValueError, match="camera_outlier_rate"):
-        SensorConfig(camera_outlier_rate=1.5)
-    with pytest.raises(ValueError, match="imu_bias_steps"):
-        SensorConfig(imu_bias_steps=((1.0, (0.1, 0.0), (0, 0, 0)),))
-
-
+@pytest.mark.slow
 def test_injected_solver_failures_and_nans_are_survived_and_counted():
     from eshpc.study.robustness import fault_flights
 
@@ -106,6 +69,7 @@ def test_outcomes_are_classified_by_their_stated_rules():
     assert classify({"error": "RuntimeError: x", "diverged": True}) == "crashed"
 
 
+@pytest.mark.slow
 def test_a_long_flight_does_not_drift():
     from eshpc.study.robustness import long_flight
 

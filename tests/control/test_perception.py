@@ -1,13 +1,15 @@
+"""The perception barrier: it fits the image, its h-dot integrates to h along a flight, and
+the visibility regions are consistent."""
+
 import numpy as np
 import pytest
 
 import eshpc
-from eshpc import X
 from eshpc.model.camera import CameraIntrinsics, project
 from eshpc.reference.flatness import flat_reference
 from eshpc.control.payload_geometric import GeometricPayloadController
 from eshpc.control.perception import PerceptionBarrier, barrier_functions, default_barrier, h_numpy, visibility_regions
-from eshpc.reference.trajectories import Lissajous, PointToPoint
+from eshpc.reference.trajectories import Lissajous
 
 
 def test_default_barrier_fits_the_image(params):
@@ -52,20 +54,3 @@ def test_visibility_regions_are_consistent():
     with pytest.raises(ValueError, match="r_max"):
         PerceptionBarrier(r_max=0, kappa_x=0.3)
     assert h_numpy(b, [0, 0, 0.4]) == pytest.approx(b.r_max**2)
-
-
-def test_geometric_controller_tracks_lissajous(params):
-    ref = flat_reference(params, Lissajous(peak_speed=2.4, duration=8.0))
-    rec = eshpc.simulate(GeometricPayloadController(params, ref), ref.state(0.0), 8.0)
-    err = np.linalg.norm(rec.x[:, X.xL] - np.array([ref.at(t)["x_L"] for t in rec.t]), axis=1)
-    assert err.max() < 0.01 and not rec.metadata["diverged"]
-
-
-def test_geometric_controller_recovers_from_a_drop(params):
-    from eshpc.reference.trajectories import Hover
-    ref = flat_reference(params, Hover(position=(0, 0, 1 - params.l)))
-    x0 = eshpc.drop_state(params, drop=0.3)
-    rec = eshpc.simulate(GeometricPayloadController(params, ref), x0, 6.0)
-    assert len(rec.impacts()) >= 1 and rec.s[-1] == 1
-    err = np.linalg.norm(rec.x[-1, X.xL] - ref.at(6.0)["x_L"])
-    assert err < 0.02

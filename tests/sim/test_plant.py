@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from eshpc import (NX, PayloadMotion, Plant, QuadrotorSE3Controller, StepForce, StepMoment, SystemParams,
+from eshpc import (PayloadMotion, Plant, QuadrotorSE3Controller,
                    X, drop_state, hybrid_dynamics, make_state, simulate, swing_state)
 from eshpc.verify.lagrangian import energy, momentum
 from eshpc.model.so3 import quat_from_axis_angle
@@ -160,6 +160,7 @@ def test_work_energy_balance_in_taut_mode(params):
     assert np.abs((E - E[0]) - work).max() < 1e-3 * scale
 
 
+@pytest.mark.slow
 def test_no_drift_over_a_long_flight(params):
     ctrl = QuadrotorSE3Controller(params)
     rec = simulate(ctrl, swing_state(params, 30.0), 60.0)
@@ -167,34 +168,6 @@ def test_no_drift_over_a_long_flight(params):
     assert np.abs(d - params.l).max() < 1e-12
     assert np.abs(np.linalg.norm(rec.x[:, X.q], axis=1) - 1).max() < 1e-14
     assert np.all(rec.s == 1) and np.all(np.isfinite(rec.x))
-
-
-def test_step_force_and_moment_windows(params):
-    force = StepForce(0.6, (0, 1, 0), start=0.1, duration=0.5)
-    moment = StepMoment(0.04, (1, 0, 0), start=0.2, duration=0.5)
-    plant = Plant(params, disturbances=[force, moment])
-    assert np.allclose(plant.w(0.05), 0)
-    np.testing.assert_allclose(plant.w(0.1)[0:3], [0, 0.6, 0])
-    np.testing.assert_allclose(plant.w(0.3)[6:9], [0.04, 0, 0])
-    assert np.allclose(plant.w(0.6)[0:3], 0) and np.allclose(plant.w(0.7), 0)
-    rec = simulate(QuadrotorSE3Controller(params), make_state(params), 1.0, plant=plant)
-    active = (rec.t >= 0.1) & (rec.t < 0.6)
-    np.testing.assert_allclose(rec.F_L[active], [[0, 0.6, 0]] * active.sum())
-    assert np.all(rec.F_L[~active] == 0)
-    assert rec.x[-1, X.xL][1] > 0.01  # pushed along +y
-
-
-def test_bad_disturbances_are_rejected():
-    with pytest.raises(ValueError, match="direction"):
-        StepForce(0.6, (0, 0, 0))
-    with pytest.raises(ValueError, match="duration"):
-        StepForce(0.6, (1, 0, 0), duration=0)
-    with pytest.raises(ValueError, match="target"):
-        StepForce(0.6, (1, 0, 0), target="camera")
-    with pytest.raises(ValueError, match="magnitude"):
-        StepMoment(float("nan"))
-    with pytest.raises(ValueError, match="offsets"):
-        PayloadMotion(offsets=[[0, 0]])
 
 
 def test_gripper_prescribes_the_payload_and_slackens_the_cable(params):

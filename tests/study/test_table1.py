@@ -1,11 +1,12 @@
+"""The simulation study (Table I): the trial grid, aggregation against hand-computed numbers,
+failing trials reported, determinism serial vs parallel, the variants."""
+
 import json
 import math
-import subprocess
-import sys
 
 import pytest
 
-from eshpc.study.table1 import PAPER_TABLE1, Trial, aggregate, run_trial, trials, write_results
+from eshpc.study.table1 import PAPER_TABLE1, VARIANTS, Trial, aggregate, run_trial, trials, variant_options, write_results
 
 
 def test_trial_grid_and_validation():
@@ -24,9 +25,9 @@ def test_aggregate_against_hand_computed_numbers(tmp_path):
     res = []
     for ctrl, vals, viol in (("es-hpc-mpc", [0.05, 0.07], [False, False]), ("baseline", [0.1, 0.14], [True, False])):
         for i, (v, h) in enumerate(zip(vals, viol)):
-            res.append({"scenario": "force", "controller": ctrl, "index": i, "payload_rmse_m": v, "cbf_violation": h})
+            res.append({"scenario": "force", "controller": ctrl, "index": i, "payload_rmse_m": v, "violation": h})
     res.append({"scenario": "force", "controller": "baseline", "index": 2, "payload_rmse_m": math.nan,
-                "cbf_violation": None, "error": "RuntimeError: boom"})
+                "violation": None, "error": "RuntimeError: boom"})
     rows = {r["controller"]: r for r in aggregate(res)}
     es, bl = rows["es-hpc-mpc"], rows["baseline"]
     assert es["rmse_mean_m"] == pytest.approx(0.06) and es["rmse_std_m"] == pytest.approx(0.0141421356)
@@ -44,11 +45,7 @@ def test_a_failing_trial_is_reported_not_raised():
     assert r["error"] and "peak_speed" in r["error"] and math.isnan(r["payload_rmse_m"])
 
 
-def test_table1_cli_usage_error():
-    r = subprocess.run([sys.executable, "-m", "eshpc", "table1", "--trials", "0"], capture_output=True, text=True)
-    assert r.returncode == 2 and "--trials" in r.stderr and "Traceback" not in r.stderr
-
-
+@pytest.mark.slow
 def test_same_seed_same_numbers_in_serial_and_parallel():
     from eshpc.study.table1 import run_table1
 
@@ -56,8 +53,18 @@ def test_same_seed_same_numbers_in_serial_and_parallel():
                   disturbance_start=2.0)
     a = run_table1(grid, jobs=1, progress=False)
     b = run_table1(grid, jobs=2, progress=False)
-    keys = ("payload_rmse_m", "min_cbf", "cbf_violation", "impacts")
+    keys = ("payload_rmse_m", "min_h", "violation", "impacts")
     assert [[r[k] for k in keys] for r in a] == [[r[k] for k in keys] for r in b]
     c = run_table1(trials(2, controllers=("geometric",), scenarios=("force",), duration=5.0, disturbance_start=2.0,
                           seed=1), jobs=1, progress=False)
     assert c[0]["payload_rmse_m"] != a[2]["payload_rmse_m"]  # another seed, other sensor noise
+
+
+def test_variants_are_single_changes_and_validated():
+    assert "default" in VARIANTS
+    assert variant_options("default", "es-hpc-mpc") == ({}, {"verbose": False})
+    fly_kw, opts = variant_options("horizon-N40", "baseline")
+    assert opts["cfg"].N == 40 and fly_kw == {}
+    assert variant_options("payload-loop-x2", "baseline") == ({}, {"verbose": False})  # a CLF change only touches ES
+    with pytest.raises(ValueError, match="unknown variant"):
+        trials(2, variant="magic")

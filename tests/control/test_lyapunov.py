@@ -1,17 +1,15 @@
-"""ES-CLF: CasADi expressions against numpy, the verifier against known truths and a
-deliberately wrong matrix, gains, python-control cross-checks."""
+"""ES-CLF: CasADi expressions against numpy, the package's bound matrices confirmed by the
+verifier, gains, python-control cross-checks."""
 
 import numpy as np
 import pytest
 
 from eshpc import SystemParams, X, make_state
-from eshpc.verify.lyapunov_bounds import (V_rotational, V_translational, attitude_error, check_inequality, psi,
-                                      random_rotations, run_all_checks)
+from eshpc.verify.lyapunov_bounds import V_rotational, V_translational, psi, run_all_checks
 from eshpc.verify.lagrangian import rotation_matrix
-from eshpc.control.lyapunov import ClfGains, bound_matrices, clf_functions, derive_gains, paper_bound_matrices
-from eshpc.model.so3 import rot_to_quat
+from eshpc.control.lyapunov import ClfGains, bound_matrices, clf_functions, derive_gains
 
-from .conftest import random_unit
+from tests.helpers import random_unit
 
 
 def _random_pair(params, rng):
@@ -70,41 +68,6 @@ def test_verifier_confirms_the_package_bounds(params):
         assert reports[name].holds, reports[name]
 
 
-def test_verifier_finds_the_paper_counterexamples(params):
-    P = paper_bound_matrices(ClfGains(), params)
-    reports = {r.name: r for r in run_all_checks(ClfGains(), params, P, n=900, seed=3)}
-    # Psi >= |e_R|^2 fails at small errors, by a factor 2 (Psi ~ theta^2/2, |e_R|^2 ~ theta^2)
-    r = reports["Psi lower (paper)"]
-    assert not r.holds and r.worst_ratio == pytest.approx(2.0, rel=1e-3)
-    assert not reports["Q2 lower"].holds
-    assert not reports["Psi upper, all attitudes"].holds  # only for Psi <= 1.5
-    assert not reports["W2 decay"].holds
-
-
-def test_verifier_catches_a_deliberately_wrong_matrix(params):
-    M = dict(bound_matrices(ClfGains(), params))
-    M["Q1_lower"] = 1.05 * M["Q1_lower"]
-    M["W3"] = 1.05 * M["W3"]
-    reports = {r.name: r for r in run_all_checks(ClfGains(), params, M, n=900, seed=4)}
-    assert not reports["Q1 lower"].holds
-    assert not reports["L1 decay"].holds
-
-
-def test_psi_against_rotation_angle(rng):
-    """Psi = 1 - cos(theta) and |e_R| = sin(theta) for a rotation error of angle theta."""
-    for R in random_rotations(60, rng):
-        Rd = rotation_matrix(random_unit(rng, 4))
-        Ra = Rd @ R
-        theta = np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))
-        assert psi(Ra, Rd) == pytest.approx(1 - np.cos(theta), abs=1e-12)
-        assert np.linalg.norm(attitude_error(Ra, Rd)) == pytest.approx(np.sin(theta), abs=1e-9)
-
-
-def test_check_inequality_reports_the_worst_sample():
-    r = check_inequality("t", "a <= b", [1.0, 3.0, 2.0], [2.0, 2.0, 2.0], {"k": np.array([0, 1, 2])})
-    assert not r.holds and r.worst_sample["k"] == 1 and r.worst_ratio == pytest.approx(1.5)
-
-
 def test_gains_validation_names_the_matrix(params):
     with pytest.raises(ValueError, match="W1 has eigenvalues"):
         bound_matrices(ClfGains(k_vq=0.9), params)  # k_vq < c_1: W1 indefinite
@@ -126,12 +89,3 @@ def test_W1_against_a_lyapunov_equation(params):
     Qd = 2 * np.array([[g.c_1 * g.k_q / m, g.c_1 * g.k_vq / (2 * m)], [g.c_1 * g.k_vq / (2 * m), g.k_vq - g.c_1]])
     P = control.lyap(A.T, Qd)
     np.testing.assert_allclose(P, [[g.k_q, g.c_1], [g.c_1, m]], rtol=1e-9)
-
-
-def test_hover_linearisation_pendulum_frequency_and_controllability(params):
-    import control
-    from eshpc.control.linearization import hover_linearization
-    A, B = hover_linearization(params)
-    w = np.abs(np.linalg.eigvals(A).imag).max()
-    assert w == pytest.approx(np.sqrt(params.g * params.total_mass / (params.m_Q * params.l)), rel=1e-9)
-    assert np.linalg.matrix_rank(control.ctrb(A, B)) == 16

@@ -1,18 +1,18 @@
-"""Sensors, filters and the mode detector."""
+"""The filters (payload EKF, quadrotor UKF, state estimator) and the mode detector."""
 
 import numpy as np
 import pytest
 from scipy.stats import chi2
 
 import eshpc
-from eshpc import X
+from eshpc import SystemParams, X
 from eshpc.estimation import ModeDetector, PayloadEKF, StateEstimator
 from eshpc.reference.flatness import flat_reference
 from eshpc.control.payload_geometric import GeometricPayloadController
 from eshpc.verify.lagrangian import rotation_matrix
 from eshpc.estimation.sensors import SensorConfig, Sensors
 
-from .conftest import random_unit
+from tests.helpers import random_unit
 
 
 def test_ekf_measurement_jacobian_matches_finite_differences(params, rng):
@@ -49,6 +49,7 @@ class _NeesEstimator(StateEstimator):
         return out
 
 
+@pytest.mark.slow
 def test_payload_ekf_is_consistent_over_monte_carlo_runs(params):
     ref = flat_reference(params, eshpc.Lissajous(peak_speed=2.4, duration=3.0))
     runs = []
@@ -62,6 +63,7 @@ def test_payload_ekf_is_consistent_over_monte_carlo_runs(params):
     assert lo < nees < hi, (nees, lo, hi)
 
 
+@pytest.mark.slow
 def test_camera_blackout_grows_the_covariance_and_recovers(params):
     ref = flat_reference(params, eshpc.Lissajous(peak_speed=2.0, duration=5.0))
     est = StateEstimator(params, Sensors(params, SensorConfig(blackouts=((2.0, 3.0),)), seed=3))
@@ -112,15 +114,6 @@ def test_mode_detector_threshold_lowpass_and_hysteresis():
         ModeDetector(l=0.481, eps=0.6)
 
 
-def test_bad_sensor_config():
-    with pytest.raises(ValueError, match="vio_rate"):
-        SensorConfig(vio_rate=0)
-    with pytest.raises(ValueError, match="blackouts"):
-        SensorConfig(blackouts=((3.0, 2.0),))
-    with pytest.raises(ValueError, match="camera_dropout"):
-        SensorConfig(camera_dropout=1.0)
-
-
 def test_ekf_process_jacobian_matches_finite_differences(params, rng):
     ekf = PayloadEKF(params)
     for s in (1, 0):
@@ -132,3 +125,22 @@ def test_ekf_process_jacobian_matches_finite_differences(params, rng):
             fd = np.column_stack([(ekf._step(x + h, f, R, s, dt) - ekf._step(x - h, f, R, s, dt)) / 2e-6
                                   for h in np.eye(6) * 1e-6])
             np.testing.assert_allclose(J, fd, atol=1e-6)
+
+
+@pytest.mark.slow
+def test_gyro_bias_step_is_learnt_by_the_ukf():
+    from eshpc.reference.flatness import flat_reference
+    from eshpc.control.payload_geometric import GeometricPayloadController
+    from eshpc.sim.runner import simulate
+    from eshpc.reference.trajectories import Hover
+
+    p = SystemParams()
+    cfg = SensorConfig(imu_bias_steps=((1.0, (0.05, 0.0, 0.0), (0.0, 0.0, 0.0)),))
+    sens = Sensors(p, cfg, seed=1)
+    est = StateEstimator(p, sens)
+    ref = flat_reference(p, Hover(duration=8.0))
+    rec = simulate(GeometricPayloadController(p, ref), ref.state(0.0), 8.0, estimator=est)
+    assert np.isfinite(rec.x).all()
+    b_hat = est.ukf.ukf.x[9:12]
+    assert sens.b_g[0] > 0.04  # the step happened
+    assert abs(b_hat[0] - sens.b_g[0]) < 0.015, (b_hat, sens.b_g)

@@ -1,0 +1,137 @@
+"""A store of finished trials, so that long sweeps lose no work and nothing stale is reused.
+
+Each finished trial is one small JSON file named by a key: the SHA-256 of the trial's
+configuration, of the package's source code (every ``.py`` file of ``eshpc``) and of the versions
+of the packages the numbers depend on. Rerunning a sweep on the same store reuses exactly the
+trials whose configuration *and* code match; a changed package or dependency gives new keys, so
+an old result is never shown for new code. Files are written atomically as each trial finishes:
+an interrupted sweep keeps everything it finished.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import json
+import math
+from importlib import metadata
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from eshpc.atomic import write_text
+
+if TYPE_CHECKING:
+    from typing import Any
+
+__all__ = ["TrialStore", "code_hash", "trial_key", "DEPENDENCIES"]
+
+#: packages whose versions enter every trial's key (they change the numbers)
+DEPENDENCIES = ("casadi", "numpy", "scipy", "filterpy", "daqp")
+
+
+@functools.lru_cache(maxsize=1)
+def code_hash() -> str:
+    """SHA-256 of the package's source: the relative path and bytes of every ``.py`` file of eshpc."""
+    root = Path(__file__).resolve().parents[1]
+    h = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        h.update(str(path.relative_to(root)).encode())
+        h.update(b"\0")
+        h.update(path.read_bytes())
+        h.update(b"\0")
+    return h.hexdigest()
+
+
+def _versions() -> dict:
+    out = {}
+    for name in DEPENDENCIES:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = None
+    return out
+
+
+def _canonical(obj: Any) -> Any:
+    """A JSON-stable form of a configuration (tuples as lists, dataclasses as dicts, floats exact)."""
+    import dataclasses
+
+    import numpy as np
+
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {"__type__": type(obj).__name__, **{k: _canonical(v) for k, v in dataclasses.asdict(obj).items()}}
+    if isinstance(obj, dict):
+        return {str(k): _canonical(v) for k, v in sorted(obj.items(), key=lambda kv: str(kv[0]))}
+    if isinstance(obj, (list, tuple)):
+        return [_canonical(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return [_canonical(v) for v in obj.tolist()]
+    if isinstance(obj, (np.floating, float)):
+        return float(obj).hex()  # exact: 0.1 and 0.1000000000000001 are different trials
+    if isinstance(obj, (np.integer, int, bool, str)) or obj is None:
+        return obj.item() if isinstance(obj, np.generic) else obj
+    if hasattr(obj, "to_dict"):
+        return {"__type__": type(obj).__name__, **_canonical(obj.to_dict())}
+    raise TypeError(f"cannot key a trial configuration containing a {type(obj).__name__}")
+
+
+def trial_key(config: Any, kind: str = "trial") -> str:
+    """The key of one trial: SHA-256 of (kind, configuration, code hash, dependency versions)."""
+    blob = json.dumps({"kind": kind, "config": _canonical(config), "code": code_hash(), "versions": _versions()},
+                      sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
+class TrialStore:
+    """Finished trials under ``directory`` (one ``<key>.json`` each), for one kind of sweep."""
+
+    def __init__(self, directory: Path | str, kind: str = "trial"):
+        self.directory = Path(directory)
+        self.kind = kind
+        self.reused = 0
+        self.saved = 0
+
+    def key(self, config: Any) -> str:
+        """The key under which the result of ``config`` is stored."""
+        return trial_key(config, self.kind)
+
+    def get(self, config: Any) -> dict | None:
+        """The stored result of ``config`` for this code and these dependencies, or None. A
+        damaged or foreign file counts as absent (it is recomputed and overwritten)."""
+        path = self.directory / f"{self.key(config)}.json"
+        try:
+            doc = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            return None
+        if not (isinstance(doc, dict) and doc.get("key") == path.stem and isinstance(doc.get("result"), dict)):
+            return None
+        self.reused += 1
+        return _decode(doc["result"])
+
+    def put(self, config: Any, result: dict) -> None:
+        """Save ``result`` (JSON-serialisable; NaN and infinities allowed) of ``config``, atomically."""
+        self.directory.mkdir(parents=True, exist_ok=True)
+        key = self.key(config)
+        write_text(self.directory / f"{key}.json",
+                   json.dumps({"key": key, "kind": self.kind, "code": code_hash(), "result": _encode(result)}))
+        self.saved += 1
+
+
+def _encode(obj: Any) -> Any:
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return {"__float__": repr(obj)}
+    if isinstance(obj, dict):
+        return {k: _encode(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_encode(v) for v in obj]
+    return obj
+
+
+def _decode(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        if set(obj) == {"__float__"}:
+            return float(obj["__float__"])
+        return {k: _decode(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_decode(v) for v in obj]
+    return obj

@@ -1,0 +1,77 @@
+"""eshpc.sim.trial_store with eshpc.sim.parallel.map_flights: finished trials are kept as they
+finish, a rerun reuses exactly those whose configuration and code match, an interrupted sweep
+continues where it stopped, and a damaged or stale entry is recomputed, never shown."""
+
+import json
+import math
+
+import pytest
+
+import eshpc.sim.trial_store as ts
+from eshpc.sim.parallel import map_flights
+from eshpc.sim.trial_store import TrialStore
+
+CALLS = []
+
+
+def square(x):
+    CALLS.append(x)
+    return {"x": x, "y": x * x, "nan": math.nan}
+
+
+def test_a_rerun_reuses_finished_trials_and_computes_the_rest(tmp_path):
+    first = map_flights(square, [1, 2, 3], store=TrialStore(tmp_path, "sq"))
+    CALLS.clear()
+    store = TrialStore(tmp_path, "sq")
+    again = map_flights(square, [1, 2, 3, 4], store=store)
+    assert CALLS == [4] and store.reused == 3 and store.saved == 1
+    assert again[:3] == [{"x": x, "y": x * x, "nan": again[i]["nan"]} for i, x in enumerate([1, 2, 3])]
+    assert all(math.isnan(r["nan"]) for r in again) and [r["y"] for r in first] == [1, 4, 9]
+
+
+def test_parallel_workers_store_every_result(tmp_path):
+    store = TrialStore(tmp_path, "sq")
+    out = map_flights(square, list(range(6)), jobs=2, store=store)
+    assert [r["y"] for r in out] == [x * x for x in range(6)] and store.saved == 6
+    assert len(list(tmp_path.glob("*.json"))) == 6
+
+
+def test_an_interrupted_sweep_keeps_what_it_finished(tmp_path):
+    def stops_at_three(x):
+        if x == 3:
+            raise KeyboardInterrupt
+        return square(x)
+
+    with pytest.raises(KeyboardInterrupt):
+        map_flights(stops_at_three, [1, 2, 3, 4], store=TrialStore(tmp_path, "sq"))
+    CALLS.clear()
+    store = TrialStore(tmp_path, "sq")
+    map_flights(square, [1, 2, 3, 4], store=store)
+    assert store.reused == 2 and CALLS == [3, 4]
+
+
+def test_changed_code_or_configuration_is_never_reused(tmp_path, monkeypatch):
+    map_flights(square, [1, 2], store=TrialStore(tmp_path, "sq"))
+    CALLS.clear()
+    monkeypatch.setattr(ts, "code_hash", lambda: "another version of the package")
+    store = TrialStore(tmp_path, "sq")
+    map_flights(square, [1, 2], store=store)
+    assert store.reused == 0 and CALLS == [1, 2]
+    assert ts.trial_key({"speed": 0.1}) != ts.trial_key({"speed": 0.1 + 1e-16 + 1e-17})
+
+
+def test_a_damaged_entry_is_recomputed(tmp_path):
+    store = TrialStore(tmp_path, "sq")
+    map_flights(square, [5], store=store)
+    path = tmp_path / f"{store.key(5)}.json"
+    path.write_text("{ not json")
+    CALLS.clear()
+    again = TrialStore(tmp_path, "sq")
+    assert map_flights(square, [5], store=again)[0]["y"] == 25 and CALLS == [5] and again.reused == 0
+    assert json.loads(path.read_text())["result"]["y"] == 25  # and repaired
+
+
+def test_the_code_hash_follows_the_source():
+    """The key changes with any source file of the package (a stale result is never shown)."""
+    h = ts.code_hash()
+    assert len(h) == 64 and h == ts.code_hash()

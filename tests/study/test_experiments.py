@@ -1,0 +1,71 @@
+"""The experiments of Section VI: each must show what it claims to re-enact (checked on the
+recorded physics, not on the code's own summary), and its figure must be complete."""
+
+import numpy as np
+import pytest
+
+from eshpc.study.experiments import infeasible_step, payload_manipulation, symmetric_barrier
+from eshpc.viz.figures import FIGURES
+from eshpc.control.perception import default_barrier
+from eshpc.state import X
+
+from tests.helpers import labelled
+
+
+@pytest.mark.slow
+def test_pushes_make_the_cable_slack_and_snap_taut(pushes):
+    f = pushes.flights["es-hpc-mpc"]
+    rec = f.record
+    d = np.linalg.norm(rec.x[:, X.xL] - rec.x[:, X.xQ], axis=1)
+    l = f.reference.params.l
+    for t0, t1, _ in pushes.windows:
+        after = (rec.t >= t0) & (rec.t < t1 + 0.6)
+        assert (rec.s[after] == 0).any(), f"push at {t0} s left the cable taut"
+        assert d[after].min() < l - 0.01  # geometrically slack, not only flagged
+    impacts = rec.impacts()
+    assert len(impacts) >= len(pushes.windows)
+    assert all(ev["energy_loss"] >= 0 and ev["closing_speed"] > 0 for ev in impacts)
+    assert np.isfinite(rec.x).all() and not rec.metadata["diverged"]
+
+
+def test_symmetric_barrier_is_the_inscribed_circle():
+    b, s = default_barrier(), symmetric_barrier()
+    assert s.semi_axes[0] == pytest.approx(s.semi_axes[1]) == pytest.approx(min(b.semi_axes))
+
+
+@pytest.mark.slow
+def test_manipulation_holds_the_payload_with_a_slack_cable():
+    exp = payload_manipulation(state="ideal", controllers=("geometric",))
+    f = exp.flights["geometric"]
+    rec = f.record
+    lifted = (rec.t > 2.6) & (rec.t < 3.4)  # held 0.25 m up, paused: the cable cannot be taut
+    d = np.linalg.norm(rec.x[:, X.xL] - rec.x[:, X.xQ], axis=1)
+    assert (rec.s[lifted] == 0).all() and d[lifted].max() < f.reference.params.l - 0.1
+    kinds = {e["kind"] for e in rec.events}
+    assert {"grasp", "release"} <= kinds
+    labelled(FIGURES["payload_manipulation"](exp))
+
+
+@pytest.mark.slow
+def test_the_barrier_is_what_keeps_the_payload_swinging_after_a_push():
+    """The book's explanation of ES-HPC-MPC's poor recovery (chapter Simulation study):
+    with its CBF switched off the same controller damps the swing; with it, it does not."""
+    from eshpc.study.experiments import hover_push, swing_angle_deg
+
+    exp = hover_push(duration=6.0)
+    late = {k: swing_angle_deg(f.record)[f.record.t > 4.0].max() for k, f in exp.flights.items()}
+    assert late["es-no-cbf"] < 0.7 * late["es-hpc-mpc"], late
+    assert late["baseline"] < 5.0, late  # the baseline's cost damps it to a few degrees
+    for f in exp.flights.values():
+        assert f.summary["fallbacks"] == 0 and not f.record.metadata["diverged"]
+
+
+@pytest.mark.slow
+def test_the_aspect_ratio_barrier_turns_the_vehicle_during_the_fast_move():
+    """Section VI-C2's mechanism: the aspect-ratio K makes the MPC yaw (tens of degrees) so
+    the swing falls on the image's wide axis; the swing is along the short axis at zero yaw."""
+    from eshpc.study.experiments import heading_deg
+
+    exp = infeasible_step(state="ideal", include_baseline=False)
+    turn = np.abs(heading_deg(exp.flights["aspect_K"].record)).max()
+    assert turn >= 30.0, turn
