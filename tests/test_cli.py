@@ -128,3 +128,65 @@ def test_cli_usage_errors_exit_2_with_one_line(args):
     r = subprocess.run([sys.executable, "-m", "eshpc", *args], capture_output=True, text=True, timeout=120)
     assert r.returncode == 2, (args, r.returncode, r.stderr)
     assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) <= 2, r.stderr
+
+
+@pytest.mark.parametrize("args", [["fly", "--seed", "-1"], ["fly", "--seed", "1.5"], ["experiment", "infeasible_step", "--seed", "-1"],
+                                  ["table1", "--seed", "-1"], ["figures", "--trials", "0"], ["figures", "--jobs", "0"],
+                                  ["simulate", "--seed", "x"]])
+def test_values_the_parser_used_to_let_through_exit_2(args):
+    r = run(*args)
+    assert r.returncode == 2 and "Traceback" not in r.stderr, (args, r.stderr)
+    assert len(r.stderr.strip().splitlines()) == 1 and ("seed" in r.stderr or ">= 1" in r.stderr), r.stderr
+
+
+def test_out_is_checked_before_any_flying(tmp_path):
+    occupied = tmp_path / "a-file"
+    occupied.write_text("previous result")
+    for args in (["table1", "--out", str(occupied)], ["experiment", "hover_push", "--out", str(occupied)],
+                 ["figures", "--out", str(occupied / "below")], ["fly", "--out", str(tmp_path)],
+                 ["simulate", "--out", str(occupied / "x.npz")]):
+        r = run(*args)
+        assert r.returncode == 2 and "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1, (args, r.stderr)
+    assert occupied.read_text() == "previous result"
+
+
+def test_json_output_is_strict_json(tmp_path):
+    """NaN and infinities print as null: a strict parser reads every --json output."""
+    r = run("fly", "--controller", "geometric", "--duration", "0.5", "--json")
+    assert r.returncode == 0, r.stderr
+    summary = json.loads(r.stdout, parse_constant=lambda c: pytest.fail(f"non-JSON constant {c} in {r.stdout}"))
+    assert summary["max_step_ms"] is None or summary["max_step_ms"] >= 0
+
+
+@pytest.mark.slow
+def test_an_interrupted_table1_resumes_and_a_failed_one_exits_nonzero(tmp_path):
+    out = tmp_path / "t1"
+    args = ("table1", "--trials", "1", "--duration", "1.0", "--jobs", "1", "--out", str(out), "--json")
+    first = run(*args)
+    assert first.returncode == 0, first.stderr
+    done = sorted((out / "trials").glob("*.json"))
+    assert len(done) == 12  # 4 scenarios x 3 controllers, each saved as it finished
+    done[0].unlink()        # as if the run had been interrupted before the last trial
+    again = run(*args)
+    assert again.returncode == 0, again.stderr
+    a, b = json.loads(first.stdout), json.loads(again.stdout)
+    assert b["reused_trials"] == 11 and b["failed_trials"] == 0 and a["rows"] == b["rows"]
+
+
+def test_a_table1_in_which_every_trial_failed_exits_nonzero(tmp_path, monkeypatch, capsys):
+    """Every trial failing is an error with its reasons, not a table of NaNs and exit 0."""
+    import eshpc.study.table1 as table1
+    from eshpc.__main__ import main
+
+    def broken(trial):
+        return {"payload_rmse_m": float("nan"), "min_h": float("nan"), "violation": None,
+                "error": "RuntimeError: the solver is broken", **table1.asdict(trial)}
+
+    monkeypatch.setattr(table1, "run_trial", broken)
+    monkeypatch.setattr(table1, "compile_trial_controllers", lambda trial_list=(): None)
+    code = main(["table1", "--trials", "1", "--jobs", "1", "--out", str(tmp_path / "bad"), "--json"])
+    out, err = capsys.readouterr()
+    summary = json.loads(out)
+    assert code == 1 and "every trial failed" in err
+    assert summary["failed_trials"] == summary["trials"] == 12
+    assert summary["failure_reasons"] == {"RuntimeError: the solver is broken": 12}
