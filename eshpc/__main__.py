@@ -26,34 +26,23 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
-def _positive(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (v > 0 and v < float("inf")):
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
-    return v
+def _number(convert, ok, what: str):
+    """An argparse type: ``convert(text)``, accepted when ``ok(value)``, else one line saying ``what``."""
+    def parse(text: str):
+        try:
+            v = convert(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+        if not ok(v):
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}")
+        return v
+    return parse
 
 
-def _seed(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"a seed must be a whole number >= 0, got {text!r}") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"a seed must be a whole number >= 0, got {text!r}")
-    return v
-
-
-def _count(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
-    return v
+_positive = _number(float, lambda v: 0 < v < float("inf"), "a positive number")
+_nonneg = _number(float, lambda v: 0 <= v < float("inf"), "a number >= 0")
+_seed = _number(int, lambda v: v >= 0, "a seed: a whole number >= 0")
+_count = _number(int, lambda v: v >= 1, "a whole number >= 1")
 
 
 def _strict(obj):
@@ -160,16 +149,6 @@ def _cmd_simulate(args) -> int:
     return 0
 
 
-def _nonneg(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (v >= 0 and v < float("inf")):
-        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
-    return v
-
-
 def _cmd_fly(args) -> int:
     from eshpc.study.flights import fly
     from eshpc.study.metrics import flight_summary
@@ -203,6 +182,34 @@ def _cmd_bench(args) -> int:
     return 0
 
 
+def _cluster(address: str | None):
+    """A context manager giving the executor of the Dask scheduler at ``address`` (None: no
+    executor, local processes); a missing dask or an unreachable scheduler is a usage error
+    (one line on stderr, exit 2; the connection gives up after 10 s)."""
+    import contextlib
+
+    if address is None:
+        return contextlib.nullcontext(None)
+    try:
+        from distributed import Client
+    except ImportError:
+        raise _UsageError("--scheduler needs dask.distributed: pip install 'eshpc[cluster]'") from None
+    try:
+        client = Client(address, timeout=10)
+    except Exception as exc:  # noqa: BLE001 - OSError, TimeoutError, ValueError (a bad address), ...
+        reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise _UsageError(f"cannot reach the Dask scheduler at {address}: {reason}") from None
+
+    @contextlib.contextmanager
+    def executor():
+        try:
+            yield client.get_executor()
+        finally:
+            client.close()
+
+    return executor()
+
+
 def _cmd_table1(args) -> int:
     from pathlib import Path
 
@@ -214,15 +221,16 @@ def _cmd_table1(args) -> int:
     store = TrialStore(Path(args.out) / "trials", "table1")
     start = time.perf_counter()
     try:
-        results = run_table1(tl, jobs=args.jobs, progress=not args.json, store=store)
+        with _cluster(args.scheduler) as executor:
+            results = run_table1(tl, jobs=args.jobs, progress=not args.json, store=store, executor=executor)
     except KeyboardInterrupt:
         print(f"eshpc table1: interrupted; {store.saved + store.reused} of {len(tl)} trials are kept in "
               f"{store.directory}; run the same command again to continue", file=sys.stderr)
         return 130
     rows = aggregate(results)
     failures = [r for r in results if r.get("error")]
-    config = {"trials": args.trials, "jobs": args.jobs, "duration_s": args.duration, "state": args.state,
-              "seed": args.seed, "wall_s": time.perf_counter() - start, "reused_trials": store.reused,
+    config = {"trials": args.trials, "jobs": None if args.scheduler else args.jobs, "scheduler": args.scheduler,
+              "duration_s": args.duration, "state": args.state, "seed": args.seed, "wall_s": time.perf_counter() - start, "reused_trials": store.reused,
               "failed_trials": len(failures)}
     paths = write_results(results, rows, args.out, config)
     reasons: dict[str, int] = {}
@@ -328,15 +336,27 @@ def _cmd_figures(args) -> int:
         from eshpc.study.table1 import aggregate, run_table1, trials, write_results
 
         tl = trials(args.trials, seed=0)
-        results = run_table1(tl, jobs=args.jobs, progress=True, store=args.records + "/table1/trials")
+        with _cluster(args.scheduler) as executor:
+            results = run_table1(tl, jobs=args.jobs, progress=True, store=args.records + "/table1/trials",
+                                 executor=executor)
         rows = aggregate(results)
-        write_results(results, rows, args.records + "/table1", {"trials": args.trials, "jobs": args.jobs,
-                                                                "command": "figures"})
+        write_results(results, rows, args.records + "/table1", {"trials": args.trials,
+                                                                "jobs": None if args.scheduler else args.jobs,
+                                                                "scheduler": args.scheduler, "command": "figures"})
     names = args.only or None
     paths = write_figures(args.out, names, state=args.state, table1_rows=rows, records_dir=args.records)
     for p in paths:
         print(f"{p} (+ .svg)")
     return 0
+
+
+def _sweep_options(s: argparse.ArgumentParser) -> None:
+    """--jobs and --scheduler: where a sweep's Table I flights run."""
+    s.add_argument("--jobs", type=_count, default=os.cpu_count() or 1,
+                   help="local worker processes for Table I (default: all cores; ignored with --scheduler)")
+    s.add_argument("--scheduler", metavar="ADDRESS",
+                   help="run Table I on the Dask cluster of this scheduler (e.g. tcp://127.0.0.1:8786; needs "
+                        "pip install 'eshpc[cluster]' here and eshpc on the workers); --jobs is then ignored")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -377,7 +397,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=_cmd_fly)
     s = sub.add_parser("table1", help="the simulation study of Table I (parallel, seeded, saved with provenance)")
     s.add_argument("--trials", type=_count, default=20, help="Lissajous peak speeds over 1.5-3.5 m/s (default 20)")
-    s.add_argument("--jobs", type=_count, default=os.cpu_count() or 1, help="worker processes (default: all cores)")
+    _sweep_options(s)
     s.add_argument("--duration", type=_positive, default=12.0, help="seconds per flight (default 12)")
     s.add_argument("--state", choices=("estimated", "ideal"), default="estimated",
                    help="fly on the onboard estimator (default, as on the robot) or on the true state")
@@ -412,7 +432,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--table1", help="plot Table I from a saved table1.json instead of rerunning it")
     s.add_argument("--skip-table1", action="store_true", help="no Table I figure")
     s.add_argument("--trials", type=_count, default=20, help="Table I trials when rerun (default 20)")
-    s.add_argument("--jobs", type=_count, default=os.cpu_count() or 1, help="worker processes for Table I")
+    _sweep_options(s)
     s.add_argument("--records", default="results/figures",
                    help="where the flights behind the figures are saved (Table I's finished trials in "
                         "RECORDS/table1/trials are reused on a rerun with the same code)")

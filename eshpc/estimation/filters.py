@@ -20,15 +20,19 @@
 
 from __future__ import annotations
 
+import math
+from time import perf_counter as _clock
 from typing import TYPE_CHECKING
 
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter, MerweScaledSigmaPoints, UnscentedKalmanFilter
+from scipy.linalg.lapack import dpotrf as _dpotrf
 
+from eshpc.model.so3 import quat_to_rot_np
 from eshpc.params import SystemParams
 from eshpc.estimation.sensors import CameraSample, Sensors
 from eshpc.model.so3 import exp_so3 as expm_so3
-from eshpc.model.so3 import exp_so3_batch, log_so3_batch, quat_to_rot_np, rot_to_quat
+from eshpc.model.so3 import exp_so3_batch, log_so3_batch, rot_to_quat
 from eshpc.model.so3 import hat_np as _hat
 from eshpc.model.so3 import log_so3 as _log_so3
 from eshpc.state import NX, X
@@ -92,6 +96,9 @@ class PayloadEKF:
         self.max_rejections = int(max_rejections)
         self.rejections = 0
         self._in_a_row = 0
+        self._GQ_key = None
+        self._GQ = None
+        self._R_QC = quat_to_rot_np(params.camera_quaternion)
 
     def reset(self, xi: ArrayLike, xi_dot: ArrayLike) -> None:
         """Start from the cable direction ``xi`` and its rate ``xi_dot`` with the initial covariance."""
@@ -135,7 +142,12 @@ class PayloadEKF:
             A_xi = np.zeros((3, 3))
             A_xd = np.zeros((3, 3))
         h2 = 0.5 * dt * dt
-        return np.block([[I3 + h2 * A_xi, dt * I3 + h2 * A_xd], [dt * A_xi, I3 + dt * A_xd]])
+        F = np.empty((6, 6))  # the blocks of [[I + h2 A_xi, dt I + h2 A_xd], [dt A_xi, I + dt A_xd]]
+        F[0:3, 0:3] = I3 + h2 * A_xi
+        F[0:3, 3:6] = dt * I3 + h2 * A_xd
+        F[3:6, 0:3] = dt * A_xi
+        F[3:6, 3:6] = I3 + dt * A_xd
+        return F
 
     def _step(self, x, f, R, s, dt):
         a = self._accel(x, f, R, s)
@@ -147,9 +159,13 @@ class PayloadEKF:
         R = quat_to_rot_np(q)
         x = self.ekf.x
         F = self._jacobian(x, f, R, s, dt)
-        G = np.vstack([0.5 * dt * dt * np.eye(3), dt * np.eye(3)])
+        key = (dt, self.q_accel)
+        if self._GQ_key != key:  # the process noise depends only on dt and q_accel: built once
+            G = np.vstack([0.5 * dt * dt * np.eye(3), dt * np.eye(3)])
+            self._GQ = G @ G.T * self.q_accel**2
+            self._GQ_key = key
         self.ekf.x = self._step(x, f, R, s, dt)
-        self.ekf.P = F @ self.ekf.P @ F.T + G @ G.T * self.q_accel**2
+        self.ekf.P = F @ self.ekf.P @ F.T + self._GQ
         if s == 1:
             self._project()
 
@@ -177,7 +193,7 @@ class PayloadEKF:
         detection, or the first after a gap): that one is only stored, not fused."""
         p = self.params
         R = quat_to_rot_np(q)
-        R_QC = quat_to_rot_np(p.camera_quaternion)
+        R_QC = self._R_QC
         xq = p.camera_position + R_QC @ sample.x_c
         Rq = R_QC @ R_pos @ R_QC.T
         if self._last_meas is None or sample.t - self._last_meas[0] > 0.2:
@@ -217,7 +233,7 @@ class PayloadEKF:
 
     def _project(self):
         xi = self.ekf.x[0:3]
-        n = np.linalg.norm(xi)
+        n = math.sqrt(xi.dot(xi))  # = np.linalg.norm(xi), the same operations
         if n > 0:
             xi = xi / n
             xd = self.ekf.x[3:6]
@@ -226,14 +242,81 @@ class PayloadEKF:
 
 class _BatchedUKF(UnscentedKalmanFilter):
     """filterpy's UKF with the sigma points propagated in one vectorised call (the stock
-    loop calls fx once per point, which dominated a flight's cost)."""
+    loop calls fx once per point, which dominated a flight's cost), and predict / update
+    vectorised: the same floating-point operations as filterpy's (the weighted outer products
+    are summed in the same order), so the same numbers, without its per-point Python loops.
+    The sigma points of the predicted state are only drawn when an update needs them."""
 
-    def __init__(self, fx_batch: Callable[[np.ndarray, float], np.ndarray], **kw: Any):
+    def __init__(self, fx_batch: Callable[[np.ndarray, float], np.ndarray],
+                 residual_rows: Callable[[np.ndarray, np.ndarray], np.ndarray], **kw: Any):
         super().__init__(fx=lambda x, dt: fx_batch(np.asarray(x, float)[None, :], dt)[0], **kw)
         self._fx_batch = fx_batch
+        self._residual_rows = residual_rows
+        self._sigmas_stale = False
+        pts = self.points_fn
+        self._lambda_n = (pts.alpha**2 * (pts.n + pts.kappa) - pts.n) + pts.n  # filterpy's (lambda_ + n), rounding included
+
+    def _sigma_points(self, x: np.ndarray, P: np.ndarray) -> np.ndarray:
+        """filterpy's MerweScaledSigmaPoints.sigma_points (same LAPACK call, same arithmetic)."""
+        U, info = _dpotrf(self._lambda_n * P, lower=0, clean=1, overwrite_a=0)
+        if info != 0:  # let scipy raise its usual error
+            U = self.points_fn.sqrt(self._lambda_n * P)
+        n = x.shape[0]
+        sigmas = np.empty((2 * n + 1, n))
+        sigmas[0] = x
+        sigmas[1:n + 1] = x - (-U)
+        sigmas[n + 1:] = x - U
+        return sigmas
+
+    @staticmethod
+    def _weighted_outer_sum(Wc: np.ndarray, A: np.ndarray, B: np.ndarray) -> np.ndarray:
+        """sum_k Wc[k] * outer(A[k], B[k]), accumulated in k order (as filterpy's loops)."""
+        return np.add.reduce(Wc[:, None, None] * (A[:, :, None] * B[:, None, :]), axis=0)
+
+    def _ut(self, sigmas: np.ndarray, noise_cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        x = np.dot(self.Wm, sigmas)
+        Y = self._residual_rows(sigmas, x)
+        P = self._weighted_outer_sum(self.Wc, Y, Y)
+        P += noise_cov
+        return x, P
 
     def compute_process_sigmas(self, dt: float, fx: Callable | None = None, **fx_args: Any) -> None:
-        self.sigmas_f = self._fx_batch(self.points_fn.sigma_points(self.x, self.P), dt)
+        self.sigmas_f = self._fx_batch(self._sigma_points(self.x, self.P), dt)
+
+    def predict(self, dt: float | None = None, UT: Any = None, fx: Any = None, **fx_args: Any) -> None:
+        if UT is not None or fx is not None or fx_args:
+            self._sigmas_stale = False
+            return super().predict(dt=dt, UT=UT, fx=fx, **fx_args)
+        dt = self._dt if dt is None else dt
+        self.compute_process_sigmas(dt)
+        self.x, self.P = self._ut(self.sigmas_f, self.Q)
+        self._sigmas_stale = True  # sigmas_f = sigma_points(x, P), drawn when needed
+        self.x_prior = self.x.copy()
+        self.P_prior = self.P.copy()
+
+    def update(self, z: Any, R: Any = None, UT: Any = None, hx: Any = None, **hx_args: Any) -> None:
+        if self._sigmas_stale:
+            self.sigmas_f = self._sigma_points(self.x, self.P)
+            self._sigmas_stale = False
+        if z is None or UT is not None or hx is not None or hx_args or R is not None:
+            return super().update(z, R=R, UT=UT, hx=hx, **hx_args)
+        R = self.R
+        self.sigmas_h = self.sigmas_f[:, 0:self._dim_z].copy()  # hx(x) = x[0:9]
+        zp, self.S = self._ut(self.sigmas_h, R)
+        self.SI = self.inv(self.S)
+        dx = self._residual_rows(self.sigmas_f, self.x)
+        dz = self._residual_rows(self.sigmas_h, zp)
+        Pxz = self._weighted_outer_sum(self.Wc, dx, dz)
+        self.K = np.dot(Pxz, self.SI)
+        self.y = self.residual_z(z, zp)
+        self.x = self.state_add(self.x, np.dot(self.K, self.y))
+        self.P = self.P - np.dot(self.K, np.dot(self.S, self.K.T))
+        self.z = np.array(z, copy=True)
+        self.x_post = self.x.copy()
+        self.P_post = self.P.copy()
+        self._log_likelihood = None
+        self._likelihood = None
+        self._mahalanobis = None
 
 
 class QuadrotorUKF:
@@ -243,10 +326,12 @@ class QuadrotorUKF:
         self.params = params
         c = sensor_config
         pts = MerweScaledSigmaPoints(15, alpha=0.1, beta=2.0, kappa=0.0)
-        self.ukf = _BatchedUKF(self._fx_batch, dim_x=15, dim_z=9, dt=1.0, hx=self._hx, points=pts,
+        self.ukf = _BatchedUKF(self._fx_batch, self._residual_rows, dim_x=15, dim_z=9, dt=1.0, hx=self._hx, points=pts,
                                residual_z=self._residual, residual_x=self._residual)
         self.cfg = c
         self._imu = None
+        self._Q_key = None
+        self._Q = None
 
     def reset(self, p: ArrayLike, v: ArrayLike, q: ArrayLike) -> None:
         """Start from position ``p``, velocity ``v`` and attitude ``q`` with zero biases."""
@@ -283,14 +368,27 @@ class QuadrotorUKF:
             r[6:9] = _log_so3(expm_so3(b[6:9]).T @ expm_so3(a[6:9]))
         return r
 
+    @classmethod
+    def _residual_rows(cls, A, b):
+        """:meth:`_residual` of every row of ``A`` (n, m) against ``b`` (m,)."""
+        r = A - b[None, :]
+        ang = r[:, 6:9]
+        for i in np.flatnonzero(np.einsum("ij,ij->i", ang, ang) > 0.01):
+            r[i] = cls._residual(A[i], b)
+        return r
+
     def predict(self, gyro: ArrayLike, accel: ArrayLike, dt: float) -> None:
         """Propagate over ``dt`` with the (averaged) gyro and accelerometer readings."""
         c = self.cfg
         self._imu = (np.asarray(gyro), np.asarray(accel))
-        qd = np.concatenate([np.full(3, (c.accel_noise * dt) ** 2 * 0.25 * dt ** 2 + 1e-12),
-                             np.full(3, (c.accel_noise * dt) ** 2 + 1e-12), np.full(3, (c.gyro_noise * dt) ** 2 + 1e-12),
-                             np.full(3, c.bias_walk**2 * dt * 150), np.full(3, c.bias_walk**2 * dt * 150)])
-        self.ukf.Q = np.diag(qd) * 4.0
+        if self._Q_key is None or self._Q_key[0] != dt or self._Q_key[1] is not c:
+            # Q depends only on dt and the configuration: built once
+            qd = np.concatenate([np.full(3, (c.accel_noise * dt) ** 2 * 0.25 * dt ** 2 + 1e-12),
+                                 np.full(3, (c.accel_noise * dt) ** 2 + 1e-12), np.full(3, (c.gyro_noise * dt) ** 2 + 1e-12),
+                                 np.full(3, c.bias_walk**2 * dt * 150), np.full(3, c.bias_walk**2 * dt * 150)])
+            self._Q = np.diag(qd) * 4.0
+            self._Q_key = (dt, c)
+        self.ukf.Q = self._Q
         self.ukf.predict(dt=dt)
 
     def update(self, vio: VioSample) -> None:
@@ -324,6 +422,9 @@ class StateEstimator:
         self.ukf = QuadrotorUKF(params, self.sensors.config)
         self.ekf = PayloadEKF(params, gate=outlier_gate)
         self.diagnostics: dict[str, float] = {}
+        #: wall time spent drawing measurements [s], accumulated over the estimator's life
+        #: (the runner reports the sensors apart from the filters with it)
+        self.sensor_time_s = 0.0
 
     def reset(self, x0: np.ndarray, s0: int = 1) -> None:
         """Start every filter from the state ``x0`` and the detector in mode ``s0`` (before a flight)."""
@@ -340,7 +441,9 @@ class StateEstimator:
     def on_plant_step(self, t: float, x: np.ndarray, xdot: np.ndarray) -> None:
         """Sample the IMU at the plant rate; samples are averaged into the next prediction."""
         if not self.ideal:
+            c0 = _clock()
             self._imu_buf.append(self.sensors.imu(t, x, xdot))
+            self.sensor_time_s += _clock() - c0
 
     def step(self, t: float, x: np.ndarray, xdot: np.ndarray, u: np.ndarray, s_true: int) -> tuple[np.ndarray, int]:
         """The estimate (x_hat[22], s_hat) at ``t`` after this control period's measurements."""
@@ -353,11 +456,15 @@ class StateEstimator:
             accel = np.mean([s.accel for s in self._imu_buf], axis=0)
             self._imu_buf = []
         else:  # called without the runner's plant-rate hook: sample now
+            c0 = _clock()
             imu = sen.imu(t, x, xdot)
+            self.sensor_time_s += _clock() - c0
             gyro, accel = imu.gyro, imu.accel
         self.ukf.predict(gyro, accel, self.dt)
         if t + 1e-9 >= self._next_vio:
+            c0 = _clock()
             vio = sen.vio(t, x)
+            self.sensor_time_s += _clock() - c0
             if vio is not None:  # None during a VIO dropout: the UKF runs on the IMU alone
                 self.ukf.update(vio)
             self._next_vio += 1.0 / c.vio_rate
@@ -371,7 +478,9 @@ class StateEstimator:
         if t + 1e-9 >= self._next_cam:
             frame = 1.0
             self._next_cam += 1.0 / c.camera_rate
+            c0 = _clock()
             det = sen.camera(t, x)
+            self.sensor_time_s += _clock() - c0
             if det is not None:
                 visible = 1.0
                 self.t_last_seen = t
@@ -383,12 +492,13 @@ class StateEstimator:
         x_hat[X.xL] = pQ + l * xi
         x_hat[X.vL] = vQ + l * xi_dot
         R = quat_to_rot_np(q)
-        R_QC = quat_to_rot_np(self.params.camera_quaternion)
+        R_QC = self.ekf._R_QC
         x_hat[X.xLC] = R_QC.T @ (R.T @ (x_hat[X.xL] - pQ) - self.params.camera_position)
         # the detector watches the estimated distance; a fresh detection measures it directly
         # (|x_L^Q| from the camera), between detections the EKF's prediction stands in
         fresh = visible and self.ekf.last_body_position is not None
-        dist = float(np.linalg.norm(self.ekf.last_body_position)) if fresh else float(np.linalg.norm(l * xi))
+        d_vec = self.ekf.last_body_position if fresh else l * xi
+        dist = math.sqrt(float(d_vec.dot(d_vec)))  # = np.linalg.norm(d_vec), the same operations
         s_hat = self.detector.update(dist, self.dt)
         self.diagnostics = {"s_hat": float(s_hat), "visible": visible, "camera_frame": frame,
                             "nis": float("nan") if nis is None else nis,

@@ -154,8 +154,11 @@ class Sensors:
         """Gyro and accelerometer from the true state and its derivative (specific force
         R^T (a_Q + g e3))."""
         c = self.config
-        self.b_g += self.rng.normal(0, c.bias_walk, 3)
-        self.b_a += self.rng.normal(0, c.bias_walk, 3)
+        # one draw of 12 standard normals: the same numbers, in the same order, as four
+        # rng.normal(0, sigma, 3) calls (normal(0, s) is 0 + s * standard_normal)
+        n = self.rng.standard_normal(12)
+        self.b_g += 0.0 + c.bias_walk * n[0:3]
+        self.b_a += 0.0 + c.bias_walk * n[3:6]
         steps = self._bias_steps
         while self._steps_done < len(steps) and t >= steps[self._steps_done][0]:
             _, dg, da = steps[self._steps_done]
@@ -164,8 +167,8 @@ class Sensors:
             self._steps_done += 1
         R = quat_to_rot_np(x[X.q])
         f_spec = R.T @ (xdot[X.vQ] + np.array([0.0, 0.0, self.params.g]))
-        return ImuSample(t, x[X.omega] + self.b_g + self.rng.normal(0, c.gyro_noise, 3),
-                         f_spec + self.b_a + self.rng.normal(0, c.accel_noise, 3))
+        return ImuSample(t, x[X.omega] + self.b_g + (0.0 + c.gyro_noise * n[6:9]),
+                         f_spec + self.b_a + (0.0 + c.accel_noise * n[9:12]))
 
     def vio(self, t: float, x: np.ndarray) -> VioSample | None:
         """A VIO pose and velocity; None inside a dropout window."""

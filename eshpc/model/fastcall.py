@@ -44,7 +44,10 @@ class NumpyFunction:
         if len(args) != len(self._in):
             raise TypeError(f"{self.f.name()} takes {len(self._in)} arguments, got {len(args)}")
         for dst, a in zip(self._in, args):
-            dst[:] = np.ravel(a, order="F")
+            if isinstance(a, (float, int)) or (isinstance(a, np.ndarray) and a.ndim == 1):
+                dst[:] = a  # already flat (the common case): no ravel
+            else:
+                dst[:] = np.ravel(a, order="F")
         self._trigger()
         if len(self._out) == 1:
             return self._out[0].copy()

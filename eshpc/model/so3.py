@@ -6,6 +6,7 @@ v^W = R(q) v^Q (the paper's "quaternion-to-rotation operator").
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING
 
 import casadi as ca
@@ -123,6 +124,13 @@ def quat_to_rot_np(q: ArrayLike) -> np.ndarray:
     """numpy R(q) of :func:`quat_to_rot` (same formula, q normalised first) for one quaternion
     (4,) -> (3, 3) or many (..., 4) -> (..., 3, 3)."""
     q = np.asarray(q, dtype=float)
+    if q.shape == (4,):  # one quaternion: the same operations on Python floats, ~50x faster
+        w, x, y, z = (float(c) for c in q)
+        n = math.sqrt(w * w + x * x + y * y + z * z)
+        w, x, y, z = w / n, x / n, y / n, z / n
+        return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                         [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                         [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
     q = q / np.linalg.norm(q, axis=-1, keepdims=True)
     w, x, y, z = np.moveaxis(q, -1, 0)
     R = np.stack([

@@ -1,10 +1,14 @@
-"""One way to run many independent flights: over ``jobs`` processes, with an optional
-progress bar, results returned in the order of the inputs; with a
-:class:`~eshpc.sim.trial_store.TrialStore`, each finished result is saved as it arrives and a
-rerun reuses the ones already finished (same configuration, same code)."""
+"""One way to run many independent flights: serially, over ``jobs`` local processes, or on any
+:class:`concurrent.futures.Executor` (a :class:`~concurrent.futures.ThreadPoolExecutor`, a
+``dask.distributed`` cluster's ``client.get_executor()``, ...), with an optional progress bar,
+results returned in the order of the inputs; with a :class:`~eshpc.sim.trial_store.TrialStore`,
+each finished result is saved as it arrives and a rerun reuses the ones already finished (same
+configuration, same code). A flight whose worker fails is retried once, then reported through
+``on_error`` (or raised): never silently lost."""
 
 from __future__ import annotations
 
+import concurrent.futures as cf
 import os
 from typing import TYPE_CHECKING
 
@@ -19,26 +23,59 @@ if TYPE_CHECKING:
     T = TypeVar("T")
     R = TypeVar("R")
 
-__all__ = ["map_flights"]
+__all__ = ["map_flights", "RETRIES"]
+
+#: how many times a flight whose worker failed (or whose function raised) is resubmitted
+RETRIES = 1
 
 
 def _indexed(arg):
     fn, i, item = arg
-    return i, fn(item)
+    try:
+        return i, True, fn(item)
+    except Exception as exc:  # noqa: BLE001 - sent back to the parent, which retries or reports it
+        return i, False, exc
+
+
+def _submit(executor: cf.Executor, fn, item) -> cf.Future:
+    """``executor.submit(fn, item)``; a submission that raises (say, an item that cannot be
+    pickled) becomes a failed future, retried and reported like any other failure. On a
+    dask.distributed executor the task is impure, so that a retry really runs again (a pure
+    task of the same function and item would get the same, failed, key)."""
+    try:
+        if type(executor).__module__.startswith("distributed"):
+            return executor.submit(fn, item, pure=False)
+        return executor.submit(fn, item)
+    except Exception as exc:  # noqa: BLE001
+        f: cf.Future = cf.Future()
+        f.set_exception(exc)
+        return f
 
 
 def map_flights(fn: Callable[[T], R], items: Iterable[T], *, jobs: int = 1, progress: bool = False,
                 desc: str | None = None, store: TrialStore | None = None,
-                config: Callable[[T], Any] | None = None) -> list[R]:
-    """``[fn(item) for item in items]``, in parallel over ``jobs`` forked processes (results
-    arrive as they finish, for the progress bar, and are returned in input order). ``fn``
-    must be a module-level function and must not raise for a flight that goes wrong.
+                config: Callable[[T], Any] | None = None, executor: cf.Executor | None = None,
+                on_error: Callable[[T, BaseException], R] | None = None) -> list[R]:
+    """``[fn(item) for item in items]``: serially, in parallel over ``jobs`` forked processes, or,
+    with ``executor`` (any :class:`concurrent.futures.Executor`; ``jobs`` is then ignored), one
+    ``executor.submit(fn, item)`` per item. Results arrive as they finish (for the progress bar
+    and the store) and are returned in input order. ``fn`` must be a module-level function (it
+    is pickled for processes and clusters) and should not raise for a flight that goes wrong.
+
+    A call that raises anyway, or whose worker died, is retried ``RETRIES`` (1) time; if it fails
+    again, ``on_error(item, exception)`` gives its result (default: the exception is raised, after
+    the other pending flights are cancelled). Results from ``on_error`` are returned but not stored,
+    so a rerun tries those flights again.
 
     ``store``: results already in it for ``config(item)`` (default: the item itself) are reused,
     the others are computed and each is saved the moment it arrives, so an interrupted sweep
-    (Ctrl-C raises ``KeyboardInterrupt`` here, after the pool is stopped) keeps its finished
-    trials and the same call continues where it stopped. Results must then be JSON dicts."""
-    jobs = check_jobs(jobs)
+    (Ctrl-C raises ``KeyboardInterrupt`` here, after the pool is stopped or the executor's pending
+    futures are cancelled) keeps its finished trials and the same call continues where it
+    stopped. Results must then be JSON dicts."""
+    if executor is None:
+        jobs = check_jobs(jobs)
+    elif not isinstance(executor, cf.Executor):
+        raise TypeError(f"executor must be a concurrent.futures.Executor, got {type(executor).__name__}")
     items = list(items)
     config = config or (lambda item: item)
     out: list = [None] * len(items)
@@ -62,18 +99,44 @@ def map_flights(fn: Callable[[T], R], items: Iterable[T], *, jobs: int = 1, prog
         if bar is not None:
             bar.update()
 
+    def failed(i: int, exc: BaseException) -> None:
+        if on_error is None:
+            raise exc
+        out[i] = on_error(items[i], exc)
+        if bar is not None:
+            bar.update()
+
     try:
-        if jobs == 1 or len(todo) <= 1:
+        if executor is not None:
+            _run_executor(executor, fn, items, todo, finished, failed)
+        elif jobs == 1 or len(todo) <= 1:
             for i in todo:
-                finished(i, fn(items[i]))
+                for attempt in range(RETRIES + 1):
+                    _, ok, r = _indexed((fn, i, items[i]))
+                    if ok:
+                        finished(i, r)
+                        break
+                    if attempt == RETRIES:
+                        failed(i, r)
         else:
             import multiprocessing as mp
 
             ctx = mp.get_context("fork" if os.name == "posix" else "spawn")
             pool = ctx.Pool(min(jobs, len(todo)))
             try:
-                for i, r in pool.imap_unordered(_indexed, [(fn, i, items[i]) for i in todo]):
-                    finished(i, r)
+                args = [(fn, i, items[i]) for i in todo]
+                for attempt in range(RETRIES + 1):
+                    again = []
+                    for i, ok, r in pool.imap_unordered(_indexed, args):
+                        if ok:
+                            finished(i, r)
+                        elif attempt < RETRIES:
+                            again.append((fn, i, items[i]))
+                        else:
+                            failed(i, r)
+                    args = again
+                    if not args:
+                        break
                 pool.close()
             except BaseException:
                 pool.terminate()
@@ -84,3 +147,29 @@ def map_flights(fn: Callable[[T], R], items: Iterable[T], *, jobs: int = 1, prog
         if bar is not None:
             bar.close()
     return out
+
+
+def _run_executor(executor: cf.Executor, fn, items: list, todo: list[int], finished, failed) -> None:
+    """Submit every pending item, collect them as they complete, retry a failed one ``RETRIES``
+    times; on any exception (Ctrl-C, a failure without ``on_error``) cancel what is still pending."""
+    pending: dict[cf.Future, tuple[int, int]] = {}  # future -> (index, attempt)
+    try:
+        for i in todo:
+            pending[_submit(executor, fn, items[i])] = (i, 0)
+        while pending:
+            done, _ = cf.wait(list(pending), return_when=cf.FIRST_COMPLETED)
+            for f in done:
+                i, attempt = pending.pop(f)
+                try:
+                    r = f.result()
+                except (Exception, cf.CancelledError) as exc:  # noqa: BLE001 - a worker died or fn raised
+                    if attempt < RETRIES:
+                        pending[_submit(executor, fn, items[i])] = (i, attempt + 1)
+                    else:
+                        failed(i, exc)
+                else:
+                    finished(i, r)
+    except BaseException:
+        for f in pending:
+            f.cancel()
+        raise

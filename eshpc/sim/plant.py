@@ -68,6 +68,24 @@ def cable_tension_with_disturbance(params: SystemParams) -> ca.Function:
     return ca.Function("tension_w", [x, u, w], [tension_expr(params, x, u, w[0:3], w[3:6])])
 
 
+def fused_step(params: SystemParams) -> ca.Function:
+    """``(x, u, s, w, dt) -> (f_c, xdot, x_next)``: the taut-mode tension with disturbances, the
+    state derivative and one RK4 step (w held over the step) in one Function, so that a plant
+    step costs one CasADi call instead of three. The same expressions as
+    :func:`cable_tension_with_disturbance`, ``plant_dynamics`` and ``rk4_step`` (inlined), so the
+    same numbers."""
+    x = ca.SX.sym("x", NX)
+    u = ca.SX.sym("u", NU)
+    s = ca.SX.sym("s")
+    w = ca.SX.sym("w", NW)
+    dt = ca.SX.sym("dt")
+    xdot = plant_dynamics(params)
+    rk4 = rk4_step(xdot, "plant_rk4")
+    return ca.Function("plant_fused_step", [x, u, s, w, dt],
+                       [cable_tension_with_disturbance(params)(x, u, w), xdot(x, u, s, w), rk4(x, u, s, w, w, w, dt)],
+                       ["x", "u", "s", "w", "dt"], ["f_c", "xdot", "x_next"])
+
+
 def inelastic_impact(params: SystemParams, x: ArrayLike, t: float = 0.0, *, held: bool = False
                      ) -> tuple[np.ndarray, ImpactEvent]:
     """Perfectly inelastic slack -> taut impulse along xi (the RotorTM collision model).
@@ -142,6 +160,11 @@ class Plant:
         self._tension = NumpyFunction(cable_tension_with_disturbance(params))
         self._held_tension = NumpyFunction(held_payload_tension(params))
         self._cam = NumpyFunction(payload_in_camera(params))
+        self._fused = NumpyFunction(fused_step(params))
+        self._pre = None  # (t, s, u bytes, dt, f_c, xdot, x_next) from prepare()
+        self._w_cache = None  # (t, w)
+        M = params.total_mass  # the taut projection's coefficients, as _finish used to form them
+        self._proj = (params.m_Q / M * params.l, params.m_L / M * params.l, params.m_Q / M, params.m_L / M, M)
         self._xdot = None
         self._xdot_held = None
         self._fc_cache = None  # (t, u bytes, tension) of the current state
@@ -187,17 +210,42 @@ class Plant:
         self._t = float(t0)
         self._s = int(s0)
         self._fc_cache = None
+        self._pre = None
         self._grasp_origin = None
         if self._held(self._t):
             self._grasp_origin = x[X.xL].copy()
         self._x = self._finish(x, self._s, self._held(self._t))
+
+    def prepare(self, u: ArrayLike, dt: float | None = None) -> None:
+        """Evaluate, in one CasADi call, the tension, the state derivative and the RK4 step of
+        the coming ``step(u, dt)`` from the current state; :meth:`tension`, :meth:`xdot` and
+        :meth:`step` with the same input then reuse them (the runner calls this once per plant
+        step). Only an optimisation: without it the results are the same."""
+        if self._x is None or self._held(self._t):
+            return
+        u = check_input(u, "u")
+        dt = self.dt if dt is None else float(dt)
+        fc, xd, x1 = self._fused(self._x, u, self._s, self.w(self._t), dt)
+        self._pre = (self._t, self._s, u.tobytes(), dt, float(fc[0]), xd, x1)
+
+    def _prepared(self, u: np.ndarray):
+        pre = self._pre
+        if (pre is not None and pre[0] == self._t and pre[1] == self._s and u.dtype == np.float64 and u.shape == (NU,)
+                and pre[2] == u.tobytes()):
+            return pre
+        return None
 
     def tension(self, u: ArrayLike) -> float:
         """Cable tension [N] now under input u: the taut-mode constraint force, or 0
         when the cable is slack (or when taut-mode dynamics would need it to push)."""
         if self._s == 0:
             return 0.0
-        u = check_input(u, "u")
+        pre = self._prepared(u) if type(u) is np.ndarray else None  # prepare() checked this u
+        if pre is None:
+            u = check_input(u, "u")
+        else:
+            self._fc_cache = (self._t, pre[2], pre[4])
+            return max(pre[4], 0.0)
         fc = self._tension_now(self._x, u, self.w(self._t), self._t, self._held(self._t))
         # the runner asks for this right before stepping with the same input: step() reuses it
         self._fc_cache = (self._t, u.tobytes(), fc)
@@ -205,6 +253,9 @@ class Plant:
 
     def xdot(self, u: ArrayLike) -> np.ndarray:
         """The true state derivative now under input u (what an IMU feels)."""
+        pre = self._prepared(u) if type(u) is np.ndarray else None  # prepare() checked this u
+        if pre is not None:
+            return pre[5].copy()
         u = check_input(u, "u")
         w = self.w(self._t)
         if self._held(self._t):
@@ -218,9 +269,13 @@ class Plant:
     # -- exogenous inputs ----------------------------------------------------
     def w(self, t: float) -> np.ndarray:
         """Disturbance vector [F_L, F_Q, tau_ext] at time t."""
+        cached = self._w_cache
+        if cached is not None and cached[0] == t:
+            return cached[1].copy()
         w = np.zeros(NW)
         for d in self.disturbances:
             w += d.w(t)
+        self._w_cache = (t, w.copy())
         return w
 
     def _held(self, t: float) -> bool:
@@ -236,7 +291,8 @@ class Plant:
         Returns the tension at the step's start and any events (mode switches, impacts)."""
         if self._x is None:
             raise RuntimeError("call Plant.reset(x0) before Plant.step")
-        u = check_input(u, "u")
+        if type(u) is not np.ndarray or self._prepared(u) is None:  # prepare() checked a prepared u
+            u = check_input(u, "u")
         dt = self.dt if dt is None else float(dt)
         if not (dt > 0 and math.isfinite(dt)):
             raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
@@ -251,11 +307,16 @@ class Plant:
             info.events.append({"kind": "release", "t": t})
         w = self.w(t)
         x, s = self._x, self._s
+        pre = None if held else self._prepared(u)
+        if pre is not None and pre[3] != dt:
+            pre = None
         remaining = dt
         for _ in range(8):  # at most a few mode changes inside one step
             if s == 1:
                 cached = self._fc_cache
-                if remaining == dt and cached is not None and cached[0] == t and cached[1] == u.tobytes():
+                if remaining == dt and pre is not None:
+                    fc = pre[4]
+                elif remaining == dt and cached is not None and cached[0] == t and cached[1] == u.tobytes():
                     fc = cached[2]
                 else:
                     fc = self._tension_now(x, u, w, t, held)
@@ -264,7 +325,10 @@ class Plant:
                 if fc < 0.0:
                     s = 0
                     info.events.append({"kind": "slack", "t": t})
-            x1 = self._integrate(x, u, s, w, t, remaining, held)
+            if remaining == dt and pre is not None and s == pre[1]:
+                x1 = pre[6]  # the prepared RK4 step (same state, input, mode, w and dt)
+            else:
+                x1 = self._integrate(x, u, s, w, t, remaining, held)
             if s == 0 and self._dist(x1) >= self.params.l:
                 tau = self._locate_impact(x, u, w, t, remaining, held)
                 x = self._integrate(x, u, 0, w, t, tau, held)
@@ -283,6 +347,7 @@ class Plant:
         self._t = self._t + dt
         self._s = s
         self._fc_cache = None
+        self._pre = None
         self._x = self._finish(x, s, self._held(self._t) or held)
         if not np.all(np.isfinite(self._x)):
             raise SimulationDiverged(f"plant state became non-finite at t = {self._t:.4f} s")
@@ -301,7 +366,8 @@ class Plant:
         return self._rk4(x, u, s, w, w, w, tau)
 
     def _dist(self, x) -> float:
-        return float(np.linalg.norm(x[X.xL] - x[X.xQ]))
+        d = x[X.xL] - x[X.xQ]
+        return math.sqrt(d.dot(d))  # = np.linalg.norm(d), the same operations
 
     def _locate_impact(self, x, u, w, t, dt, held) -> float:
         """Bisection for the first time in (0, dt] at which the slack-mode flow reaches
@@ -324,28 +390,50 @@ class Plant:
     def _finish(self, x, s, held) -> np.ndarray:
         """Renormalise q, project onto the taut constraint, re-derive x_L^C, and impose
         the gripper's prescribed payload motion."""
+        if not held:
+            return self._finish_free(x, s)
         p = self.params
         x = x.copy()
-        x[X.q] /= np.linalg.norm(x[X.q])
-        if held and self._grasp_origin is not None:
+        q = x[X.q]
+        q /= math.sqrt(q.dot(q))  # = np.linalg.norm(q): sqrt of the same dot product
+        if self._grasp_origin is not None:
             off, vel, _ = self.payload_motion.offset(self._t)
             x[X.xL] = self._grasp_origin + off
             x[X.vL] = vel
         if s == 1:
             d = x[X.xL] - x[X.xQ]
-            xi = d / np.linalg.norm(d)
+            xi = d / math.sqrt(d.dot(d))
             v_rel = x[X.vL] - x[X.vQ]
             v_rel_t = v_rel - (xi @ v_rel) * xi
-            if held:
-                x[X.xQ] = x[X.xL] - p.l * xi
-                x[X.vQ] = x[X.vL] - v_rel_t
-            else:
-                M = p.total_mass
-                c = (p.m_L * x[X.xL] + p.m_Q * x[X.xQ]) / M
-                vc = (p.m_L * x[X.vL] + p.m_Q * x[X.vQ]) / M
-                x[X.xL] = c + p.m_Q / M * p.l * xi
-                x[X.xQ] = c - p.m_L / M * p.l * xi
-                x[X.vL] = vc + p.m_Q / M * v_rel_t
-                x[X.vQ] = vc - p.m_L / M * v_rel_t
+            x[X.xQ] = x[X.xL] - p.l * xi
+            x[X.vQ] = x[X.vL] - v_rel_t
         x[X.xLC] = self._cam(x)
         return x
+
+    def _finish_free(self, x, s) -> np.ndarray:
+        """:meth:`_finish` without a gripper, in scalar arithmetic: the same floating-point
+        operations, in the same order, as the vector form (3- and 4-term dot products summed
+        left to right, as numpy's dot does them), at a fraction of the cost of a dozen tiny
+        numpy calls. The state's layout is [x_L, v_L, x_Q, v_Q, q, omega, x_L^C]."""
+        v = x.tolist()
+        qw, qx, qy, qz = v[12:16]
+        n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+        v[12:16] = qw / n, qx / n, qy / n, qz / n
+        if s == 1:
+            p = self.params
+            kL, kQ, wL, wQ, M = self._proj
+            mL, mQ = p.m_L, p.m_Q
+            d0, d1, d2 = v[0] - v[6], v[1] - v[7], v[2] - v[8]
+            nd = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+            x0, x1, x2 = d0 / nd, d1 / nd, d2 / nd
+            r0, r1, r2 = v[3] - v[9], v[4] - v[10], v[5] - v[11]
+            a = x0 * r0 + x1 * r1 + x2 * r2
+            t0, t1, t2 = r0 - a * x0, r1 - a * x1, r2 - a * x2
+            c = [(mL * v[i] + mQ * v[i + 6]) / M for i in range(6)]  # centre of mass, its velocity
+            v[0:12] = (c[0] + kL * x0, c[1] + kL * x1, c[2] + kL * x2,
+                       c[3] + wL * t0, c[4] + wL * t1, c[5] + wL * t2,
+                       c[0] - kQ * x0, c[1] - kQ * x1, c[2] - kQ * x2,
+                       c[3] - wQ * t0, c[4] - wQ * t1, c[5] - wQ * t2)
+        out = np.array(v)
+        out[19:22] = self._cam(out)
+        return out

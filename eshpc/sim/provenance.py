@@ -9,7 +9,7 @@ import subprocess
 from importlib import metadata
 from pathlib import Path
 
-__all__ = ["environment_info", "PACKAGES"]
+__all__ = ["environment_info", "package_versions", "PACKAGES"]
 
 #: the packages whose versions every saved result records
 PACKAGES = ("eshpc", "casadi", "numpy", "scipy", "control", "filterpy", "matplotlib", "meshcat")
@@ -27,18 +27,23 @@ def _git_commit() -> str | None:
         return None
 
 
-def environment_info() -> dict:
-    """Versions of Python and of every package the results depend on, the machine,
-    the git commit of the code and the time (UTC)."""
+def package_versions(names: tuple[str, ...] = PACKAGES) -> dict[str, str | None]:
+    """The installed version of each package in ``names`` (None where it is not installed)."""
     versions = {}
-    for name in PACKAGES:
+    for name in names:
         try:
             versions[name] = metadata.version(name)
         except metadata.PackageNotFoundError:
             versions[name] = None
+    return versions
+
+
+def environment_info() -> dict:
+    """Versions of Python and of every package the results depend on, the machine,
+    the git commit of the code and the time (UTC)."""
     return {
         "python": platform.python_version(),
-        "packages": versions,
+        "packages": package_versions(),
         "machine": {"platform": platform.platform(), "processor": platform.machine(),
                     "cpus": os.cpu_count()},
         "git_commit": _git_commit(),

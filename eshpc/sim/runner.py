@@ -121,12 +121,26 @@ def simulate(controller: Controller | Callable[[float, np.ndarray, int], ArrayLi
         rows["tension"].append(plant.tension(u))
         rows["w"].append(plant.w(tick / base))
 
+    prepare = getattr(plant, "prepare", None)
+    has_plant_hook = estimator is not None and hasattr(estimator, "on_plant_step")
+    clock = time.perf_counter
+    # wall-clock accumulators [s]: controller calls, plant (stepping and its tension / xdot
+    # evaluations), estimator (filters; minus the sensors when the estimator times them), the
+    # rest is the runner's own bookkeeping
+    t_ctrl = t_plant = t_est = 0.0
+    sensors_before = float(getattr(estimator, "sensor_time_s", 0.0) or 0.0) if estimator is not None else 0.0
+    loop_start = clock()
     tick = 0
     while True:
         t = tick / base
         if tick % ctrl_every == 0 and tick < n_ticks:
             if estimator is not None:
-                x_in, s_in = estimator.step(t, plant.x, plant.xdot(u), u, plant.s)
+                c0 = clock()
+                xd = plant.xdot(u)
+                c1 = clock()
+                x_in, s_in = estimator.step(t, plant.x, xd, u, plant.s)
+                t_est += clock() - c1
+                t_plant += c1 - c0
                 x_hat_rows.append(x_in)
             else:
                 x_in, s_in = plant.x, plant.s
@@ -140,7 +154,9 @@ def simulate(controller: Controller | Callable[[float, np.ndarray, int], ArrayLi
                 failures += 1
                 if failures <= 20:
                     events.append({"kind": "controller_failure", "t": t, "error": f"{type(exc).__name__}: {exc}"})
-            diag["step_ms"].append(1e3 * (time.perf_counter() - start))
+            stop = time.perf_counter()
+            t_ctrl += stop - start
+            diag["step_ms"].append(1e3 * (stop - start))
             diag["t"].append(t)
             extra = dict(getattr(controller, "diagnostics", None) or {})
             if estimator is not None:
@@ -150,15 +166,26 @@ def simulate(controller: Controller | Callable[[float, np.ndarray, int], ArrayLi
             for k in diag:
                 if len(diag[k]) < len(diag["t"]):
                     diag[k].append(math.nan)
+        nxt = min((tick // plant_every + 1) * plant_every, (tick // ctrl_every + 1) * ctrl_every, n_ticks)
         if tick % plant_every == 0:
+            if prepare is not None and tick < n_ticks:
+                c0 = clock()
+                prepare(u, (nxt - tick) / base)  # tension, xdot and the step in one evaluation
+                t_plant += clock() - c0
             record(tick)
-            if estimator is not None and hasattr(estimator, "on_plant_step") and tick < n_ticks:
-                estimator.on_plant_step(t, plant.x, plant.xdot(u))
+            if has_plant_hook and tick < n_ticks:
+                c0 = clock()
+                xd = plant.xdot(u)
+                c1 = clock()
+                estimator.on_plant_step(t, plant.x, xd)
+                t_est += clock() - c1
+                t_plant += c1 - c0
         if tick >= n_ticks:
             break
-        nxt = min((tick // plant_every + 1) * plant_every, (tick // ctrl_every + 1) * ctrl_every, n_ticks)
         try:
+            c0 = clock()
             info = plant.step(u, (nxt - tick) / base)
+            t_plant += clock() - c0
         except SimulationDiverged as exc:
             diverged = True
             events.append({"kind": "diverged", "t": t, "error": str(exc)})
@@ -170,6 +197,10 @@ def simulate(controller: Controller | Callable[[float, np.ndarray, int], ArrayLi
         tick = nxt
     if bar is not None:
         bar.close()
+    loop_s = clock() - loop_start
+    t_sens = (float(getattr(estimator, "sensor_time_s", 0.0) or 0.0) - sensors_before) if estimator is not None else 0.0
+    timing = {"total_s": loop_s, "controller_s": t_ctrl, "plant_s": t_plant, "sensors_s": t_sens,
+              "estimator_s": t_est - t_sens, "runner_s": loop_s - t_ctrl - t_plant - t_est}
 
     w = np.asarray(rows["w"]).reshape(-1, 9)
     meta = {
@@ -188,6 +219,7 @@ def simulate(controller: Controller | Callable[[float, np.ndarray, int], ArrayLi
                                                      and estimator.sensors.config.to_dict()},
         "diverged": diverged,
         "environment": environment_info(),
+        "timing_s": timing,
     }
     meta.update(metadata or {})
     return Record(t=np.asarray(rows["t"]), x=np.asarray(rows["x"]), u=np.asarray(rows["u"]),

@@ -14,11 +14,11 @@ import functools
 import hashlib
 import json
 import math
-from importlib import metadata
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from eshpc.atomic import write_text
+from eshpc.sim.provenance import package_versions
 
 if TYPE_CHECKING:
     from typing import Any
@@ -40,16 +40,6 @@ def code_hash() -> str:
         h.update(path.read_bytes())
         h.update(b"\0")
     return h.hexdigest()
-
-
-def _versions() -> dict:
-    out = {}
-    for name in DEPENDENCIES:
-        try:
-            out[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            out[name] = None
-    return out
 
 
 def _canonical(obj: Any) -> Any:
@@ -77,7 +67,7 @@ def _canonical(obj: Any) -> Any:
 
 def trial_key(config: Any, kind: str = "trial") -> str:
     """The key of one trial: SHA-256 of (kind, configuration, code hash, dependency versions)."""
-    blob = json.dumps({"kind": kind, "config": _canonical(config), "code": code_hash(), "versions": _versions()},
+    blob = json.dumps({"kind": kind, "config": _canonical(config), "code": code_hash(), "versions": package_versions(DEPENDENCIES)},
                       sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(blob.encode()).hexdigest()
 

@@ -49,6 +49,23 @@ def _flight_timing(controller: str, N: int, duration: float) -> dict:
     return out
 
 
+def _estimated_flight(duration: float) -> dict:
+    """Wall time of the Table I flight on the estimator (ES-HPC-MPC, Lissajous 2.5 m/s, payload
+    push) and where it goes: the runner's accumulators (``metadata['timing_s']``)."""
+    from eshpc.study.flights import fly
+
+    t0 = time.perf_counter()
+    rec, _ = fly("es-hpc-mpc", "lissajous", speed=2.5, disturbance="force", duration=duration,
+                 state="estimated", controller_options={"verbose": False})
+    wall = time.perf_counter() - t0
+    tm = rec.metadata.get("timing_s", {})
+    out = {"duration_s": duration, "wall_s": wall, "loop_s": tm.get("total_s", float("nan"))}
+    for part in ("controller", "plant", "sensors", "estimator", "runner"):
+        out[f"{part}_s"] = tm.get(f"{part}_s", float("nan"))
+    out["setup_s"] = wall - out["loop_s"]  # reference table, controller build, record assembly
+    return out
+
+
 def _converged_timing(duration: float) -> dict:
     from eshpc.study.flights import fly
 
@@ -139,6 +156,8 @@ def run_bench(quick: bool = False, progress: bool = True) -> dict:
         result["first_build_s"] = _startup(cache)
         log("bench: cached start ...")
         result["cached_start_s"] = _startup(cache)
+    log("bench: Table I flight on the estimator ...")
+    result["estimated_flight"] = _estimated_flight(2.0 if quick else 12.0)
     result["controllers"] = {}
     for name in ("es-hpc-mpc", "baseline"):
         log(f"bench: {name} at N = 20 ...")
@@ -169,6 +188,11 @@ def format_bench(r: dict) -> str:
     lines.append("")
     lines.append(f"QP alone (same condensed QPs): DAQP median {q['daqp_ms']['median_ms']:.2f} ms"
                  + (f", Clarabel median {q['clarabel_ms']['median_ms']:.2f} ms" if q.get("clarabel_ms") else ""))
+    ef = r.get("estimated_flight")
+    if ef:
+        lines += ["", f"Table I flight on the estimator ({ef['duration_s']:.0f} s, es-hpc-mpc, lissajous 2.5 m/s, force push): "
+                  f"{ef['wall_s']:.2f} s wall = controller {ef['controller_s']:.2f} + plant {ef['plant_s']:.2f} + sensors "
+                  f"{ef['sensors_s']:.2f} + estimator {ef['estimator_s']:.2f} + runner {ef['runner_s']:.2f} + set-up {ef['setup_s']:.2f} s"]
     lines += ["", "ES-HPC-MPC horizon sweep:"]
     for N, s in r["horizon_sweep"].items():
         lines.append(f"  N = {N:>3s}: median {s['median_ms']:.2f} ms, p99 {s['p99_ms']:.2f} ms, max {s['max_ms']:.2f} ms")

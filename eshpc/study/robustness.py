@@ -32,6 +32,8 @@ from eshpc.reference.trajectories import Lissajous
 from eshpc.validate import jobs as check_jobs
 
 if TYPE_CHECKING:
+    from concurrent.futures import Executor
+
     from eshpc.sim.trial_store import TrialStore
     from collections.abc import Iterable, Sequence
 
@@ -101,12 +103,23 @@ def classify(r: dict) -> str:
     return "ok"
 
 
+def _failed_flight(spec: dict, exc: BaseException) -> dict:
+    """The result of a flight whose worker failed twice (as :func:`_flight` reports a failed flight)."""
+    out = {k: v for k, v in spec.items()
+           if k not in ("disturbances", "sensor_config", "estimator_options", "keep_record")}
+    out.update({"payload_rmse_m": math.nan, "error": f"WorkerError: {type(exc).__name__}: {exc}", "diverged": True})
+    out["outcome"] = classify(out)
+    out["wall_s"] = math.nan
+    return out
+
+
 def run_specs(specs: Iterable[dict], jobs: int = 1, progress: bool = False,
-              store: TrialStore | None = None) -> list[dict]:
+              store: TrialStore | None = None, executor: Executor | None = None) -> list[dict]:
     """Fly every spec (a dict: controller, duration, disturbances, mass_factor, state,
     sensor_config, estimator_options, solver_fault, seed), in parallel over ``jobs``; with
     ``store``, finished flights are saved as they finish and reused on a rerun (specs that keep
-    their record are never stored: a record is not JSON)."""
+    their record are never stored: a record is not JSON). With ``executor`` (any
+    :class:`concurrent.futures.Executor`) the flights run there and ``jobs`` is ignored."""
     from eshpc.sim.parallel import map_flights
     from eshpc.study.flights import compile_controllers
 
@@ -115,7 +128,8 @@ def run_specs(specs: Iterable[dict], jobs: int = 1, progress: bool = False,
     if store is not None and any(s.get("keep_record") for s in specs):
         raise ValueError("specs with keep_record=True cannot be stored (a record is not JSON); pass store=None")
     compile_controllers()
-    return map_flights(_flight, specs, jobs=jobs, progress=progress, store=store)
+    return map_flights(_flight, specs, jobs=jobs, progress=progress, store=store, executor=executor,
+                       on_error=_failed_flight)
 
 
 def fault_flights(*, faults: Iterable[str] = tuple(FAULTS), controller: str = "es-hpc-mpc",

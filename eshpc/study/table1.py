@@ -24,6 +24,8 @@ from eshpc.sim.provenance import environment_info
 from eshpc.validate import jobs as check_jobs
 
 if TYPE_CHECKING:
+    from concurrent.futures import Executor
+
     from eshpc.sim.trial_store import TrialStore
     from collections.abc import Iterable, Sequence
 
@@ -188,12 +190,24 @@ def compile_trial_controllers(trial_list: Iterable[Trial] = ()) -> None:
     compile_controllers([(c, variant_options(v, c)[1]) for c, v in sorted(pairs)])
 
 
+def failed_trial(trial: Trial, exc: BaseException) -> dict:
+    """The result of a trial whose worker failed twice (as :func:`run_trial` reports a failed flight)."""
+    out = {"payload_rmse_m": math.nan, "min_h": math.nan, "violation": None,
+           "error": f"WorkerError: {type(exc).__name__}: {exc}"}
+    out.update(asdict(trial))
+    out["wall_s"] = math.nan
+    return out
+
+
 def run_table1(trial_list: Sequence[Trial], jobs: int = 1, progress: bool = True,
-               store: TrialStore | Path | str | None = None) -> list[dict]:
+               store: TrialStore | Path | str | None = None, executor: Executor | None = None) -> list[dict]:
     """Run every trial, in parallel over ``jobs`` processes, with a progress bar; results in
     the order of ``trial_list``. With ``store`` (a :class:`~eshpc.sim.trial_store.TrialStore`
     or its folder) each finished trial is saved as it finishes and trials already there for
-    this code are reused (an interrupted run continues)."""
+    this code are reused (an interrupted run continues). With ``executor`` (any
+    :class:`concurrent.futures.Executor`, e.g. a dask.distributed ``client.get_executor()``)
+    the trials run there and ``jobs`` is ignored; a trial whose worker fails twice is
+    reported as failed (:func:`failed_trial`)."""
     from eshpc.sim.parallel import map_flights
     from eshpc.sim.trial_store import TrialStore
 
@@ -201,7 +215,8 @@ def run_table1(trial_list: Sequence[Trial], jobs: int = 1, progress: bool = True
     if store is not None and not isinstance(store, TrialStore):
         store = TrialStore(store, "table1")
     compile_trial_controllers(trial_list)
-    return map_flights(run_trial, trial_list, jobs=jobs, progress=progress, desc="Table I", store=store)
+    return map_flights(run_trial, trial_list, jobs=jobs, progress=progress, desc="Table I", store=store,
+                       executor=executor, on_error=failed_trial)
 
 
 def aggregate(results: list[dict]) -> list[dict]:

@@ -144,3 +144,43 @@ def test_gyro_bias_step_is_learnt_by_the_ukf():
     b_hat = est.ukf.ukf.x[9:12]
     assert sens.b_g[0] > 0.04  # the step happened
     assert abs(b_hat[0] - sens.b_g[0]) < 0.015, (b_hat, sens.b_g)
+
+
+def test_single_quaternion_rotation_is_bitwise_the_batch_one(rng):
+    """so3.quat_to_rot_np's fast path for one quaternion (Python floats) gives the same bits as its
+    batch path (numpy arrays), so the estimator's speed-up changes no number."""
+    from eshpc.model.so3 import quat_to_rot_np
+
+    for _ in range(2000):
+        q = rng.normal(size=4) * rng.uniform(0.1, 3.0)
+        assert np.array_equal(quat_to_rot_np(q), quat_to_rot_np(q[None])[0])
+
+
+def test_vectorised_ukf_is_bitwise_filterpys(params, rng):
+    """The quadrotor UKF's vectorised predict / update (lazy sigma points, batched residuals and
+    outer products) against filterpy's stock loops on the same filter: the same bits."""
+    from filterpy.kalman import UnscentedKalmanFilter
+
+    from eshpc.estimation.filters import QuadrotorUKF
+    from eshpc.estimation.sensors import VioSample
+
+    cfg = SensorConfig()
+    fast = QuadrotorUKF(params, cfg)
+    fast.reset(np.array([0.1, 0.2, 1.0]), np.array([0.5, -0.2, 0.1]), np.array([0.9, 0.1, -0.2, 0.3]) / np.linalg.norm([0.9, 0.1, -0.2, 0.3]))
+    u = fast.ukf
+    stock = UnscentedKalmanFilter(dim_x=15, dim_z=9, dt=1.0, hx=fast._hx, points=u.points_fn,
+                                  fx=lambda x, dt: fast._fx_batch(np.asarray(x, float)[None, :], dt)[0],
+                                  residual_z=fast._residual, residual_x=fast._residual)
+    stock.x, stock.P, stock.R = u.x.copy(), u.P.copy(), u.R.copy()
+    for k in range(40):
+        gyro, accel = rng.normal(0, 0.3, 3), np.array([0, 0, params.g]) + rng.normal(0, 0.5, 3)
+        fast.predict(gyro, accel, 1 / 150)
+        stock.Q = u.Q.copy()
+        stock.predict(dt=1 / 150)
+        assert np.array_equal(stock.x, u.x) and np.array_equal(stock.P, u.P)
+        if k % 5 == 4:
+            vio = VioSample(k / 150, u.x[0:3] + rng.normal(0, 0.01, 3), u.x[3:6] + rng.normal(0, 0.02, 3),
+                            np.array([1.0, 0.01, 0.02, -0.01]) / np.linalg.norm([1.0, 0.01, 0.02, -0.01]))
+            fast.update(vio)
+            stock.update(u.z.copy())  # the same measurement vector
+            assert np.array_equal(stock.x, u.x) and np.array_equal(stock.P, u.P)

@@ -205,3 +205,52 @@ def test_plant_input_validation(params):
         Plant(params, rate_hz=-5)
     with pytest.raises(ValueError, match="SystemParams"):
         Plant({"m_Q": 1})
+
+
+def _flip_flop_input(params):
+    """Upside down for a while (the cable goes slack), then hover thrust (it catches again)."""
+    def u(k):
+        return np.array([5.0, 0.01, 0, 0]) if k < 15 else np.array([params.total_mass * params.g * 1.05, 0, 0.002, 0])
+    return u
+
+
+def test_prepare_gives_the_same_bits_as_separate_calls(params):
+    """The fused evaluation (Plant.prepare: tension, xdot and the RK4 step in one CasADi call)
+    is only an optimisation: through taut -> slack -> impact -> taut, with whole and split
+    steps, the states, tensions, derivatives and events are bit for bit those of the
+    separate calls."""
+    from eshpc.sim.disturbances import StepForce
+
+    x0 = make_state(params, q=quat_from_axis_angle([1, 0, 0], np.pi))
+    a = Plant(params, disturbances=[StepForce(0.6, start=0.01, duration=0.03)])
+    b = Plant(params, disturbances=[StepForce(0.6, start=0.01, duration=0.03)])
+    a.reset(x0)
+    b.reset(x0)
+    u_of = _flip_flop_input(params)
+    kinds = set()
+    for k in range(400):
+        u = u_of(k)
+        dt = a.dt if k % 3 else a.dt / 3  # split steps as at control instants
+        b.prepare(u, dt)
+        assert a.tension(u) == b.tension(u)
+        assert np.array_equal(a.xdot(u), b.xdot(u))
+        ia, ib = a.step(u, dt), b.step(u, dt)
+        assert ia.events == ib.events and ia.tension == ib.tension
+        kinds |= {e["kind"] for e in ia.events}
+        assert np.array_equal(a.x, b.x) and a.s == b.s and a.t == b.t
+    assert {"slack", "impact", "taut"} <= kinds
+
+
+def test_prepare_for_another_input_or_step_is_ignored(params):
+    """A prepared evaluation is used only for the same state, input and step length."""
+    x0 = make_state(params)
+    a, b = Plant(params), Plant(params)
+    a.reset(x0)
+    b.reset(x0)
+    u = np.array([params.total_mass * params.g * 1.01, 0, 0, 0])
+    b.prepare(u + 0.1, a.dt)  # another input: not used
+    assert a.tension(u) == b.tension(u)
+    b.prepare(u, a.dt / 2)  # another step length: not used by step(u, dt)
+    a.step(u)
+    b.step(u)
+    assert np.array_equal(a.x, b.x)

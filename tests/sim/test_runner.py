@@ -64,3 +64,15 @@ def test_simulate_validates_arguments(params):
         simulate(QuadrotorSE3Controller(params), make_state(params), 1, control_rate_hz=150.5)
     with pytest.raises(ValueError, match="callable"):
         simulate(42, make_state(params), 1)
+
+
+def test_simulate_records_where_the_time_goes(params):
+    """metadata['timing_s']: controller, plant, sensors, estimator and runner add up to the loop."""
+    from eshpc.estimation import StateEstimator
+
+    rec = simulate(QuadrotorSE3Controller(params), make_state(params), 0.1, params=params,
+                   estimator=StateEstimator(params))
+    tm = rec.metadata["timing_s"]
+    parts = ("controller_s", "plant_s", "sensors_s", "estimator_s", "runner_s")
+    assert all(tm[k] >= 0 for k in parts) and tm["sensors_s"] > 0 and tm["plant_s"] > 0
+    assert sum(tm[k] for k in parts) == pytest.approx(tm["total_s"], rel=1e-9)
