@@ -5,6 +5,13 @@ N + 1 stage linearisations in one compiled CasADi call, condense the multiple-sh
 onto the inputs and slacks in numpy, solve it with DAQP (a dual active-set solver for
 dense QPs, warm-started from the previous active set), and apply the first input.
 
+Condensing is O(N^2) on preallocated buffers whose upper block triangle stays zero: a
+forward sweep for the state sensitivities (one matmul per node) and a backward sweep of
+23 x 23 cost-to-go matrices on the state augmented with a constant 1, from which the
+condensed Hessian and gradient come in two batched products. The condensed QP is handed to
+DAQP in least-distance form (its Hessian factorised by LAPACK here, DAQP gets H = I), which
+is the same QP with the same constraints; only the solution is mapped back.
+
 QP variables: w = [du_0 .. du_{N-1} (4N), d_clf_0 .. d_clf_{N-1} (N), d_cbf_1 .. d_cbf_N (N)].
 """
 
@@ -14,6 +21,7 @@ import time
 
 import daqp
 import numpy as np
+from scipy.linalg.lapack import dpotrf, dtrtrs
 from threadpoolctl import ThreadpoolController
 
 from eshpc.params import SystemParams
@@ -24,6 +32,10 @@ from eshpc.control.mpc.ocp import MpcConfig, stage_function
 __all__ = ["RtiSolver", "QpFailure"]
 
 _INF = 1e30
+# DAQP's primal tolerance. It applies to the least-distance rows, whose norms differ from
+# the unit-scaled QP rows by up to ~1e2 (the slack weights are 1e-4), so 1e-6 let the
+# warm-started answers violate a constraint by ~1e-5; 1e-9 keeps them within 1e-6.
+_PTOL = 1e-9
 # The condensing multiplies many small matrices. A multithreaded BLAS gains nothing on them
 # and, when the other core is busy (a second flight, an estimator, the plant), its threads
 # wait on each other: the median step went from 1.7 ms to over 20 ms. One BLAS thread per solve.
@@ -43,7 +55,7 @@ class RtiSolver:
     """
 
     def __init__(self, params: SystemParams, cfg: MpcConfig, kind: str, *, constrain_clf: bool | None = None,
-                 constrain_cbf: bool | None = None, verbose: bool = True, warm_start: bool = False):
+                 constrain_cbf: bool | None = None, verbose: bool = True, warm_start: bool = True):
         self.params, self.cfg, self.kind = params, cfg, kind
         self.warm_start = warm_start
         self.keep_qp = False  # keep the last QP's data (for checking it with another solver)
@@ -68,10 +80,51 @@ class RtiSolver:
             self._buf.set_arg(i, memoryview(a))
         for i, a in enumerate(self._out):
             self._buf.set_res(i, memoryview(a))
-        self._Ain = np.zeros((4 * N, self.nw))
+        C = 1 + NU * N
+        self._Z = np.zeros((n1, NX + 1, C))  # Z[k] = [S_k; e_0], see _solve
+        self._Z[:, NX, 0] = 1.0
+        zv = self._Z[1:, :NX, 1:]  # the B_k blocks of S_{k+1}: (N, 22, 4) strided view
+        self._Bblk = np.lib.stride_tricks.as_strided(
+            zv, shape=(N, NX, NU), strides=(zv.strides[0] + NU * zv.strides[2], zv.strides[1], zv.strides[2]),
+            writeable=True)
+        self._AD = np.zeros((N, NX + 1, NX + 1))  # A~_k = [[A_k, d_k], [0, 1]]
+        self._AD[:, NX, NX] = 1.0
+        self._W = np.zeros((n1, NX + 1, NX + 1))  # w_k [[H_k, g_k], [g_k^T, 0]]
+        self._P = np.zeros((n1, NX + 1, NX + 1))
+        self._tmp = np.zeros((NX + 1, NX + 1))
+        self._wt = np.full(n1, cfg.dt)
+        self._wt[N] = cfg.terminal_weight
+        self._rd = np.diag(self.Rw) * (1.0 + cfg.step_damping)
+        # constraint rows [rotor (4N); CLF (nc); CBF (nb)] x [du | d_clf | d_cbf]; the rotor
+        # rows and the slack columns never change, the du columns of CLF/CBF rows are refilled
+        self._nc = (N if cfg.clf_nodes is None else min(cfg.clf_nodes, N)) if self.constrain_clf else 0
+        self._nb = (N if cfg.cbf_nodes is None else min(cfg.cbf_nodes, N)) if self.constrain_cbf else 0
+        nc, nb, nu = self._nc, self._nb, NU * N
+        self._Aq = np.zeros((4 * N + nc + nb, self.nw))
         for k in range(N):
-            self._Ain[4 * k:4 * k + 4, NU * k:NU * (k + 1)] = self.alloc
-        self._Su = np.zeros((n1, NX, NU * N))
+            self._Aq[4 * k:4 * k + 4, NU * k:NU * (k + 1)] = self.alloc
+        self._Aq[4 * N + np.arange(nc), nu + np.arange(nc)] = -1.0
+        self._Aq[4 * N + nc + np.arange(nb), nu + N + np.arange(nb)] = 1.0
+        self._rotor_scale = np.tile(1.0 / np.linalg.norm(self.alloc, axis=1), N)
+        self._Aq[:4 * N] *= self._rotor_scale[:, None]
+        ls, qs = cfg.clf_slack
+        lb_, qb_ = cfg.cbf_slack
+        self._qd = np.concatenate([np.full(N, float(qs)), np.full(N, float(qb_))])  # slack Hessian (diagonal)
+        self._fd = np.concatenate([np.full(N, float(ls)), np.full(N, float(lb_))])
+        self._sqd = np.sqrt(self._qd)
+        self._bu = np.full(self.nw + len(self._Aq), _INF)
+        self._bl = np.full(self.nw + len(self._Aq), -_INF)
+        self._bl[nu:self.nw] = 0.0
+        self._eye = np.eye(self.nw)  # DAQP's Hessian in the least-distance form
+        self._clf_r = np.repeat(np.arange(nc), NU)  # entries of clf_u in the CLF rows
+        self._clf_c = 1 + np.arange(NU * nc)
+        flat = self._Aq.reshape(-1)  # diagonal views of the slack columns of the CLF / CBF rows
+        self._clf_diag = flat[nu * self.nw + nu::self.nw + 1][:nc]
+        self._cbf_diag = flat[(nu + nc) * self.nw + nu + N::self.nw + 1][:nb]
+        self._rhs = np.empty((nu, len(self._Aq) + 1), order="F")
+        self._rw = self.Rw.diagonal().copy()
+        self._diag = lambda a: np.einsum("ii->i", a)  # noqa: E731 - writeable diagonal view
+        self._shift_stages = 0.0
         self.X = None  # (N+1, 22) predicted states
         self.U = None  # (N, 4) predicted inputs
         self._sense = None
@@ -82,6 +135,7 @@ class RtiSolver:
         self.X = None
         self.U = None
         self._sense = None
+        self._shift_stages = 0.0
 
     # -- warm start --------------------------------------------------------------
     def initialize(self, X0: np.ndarray, U0: np.ndarray) -> None:
@@ -89,12 +143,14 @@ class RtiSolver:
         self.X = np.array(X0, float)
         self.U = np.array(U0, float)
         self._sense = None
+        self._shift_stages = 0.0
 
     def shift(self, fraction: float) -> None:
         """Move the plan forward by ``fraction`` of a stage (linear interpolation, the
         last node held)."""
         if self.X is None or fraction <= 0:
             return
+        self._shift_stages += fraction
         N = self.cfg.N
         idx = np.arange(N + 1) + fraction
         i = np.minimum(np.floor(idx).astype(int), N)
@@ -127,93 +183,117 @@ class RtiSolver:
         self._trigger()
         o = self._out
         xn = o[0]
-        A = o[1].reshape(n1, NX, NX).transpose(0, 2, 1)
-        B = o[2].reshape(n1, NU, NX).transpose(0, 2, 1)
         g = o[3]
-        H = o[4].reshape(n1, NX, NX).transpose(0, 2, 1)
         clf, clf_x, clf_u = o[5], o[6].reshape(n1, NX), o[7].reshape(n1, NU)
         cbf, cbf_x, V, h = o[8], o[9].reshape(n1, NX), o[10], o[11]
         t1 = time.perf_counter()
-        # -- condensing: dx_k = Su[k] du + m[k] -------------------------------------------
-        nu = NU * N
-        Su = self._Su
-        Su[:] = 0.0
-        m = np.empty((n1, NX))
-        m[0] = x0 - self.X[0]
-        d = xn[:N] - self.X[1:]
-        for k in range(N):
-            np.matmul(A[k], Su[k], out=Su[k + 1])
-            Su[k + 1][:, NU * k:NU * (k + 1)] += B[k]
-            m[k + 1] = A[k] @ m[k] + d[k]
-        w = np.full(n1, cfg.dt)
-        w[N] = cfg.terminal_weight
-        HS = np.matmul(H, Su).reshape(n1 * NX, nu)
-        Suw = (Su * w[:, None, None]).reshape(n1 * NX, nu)
-        Q = Suw.T @ HS + self.Rw * (1.0 + cfg.step_damping)
-        grad_x = (np.matmul(H, m[:, :, None])[:, :, 0] + g).reshape(-1)
-        q = Suw.T @ grad_x + self.Rw @ (self.U - UREF).ravel()
-        # -- full QP in w = [du, d_clf, d_cbf] -----------------------------------------
-        nw = self.nw
-        Hq = np.zeros((nw, nw))
-        Hq[:nu, :nu] = Q
-        fq = np.zeros(nw)
-        fq[:nu] = q
-        ls, qs = cfg.clf_slack
-        lb_, qb_ = cfg.cbf_slack
-        Hq[nu + np.arange(N), nu + np.arange(N)] = qs
-        Hq[nu + N + np.arange(N), nu + N + np.arange(N)] = qb_
-        fq[nu:nu + N] = ls
-        fq[nu + N:] = lb_
-        rows, upper, lower = [], [], []
+        # -- condensing: dx_k = Su_k du + m_k ---------------------------------------------
+        # Z[k] = [S_k; e_0] with S_k = [m_k | Su_k] (22 x 1+4N) and e_0 the constant row that
+        # carries the affine terms. Only the lower block triangle is ever written (columns of
+        # du_j, j < k, at node k), so the rest stays zero without re-zeroing. Forward sweep:
+        # one small matmul per node; backward sweep: 23 x 23 products, independent of N.
+        nu, nw = NU * N, self.nw
+        At = o[1].reshape(n1, NX, NX)  # At[k] = A_k^T (C-contiguous)
+        Bt = o[2].reshape(n1, NU, NX)  # Bt[k] = B_k^T
+        Hc = o[4].reshape(n1, NX, NX)  # symmetric
+        Z, AD, W, P, tmp, wt = self._Z, self._AD, self._W, self._P, self._tmp, self._wt
+        Z[0, :NX, 0] = x0 - self.X[0]
+        self._Bblk[:] = Bt[:N].transpose(0, 2, 1)
+        AD[:, :NX, :NX] = At[:N].transpose(0, 2, 1)
+        AD[:, :NX, NX] = xn[:N] - self.X[1:]
+        np.multiply(Hc, wt[:, None, None], out=W[:, :NX, :NX])
+        np.multiply(g, wt[:, None], out=W[:, :NX, NX])
+        W[:, NX, :NX] = W[:, :NX, NX]
+        for k in range(N):  # S_{k+1} = [A_k | d_k] [S_k; e_0]
+            c = 1 + NU * k
+            np.matmul(AD[k, :NX], Z[k, :, :c], out=Z[k + 1, :NX, :c])
+        # backward: P_k = W_k + A~_k^T P_{k+1} A~_k on the augmented state [x; 1]
+        # (A~ = [[A, d], [0, 1]], W = w [[H, g], [g^T, 0]]), linear in N
+        P[N] = W[N]
+        for k in range(N - 1, 0, -1):
+            np.matmul(P[k + 1], AD[k], out=tmp)
+            np.matmul(AD[k].T, tmp, out=P[k])
+            P[k] += W[k]
+        # [q_i | Q_i,0..i] = B_i^T P_{i+1} [S_{i+1}; e_0] (the upper block triangle comes out zero)
+        PB = np.matmul(Bt[:N], P[1:, :NX, :])  # (N, 4, 23) = B_i^T P_{i+1}[:22, :]
+        Qb = np.matmul(PB, Z[1:]).reshape(nu, 1 + nu)
+        S = Z[:, :NX, :]
+        Q = Qb[:, 1:]  # lower block triangle; the Cholesky factorisation reads only the lower triangle
+        self._diag(Q)[:] += self._rd
+        q = Qb[:, 0] + self._rw * (self.U - UREF).ravel()
+        # -- constraint rows of the QP in w = [du, d_clf, d_cbf] -----------------------------
+        nc, nb = self._nc, self._nb
+        Aq, bu, bl = self._Aq, self._bu, self._bl
         # rotor thrust bounds on u_k + du_k
-        T_now = self.U @ self.alloc.T  # (N, 4)
-        rows.append(self._Ain)
-        upper.append((cfg.limits.thrust_max - T_now).ravel())
-        lower.append((cfg.limits.thrust_min - T_now).ravel())
-        if self.constrain_clf:  # clf_k + clf_x (Su du + m) + clf_u du_k - d_k <= 0
-            nc = N if cfg.clf_nodes is None else min(cfg.clf_nodes, N)
-            Ac = np.matmul(clf_x[:nc, None, :], Su[:nc])[:, 0, :]
-            for k in range(nc):
-                Ac[k, NU * k:NU * (k + 1)] += clf_u[k]
-            Ac = np.hstack([Ac, -np.eye(N)[:nc], np.zeros((nc, N))])
-            rows.append(Ac)
-            upper.append(-(clf[:nc] + (clf_x[:nc] * m[:nc]).sum(1)))
-            lower.append(np.full(nc, -_INF))
-        if self.constrain_cbf:  # cbf_k + cbf_x (Su du + m) + d_k >= 0, nodes 1..N
-            nb = N if cfg.cbf_nodes is None else min(cfg.cbf_nodes, N)
-            Ab = np.matmul(cbf_x[1:nb + 1, None, :], Su[1:nb + 1])[:, 0, :]
-            Ab = np.hstack([Ab, np.zeros((nb, N)), np.eye(N)[:nb]])
-            rows.append(Ab)
-            upper.append(np.full(nb, _INF))
-            lower.append(-(cbf[1:nb + 1] + (cbf_x[1:nb + 1] * m[1:nb + 1]).sum(1)))
-        Aq = np.vstack(rows)
-        bu_g = np.concatenate(upper)
-        bl_g = np.concatenate(lower)
-        # scale each row to unit norm: same feasible set, far better conditioned for the
-        # dual active-set solver (CLF rows are in watts, CBF rows in m^2/s, rotor rows in N)
-        scale = 1.0 / np.maximum(np.linalg.norm(Aq, axis=1), 1e-12)
-        Aq = Aq * scale[:, None]
-        bu_g = np.where(bu_g >= _INF, _INF, bu_g * scale)
-        bl_g = np.where(bl_g <= -_INF, -_INF, bl_g * scale)
-        bu = np.concatenate([np.full(nu, _INF), np.full(2 * N, _INF), bu_g])
-        bl = np.concatenate([np.full(nu, -_INF), np.zeros(2 * N), bl_g])
-        t2 = time.perf_counter()
-        if not (np.all(np.isfinite(Hq)) and np.all(np.isfinite(fq)) and np.all(np.isfinite(Aq))):
+        T_now = (self.U @ self.alloc.T).ravel()  # (4N,)
+        bu[nw:nw + nu] = (cfg.limits.thrust_max - T_now) * self._rotor_scale
+        bl[nw:nw + nu] = (cfg.limits.thrust_min - T_now) * self._rotor_scale
+        r0 = nw + nu
+        if nc:  # clf_k + clf_x (Su du + m) + clf_u du_k - d_k <= 0
+            Ac = np.matmul(clf_x[:nc, None, :], S[:nc])[:, 0, :]
+            Ac[self._clf_r, self._clf_c] += clf_u[:nc].ravel()
+            sc = 1.0 / np.sqrt(np.einsum("ij,ij->i", Ac[:, 1:], Ac[:, 1:]) + 1.0)
+            np.multiply(Ac[:, 1:], sc[:, None], out=Aq[nu:nu + nc, :nu])
+            np.negative(sc, out=self._clf_diag)
+            bu[r0:r0 + nc] = -(clf[:nc] + Ac[:, 0]) * sc
+        if nb:  # cbf_k + cbf_x (Su du + m) + d_k >= 0, nodes 1..N
+            Ab = np.matmul(cbf_x[1:nb + 1, None, :], S[1:nb + 1])[:, 0, :]
+            sb = 1.0 / np.sqrt(np.einsum("ij,ij->i", Ab[:, 1:], Ab[:, 1:]) + 1.0)
+            rb = nu + nc
+            np.multiply(Ab[:, 1:], sb[:, None], out=Aq[rb:rb + nb, :nu])
+            self._cbf_diag[:] = sb
+            bl[r0 + nc:r0 + nc + nb] = -(cbf[1:nb + 1] + Ab[:, 0]) * sb
+        fd = self._fd
+        # one reduction: NaN and inf propagate through the sums (an overflowing sum of finite
+        # entries, |.| ~ 1e308, is a diverged plan all the same)
+        if not np.isfinite(Qb.sum() + Aq.sum() + bu[nw:nw + nu + nc].sum() + bl[nw:].sum()):
             raise QpFailure("non-finite QP data (the linearisation produced NaN or inf)")
         if self.keep_qp:
-            self.last_qp = (Hq.copy(), fq.copy(), Aq.copy(), bu.copy(), bl.copy())
-        sense = np.zeros(len(bu), dtype=np.int32) if self._sense is None or len(self._sense) != len(bu) else self._sense
-        sol, fval, flag, info = daqp.solve(Hq, fq, Aq, bu, bl, sense, iter_limit=2000)
+            Hq = np.zeros((nw, nw))
+            Hq[:nu, :nu] = np.tril(Q) + np.tril(Q, -1).T
+            Hq[nu + np.arange(2 * N), nu + np.arange(2 * N)] = self._qd
+            self.last_qp = (Hq, np.concatenate([q, fd]), Aq.copy(), bu.copy(), bl.copy())
+        # -- least-distance form: z = R w with H = R^T R (R = blockdiag(chol(Q)^T, sqrt(qd))).
+        # DAQP factorises a dense H in plain loops (about 1 ms at N = 20); with the factor
+        # computed by LAPACK here, DAQP gets H = I. Same QP, same constraints (simple bounds on
+        # the slacks stay simple bounds), solution mapped back exactly.
+        L, info_c = dpotrf(Q, lower=1, clean=1)
+        if info_c != 0:
+            raise QpFailure(f"condensed Hessian not positive definite (dpotrf info {info_c})")
+        rhs = self._rhs
+        rhs[:, :-1] = Aq[:, :nu].T
+        rhs[:, -1] = q
+        Li, info_t = dtrtrs(L, rhs, lower=1)  # L^-1 [A_u^T | q]
+        if info_t != 0:
+            raise QpFailure(f"singular Cholesky factor (dtrtrs info {info_t})")
+        M = np.empty_like(Aq)
+        M[:, :nu] = Li[:, :-1].T
+        M[:, nu:] = Aq[:, nu:] / self._sqd
+        fz = np.concatenate([Li[:, -1], fd / self._sqd])
+        t2 = time.perf_counter()
+        sense = self._warm_sense(len(bu))
+        sol, fval, flag, info = daqp.solve(self._eye, fz, M, bu, bl, sense, iter_limit=2000, primal_tol=_PTOL)
+        if (flag < 1 or not np.all(np.isfinite(sol))) and sense is not None and flag not in (-1,):
+            # a warm start that did not work out (overdetermined, cycling, limit): once cold
+            sol, fval, flag, info = daqp.solve(self._eye, fz, M, bu, bl, None, iter_limit=2000, primal_tol=_PTOL)
         t3 = time.perf_counter()
         if flag < 1 or not np.all(np.isfinite(sol)):
             self._sense = None
             raise QpFailure(f"DAQP exit flag {flag}")
-        self._sense = None if not self.warm_start else np.where(np.asarray(info.get("lam", np.zeros(len(bu)))) != 0, 1, 0).astype(np.int32) \
-            if "lam" in info else None
+        lam = np.asarray(info.get("lam", ()))
+        if self.warm_start and len(lam) == len(bu):
+            sn = np.zeros(len(bu), dtype=np.int32)
+            sn[lam > 0] = 1  # active at the upper bound
+            sn[lam < 0] = 3  # active at the lower bound (DAQP: ACTIVE | LOWER)
+            self._sense = sn
+        else:
+            self._sense = None
+        self._shift_stages = 0.0
+        du = dtrtrs(L, sol[:nu], lower=1, trans=1)[0]
+        sol = np.concatenate([du, sol[nu:] / self._sqd])
         self._last_solution = sol
-        du = sol[:nu].reshape(N, NU)
-        self.U = self.U + du
-        dx = (Su.reshape(n1 * NX, nu) @ sol[:nu]).reshape(n1, NX) + m
+        self.U = self.U + du.reshape(N, NU)
+        dx = S[:, :, 1:] @ du + S[:, :, 0]
         self.X = self.X + dx
         self.X[:, X.q] /= np.linalg.norm(self.X[:, X.q], axis=1, keepdims=True)
         self.last = {
@@ -223,3 +303,32 @@ class RtiSolver:
             "t_linearize_ms": 1e3 * (t1 - t0), "t_condense_ms": 1e3 * (t2 - t1), "t_qp_ms": 1e3 * (t3 - t2),
         }
         return self.U[0].copy()
+
+    def _warm_sense(self, m: int):
+        """The previous active set, moved by the whole stages the plan was shifted (the last
+        stage's entries held), or None (cold start)."""
+        sn = self._sense
+        if sn is None or len(sn) != m:
+            return None
+        j = int(round(self._shift_stages))
+        if j <= 0:
+            return sn.copy()
+        N, nu, nw = self.cfg.N, NU * self.cfg.N, self.nw
+        j = min(j, N - 1)
+        out = sn.copy()
+
+        def mv(a, b, per):  # entries [a, b) in stage blocks of ``per``
+            blk = out[a:b]
+            src = sn[a:b]
+            n = len(blk) // per
+            if n > j:
+                blk[:(n - j) * per] = src[j * per:]
+                blk[(n - j) * per:] = np.tile(src[(n - 1) * per:], j)
+
+        mv(0, nu, NU)
+        mv(nu, nu + N, 1)
+        mv(nu + N, nw, 1)
+        mv(nw, nw + nu, NU)
+        mv(nw + nu, nw + nu + self._nc, 1)
+        mv(nw + nu + self._nc, m, 1)
+        return out

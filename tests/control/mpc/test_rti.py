@@ -49,3 +49,86 @@ def test_rti_qps_agree_with_clarabel(params, ref):
         Ax = A @ x
         assert np.all(Ax <= bu[len(x):] + 1e-6) and np.all(Ax >= bl[len(x):] - 1e-6)
         assert np.all(x <= bu[:len(x)] + 1e-6) and np.all(x >= bl[:len(x)] - 1e-6)
+
+
+def _dense_condensing(solver, x0, UREF):
+    """The condensed Hessian and gradient by the textbook formula: Su built node by node,
+    Q = sum_k w_k Su_k^T H_k Su_k + R, q = sum_k w_k Su_k^T (H_k m_k + g_k) + R (u - u_ref)."""
+    from eshpc.state import NU, NX
+    cfg, N = solver.cfg, solver.cfg.N
+    n1, nu = N + 1, NU * N
+    o = solver._out
+    xn = o[0]
+    A = o[1].reshape(n1, NX, NX).transpose(0, 2, 1)
+    B = o[2].reshape(n1, NU, NX).transpose(0, 2, 1)
+    g, H = o[3], o[4].reshape(n1, NX, NX)
+    Su = np.zeros((n1, NX, nu))
+    m = np.zeros((n1, NX))
+    m[0] = x0 - solver._X_lin[0]
+    for k in range(N):
+        Su[k + 1] = A[k] @ Su[k]
+        Su[k + 1][:, NU * k:NU * (k + 1)] += B[k]
+        m[k + 1] = A[k] @ m[k] + xn[k] - solver._X_lin[k + 1]
+    w = np.full(n1, cfg.dt)
+    w[N] = cfg.terminal_weight
+    Q = sum(w[k] * Su[k].T @ H[k] @ Su[k] for k in range(n1)) + solver.Rw * (1 + cfg.step_damping)
+    q = sum(w[k] * Su[k].T @ (H[k] @ m[k] + g[k]) for k in range(n1)) + solver.Rw @ (solver._U_lin - UREF).ravel()
+    return Q, q
+
+
+@pytest.mark.parametrize("kind", ["es-hpc-mpc", "baseline"])
+def test_condensing_matches_the_dense_formula(params, ref, kind):
+    """The O(N^2) sweeps give the textbook condensed QP, also after many steps (the buffers'
+    upper block triangle is never written and must stay zero)."""
+    from eshpc.control.mpc import BaselineMpc, MpcConfig
+    cls = EsHpcMpc if kind == "es-hpc-mpc" else BaselineMpc
+    c = cls(params, ref, MpcConfig(N=7), verbose=False)
+    c.solver.keep_qp = True
+    checked = []
+    orig = c.solver.solve
+
+    def spy(x0, s, R, RD, UREF):
+        c.solver._X_lin, c.solver._U_lin = c.solver.X.copy(), c.solver.U.copy()
+        u = orig(x0, s, R, RD, UREF)
+        if len(checked) < 6 or len(checked) % 40 == 0:
+            Q, q = _dense_condensing(c.solver, x0, UREF)
+            Hq, fq = c.solver.last_qp[:2]
+            nu = len(q)
+            scale = max(1.0, np.abs(Q).max())
+            assert np.allclose(Hq[:nu, :nu], Q, rtol=1e-10, atol=1e-12 * scale)
+            assert np.allclose(fq[:nu], q, rtol=1e-10, atol=1e-12 * max(1.0, np.abs(q).max()))
+        checked.append(1)
+        return u
+
+    c.solver.solve = spy
+    plant = eshpc.Plant(params, disturbances=[eshpc.StepForce(0.6, (1, 0, 0), start=0.5, duration=0.3)])
+    rec = eshpc.simulate(c, ref.state(0.0), 1.5, plant=plant)
+    assert len(checked) > 200 and np.all(rec.controller["fallback"] == 0)
+
+
+@pytest.mark.slow
+def test_warm_started_qps_at_n40_agree_with_clarabel(params, ref):
+    """The longest horizon the benchmark sweeps: the warm-started DAQP answers are the
+    optimum of each QP (same objective as an interior-point solve, every constraint held)."""
+    from eshpc.control.mpc import MpcConfig
+    c = EsHpcMpc(params, ref, MpcConfig(N=40), verbose=False)
+    assert c.solver.warm_start
+    c.solver.keep_qp = True
+    qps = []
+    orig = c.solver.solve
+
+    def spy(*a):
+        u = orig(*a)
+        qps.append((c.solver.last_qp, c.solver._last_solution))
+        return u
+
+    c.solver.solve = spy
+    plant = eshpc.Plant(params, disturbances=[eshpc.StepForce(0.6, (1, 0, 0), start=0.5, duration=0.5)])
+    eshpc.simulate(c, ref.state(0.0), 1.5, plant=plant)
+    for (H, f, A, bu, bl), x in qps[60::25]:
+        xc = _clarabel(H, f, A, bu, bl)
+        obj = lambda z: 0.5 * z @ H @ z + f @ z  # noqa: E731
+        assert obj(x) == pytest.approx(obj(xc), rel=1e-6, abs=1e-8)
+        Ax = A @ x
+        assert np.all(Ax <= bu[len(x):] + 1e-6) and np.all(Ax >= bl[len(x):] - 1e-6)
+        assert np.all(x >= bl[:len(x)] - 1e-6)
