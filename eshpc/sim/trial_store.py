@@ -85,9 +85,24 @@ class TrialStore:
         """The key under which the result of ``config`` is stored."""
         return trial_key(config, self.kind)
 
+    def trusted(self) -> bool:
+        """Whether results may be read from the directory: it is yours and neither group- nor
+        world-writable (else another user could plant results; they are then recomputed)."""
+        import os
+        import stat
+
+        try:
+            st = os.stat(self.directory)
+        except OSError:
+            return False
+        return st.st_uid == os.geteuid() and not st.st_mode & (stat.S_IWGRP | stat.S_IWOTH)
+
     def get(self, config: Any) -> dict | None:
         """The stored result of ``config`` for this code and these dependencies, or None. A
-        damaged or foreign file counts as absent (it is recomputed and overwritten)."""
+        damaged or foreign file, or a directory others can write, counts as absent (the trial is
+        recomputed and its file overwritten)."""
+        if not self.trusted():
+            return None
         path = self.directory / f"{self.key(config)}.json"
         try:
             doc = json.loads(path.read_text(encoding="utf-8"))
@@ -100,7 +115,7 @@ class TrialStore:
 
     def put(self, config: Any, result: dict) -> None:
         """Save ``result`` (JSON-serialisable; NaN and infinities allowed) of ``config``, atomically."""
-        self.directory.mkdir(parents=True, exist_ok=True)
+        self.directory.mkdir(mode=0o700, parents=True, exist_ok=True)
         key = self.key(config)
         write_text(self.directory / f"{key}.json",
                    json.dumps({"key": key, "kind": self.kind, "code": code_hash(), "result": _encode(result)}))

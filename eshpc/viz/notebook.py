@@ -6,17 +6,36 @@ import html
 import os
 import warnings
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Iterable, Mapping, Sequence
 
 from eshpc.runmode import fast_mode
 
-__all__ = ["mode_banner", "animation_path", "animation_bundle", "show_animation", "markdown_table", "table_markdown",
+if TYPE_CHECKING:
+    from eshpc.sim.trial_store import TrialStore
+
+__all__ = ["study_store", "mode_banner", "animation_path", "animation_bundle", "show_animation", "markdown_table", "table_markdown",
            "documented_at"]
 
 
 def _in_book() -> bool:
     """True while ``make book`` (or the tests' book build) executes the page."""
     return os.environ.get("ESHPC_BOOK_BUILD") == "1"
+
+
+def study_store(kind: str) -> TrialStore | None:
+    """Where a page keeps the finished trials of a long study between builds, so that a rebuild
+    after a prose change reruns no flight: ``$ESHPC_STUDY_STORE/<kind>`` if set, else during a
+    book build ``_build/.eshpc-trials/<kind>`` of the repository, else None (compute everything).
+    Each trial's key holds the SHA-256 of the package's source and the dependency versions
+    (:mod:`eshpc.sim.trial_store`): a changed package recomputes, a stale result is never shown."""
+    from eshpc.sim.trial_store import TrialStore
+
+    root = os.environ.get("ESHPC_STUDY_STORE")
+    if root:
+        return TrialStore(Path(root) / kind, kind)
+    if _in_book():
+        return TrialStore(Path(__file__).resolve().parents[2] / "_build" / ".eshpc-trials" / kind, kind)
+    return None
 
 
 def mode_banner() -> None:

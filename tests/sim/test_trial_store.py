@@ -75,3 +75,14 @@ def test_the_code_hash_follows_the_source():
     """The key changes with any source file of the package (a stale result is never shown)."""
     h = ts.code_hash()
     assert len(h) == 64 and h == ts.code_hash()
+
+
+def test_a_store_others_can_write_is_never_read(tmp_path):
+    """Results planted in a group- or world-writable store are recomputed, not shown."""
+    store = TrialStore(tmp_path / "s", "sq")
+    map_flights(square, [6], store=store)
+    (tmp_path / "s").chmod(0o777)
+    CALLS.clear()
+    again = TrialStore(tmp_path / "s", "sq")
+    assert not again.trusted() and map_flights(square, [6], store=again)[0]["y"] == 36
+    assert CALLS == [6] and again.reused == 0

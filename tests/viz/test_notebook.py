@@ -104,3 +104,15 @@ def test_documented_at_for_data_of_a_package(tmp_path, monkeypatch):
     finally:
         for name in [m for m in sys.modules if m.startswith("fakepkg_docat")]:
             del sys.modules[name]
+
+
+def test_study_store_is_kept_only_in_a_book_build_or_where_asked(tmp_path, monkeypatch):
+    from eshpc.viz.notebook import study_store
+
+    monkeypatch.delenv("ESHPC_STUDY_STORE", raising=False)
+    monkeypatch.delenv("ESHPC_BOOK_BUILD", raising=False)
+    assert study_store("table1") is None  # a reader's notebook computes everything
+    monkeypatch.setenv("ESHPC_BOOK_BUILD", "1")
+    assert study_store("table1").directory.parts[-3:] == ("_build", ".eshpc-trials", "table1")
+    monkeypatch.setenv("ESHPC_STUDY_STORE", str(tmp_path))
+    assert study_store("limit-map").directory == tmp_path / "limit-map"
