@@ -25,10 +25,8 @@ def _clarabel(H, f, A, bu, bl):
     return np.array(sol.x)
 
 
-def test_rti_qps_agree_with_clarabel(params, ref):
-    """Every QP of a disturbed flight, solved again by an interior-point solver at tight
-    tolerance: same objective, and DAQP's answer satisfies every constraint."""
-    c = EsHpcMpc(params, ref, verbose=False)
+def _flight_qps(c, duration, push_start):
+    """Every QP the controller ``c`` solves in a disturbed flight, with DAQP's answer."""
     c.solver.keep_qp = True
     qps = []
     orig = c.solver.solve
@@ -39,16 +37,28 @@ def test_rti_qps_agree_with_clarabel(params, ref):
         return u
 
     c.solver.solve = spy
-    plant = eshpc.Plant(params, disturbances=[eshpc.StepForce(0.6, (1, 0, 0), start=1.0, duration=0.5)])
-    eshpc.simulate(c, ref.state(0.0), 2.5, plant=plant)
-    assert len(qps) > 300
-    for (H, f, A, bu, bl), x in qps[::15]:
+    plant = eshpc.Plant(c.params, disturbances=[eshpc.StepForce(0.6, (1, 0, 0), start=push_start, duration=0.5)])
+    eshpc.simulate(c, c.reference.state(0.0), duration, plant=plant)
+    return qps
+
+
+def _assert_clarabel_agrees(qps):
+    """Each QP solved again by an interior-point solver at tight tolerance: same objective, and
+    DAQP's answer satisfies every constraint and bound."""
+    for (H, f, A, bu, bl), x in qps:
         xc = _clarabel(H, f, A, bu, bl)
         obj = lambda z: 0.5 * z @ H @ z + f @ z  # noqa: E731
         assert obj(x) == pytest.approx(obj(xc), rel=1e-6, abs=1e-8)
         Ax = A @ x
         assert np.all(Ax <= bu[len(x):] + 1e-6) and np.all(Ax >= bl[len(x):] - 1e-6)
         assert np.all(x <= bu[:len(x)] + 1e-6) and np.all(x >= bl[:len(x)] - 1e-6)
+
+
+def test_rti_qps_agree_with_clarabel(params, ref):
+    """Every 15th QP of a disturbed flight agrees with Clarabel."""
+    qps = _flight_qps(EsHpcMpc(params, ref, verbose=False), 2.5, push_start=1.0)
+    assert len(qps) > 300
+    _assert_clarabel_agrees(qps[::15])
 
 
 def _dense_condensing(solver, x0, UREF):
@@ -113,22 +123,4 @@ def test_warm_started_qps_at_n40_agree_with_clarabel(params, ref):
     from eshpc.control.mpc import MpcConfig
     c = EsHpcMpc(params, ref, MpcConfig(N=40), verbose=False)
     assert c.solver.warm_start
-    c.solver.keep_qp = True
-    qps = []
-    orig = c.solver.solve
-
-    def spy(*a):
-        u = orig(*a)
-        qps.append((c.solver.last_qp, c.solver._last_solution))
-        return u
-
-    c.solver.solve = spy
-    plant = eshpc.Plant(params, disturbances=[eshpc.StepForce(0.6, (1, 0, 0), start=0.5, duration=0.5)])
-    eshpc.simulate(c, ref.state(0.0), 1.5, plant=plant)
-    for (H, f, A, bu, bl), x in qps[60::25]:
-        xc = _clarabel(H, f, A, bu, bl)
-        obj = lambda z: 0.5 * z @ H @ z + f @ z  # noqa: E731
-        assert obj(x) == pytest.approx(obj(xc), rel=1e-6, abs=1e-8)
-        Ax = A @ x
-        assert np.all(Ax <= bu[len(x):] + 1e-6) and np.all(Ax >= bl[len(x):] - 1e-6)
-        assert np.all(x >= bl[:len(x)] - 1e-6)
+    _assert_clarabel_agrees(_flight_qps(c, 1.5, push_start=0.5)[60::25])
