@@ -205,7 +205,11 @@ def dies_on_three(x: int) -> dict:
 def test_a_flight_whose_worker_dies_is_retried_then_reported_and_the_others_kept():
     dask = pytest.importorskip("dask")
     distributed = pytest.importorskip("distributed")
-    with dask.config.set({"distributed.scheduler.allowed-failures": 0}), \
+    # worker-saturation 1.0 hands a single-threaded worker one task at a time: otherwise a task
+    # queued behind the dying one dies with it, and with allowed-failures 0 (so the dying flight
+    # is declared lost at once) the bystander is reported lost too, at random.
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0,
+                          "distributed.scheduler.worker-saturation": 1.0}), \
             distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
                                      dashboard_address=None, scheduler_kwargs={"dashboard_address": "127.0.0.1:0"}) \
             as cluster, distributed.Client(cluster) as client:
