@@ -63,7 +63,9 @@ def test_fly_cli_json_and_usage_errors(tmp_path):
 
 
 def test_saved_table1_round_trip_and_foreign_files(tmp_path):
-    res = [{"scenario": s, "controller": c, "index": i, "payload_rmse_m": 0.05 + 0.01 * i, "violation": i == 1}
+    res = [{"scenario": s, "controller": c, "index": i, "seed": i, "payload_rmse_m": 0.05 + 0.01 * i,
+            "rmse_after_ramp_m": 0.04 + 0.01 * i, "violation": i == 1, "min_h": 0.01 - 0.02 * i,
+            "clf_active_share": 0.5, "cbf_active_share": 0.25, "slack_share": 0.0}
            for s in ("ideal", "mass", "force", "moment") for c in ("es-hpc-mpc", "baseline") for i in range(2)]
     rows = aggregate(res)
     write_results(res, rows, tmp_path, {"trials": 2})
@@ -190,3 +192,31 @@ def test_a_table1_in_which_every_trial_failed_exits_nonzero(tmp_path, monkeypatc
     assert code == 1 and "every trial failed" in err
     assert summary["failed_trials"] == summary["trials"] == 12
     assert summary["failure_reasons"] == {"RuntimeError: the solver is broken": 12}
+
+
+def test_tune_usage_errors_and_a_tuning_run(tmp_path, monkeypatch, capsys):
+    """tune: settings that cannot fly exit 2 with one line; a run (flights faked) prints its
+    summary and saves the result beside the study; a rerun with the same budget runs nothing."""
+    import eshpc.study.tuning as tuning
+    from eshpc.__main__ import main
+
+    r = run("tune", "--controller", "baseline", "--duration", "2.5", "--study", str(tmp_path / "s.db"))
+    assert r.returncode == 2 and "does not fit" in r.stderr and "Traceback" not in r.stderr
+    r = run("tune", "--controller", "baseline", "--study", str(tmp_path))
+    assert r.returncode == 2 and "is a folder" in r.stderr
+    r = run("tune", "--controller", "geometric")
+    assert r.returncode == 2 and "invalid choice" in r.stderr
+
+    def fake(flight):
+        return {"scenario": flight.scenario, "speed": flight.speed, "seed": flight.seed, "payload_rmse_m": 0.05,
+                "min_h": 0.01, "violation": False, "diverged": False, "fallbacks": 0, "error": None, "wall_s": 0.0}
+
+    monkeypatch.setattr(tuning, "run_flight", fake)
+    monkeypatch.setattr(tuning, "compile_controllers", lambda configs: None)
+    args = ["tune", "--controller", "es-hpc-mpc", "--budget", "2", "--jobs", "1", "--study", str(tmp_path / "s.db"),
+            "--json"]
+    assert main(args) == 0
+    first = json.loads(capsys.readouterr().out)
+    assert first["new_trials"] == 2 and first["saved"] == str(tmp_path / "tuned-es-hpc-mpc.json")
+    assert main(args) == 0
+    assert json.loads(capsys.readouterr().out)["new_trials"] == 0

@@ -144,7 +144,10 @@ class Lissajous(Trajectory):
     peak_speed: float = 2.4
     amplitude: float = 1.0
     center: tuple = (0.0, 0.0, 1.0)
-    ramp: float = 2.0
+    # 3 s, not 2: with a 2 s ramp the warp's own acceleration swings the payload of the
+    # 3.5 m/s curve to the image's edge (h = 0.01 r_max^2 under the inscribed ellipse) early in
+    # the ramp; from 3 s on the ramp is no harder than the curve (chapter *Perception*)
+    ramp: float = 3.0
     duration: float = 20.0
     yaw: float = 0.0
 

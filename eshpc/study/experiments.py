@@ -124,7 +124,7 @@ def symmetric_barrier(params: SystemParams = SystemParams()) -> PerceptionBarrie
     """The ablation's barrier: K = diag(1, 1, 0), the circle inscribed in the default
     ellipse (same r_max, so the image's short half-extent bounds every direction)."""
     b = default_barrier(params)
-    return PerceptionBarrier(r_max=b.r_max, kappa_x=1.0, kappa_y=1.0, alpha=b.alpha)
+    return PerceptionBarrier(r_max=b.r_max, kappa_x=1.0, kappa_y=1.0, alpha=b.alpha, depth=b.depth)
 
 
 def camera_images(record: Record, times: ArrayLike, intrinsics: CameraIntrinsics = CameraIntrinsics(),

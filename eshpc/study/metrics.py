@@ -67,6 +67,21 @@ def payload_estimate_error(record: Record) -> tuple[np.ndarray, np.ndarray]:
     return tc, record.controller["x_hat"][:, 0:3] - record.x[k][:, 0:3]
 
 
+def _row_activity(controller: dict) -> dict:
+    """Shares of control steps with the CLF / CBF row active and the rows' mean slacks (NaN
+    when the controller recorded none, e.g. the baseline or the geometric controller)."""
+    out = {}
+    for row in ("clf", "cbf"):
+        node = "0" if row == "clf" else "1"
+        act = np.asarray(controller.get(f"{row}_active", []), float)
+        slk = np.asarray(controller.get(f"slack_{row}{node}", []), float)
+        ok = np.isfinite(act)
+        out[f"{row}_active_share"] = float(act[ok].mean()) if ok.any() else float("nan")
+        ok = np.isfinite(slk)
+        out[f"mean_slack_{row}"] = float(slk[ok].mean()) if ok.any() else float("nan")
+    return out
+
+
 def flight_summary(record: Record, reference: FlatReference, params: SystemParams | None = None,
                    barrier: PerceptionBarrier | None = None) -> dict:
     """The numbers a flight is judged by, in every study (Table I, the experiments, robustness):
@@ -80,6 +95,10 @@ def flight_summary(record: Record, reference: FlatReference, params: SystemParam
     * fallbacks, hover_fallbacks : control steps whose solve failed (the shifted plan or,
       after several in a row, the hover command was applied) and those that fell back to hover;
       controller_failures : calls that raised or returned a non-finite command;
+    * clf_active_share, cbf_active_share : share of control steps whose CLF row at node 0
+      (CBF row at node 1, the first the input moves) is active: on its bound or with a slack
+      above ``eshpc.control.mpc.rti.ACTIVE_SLACK_TOL`` (NaN for a controller without these rows);
+      mean_slack_clf, mean_slack_cbf : mean of those rows' slacks over the control steps;
     * slack_share : share of samples with a slack cable; impacts : slack-to-taut impacts;
     * diverged : the plant diverged; min_quad_height_m : the quadrotor's lowest height [m];
     * max_payload_estimate_error_m : largest payload estimate error [m] (on the estimator only).
@@ -99,6 +118,7 @@ def flight_summary(record: Record, reference: FlatReference, params: SystemParam
         "fallbacks": int(np.nansum(fb > 0)),
         "hover_fallbacks": int(np.nansum(fb == 2)),
         "controller_failures": int(record.metadata.get("controller_failures", 0)),
+        **_row_activity(record.controller),
         "slack_share": float(np.mean(record.s == 0)),
         "impacts": len(record.impacts()),
         "diverged": bool(record.metadata.get("diverged")),

@@ -3,7 +3,8 @@ over 1.5-3.5 m/s, four scenarios, each controller; payload RMSE (mean +- std ove
 the perception violation rate (share of trials with h(x) < 0 at some time).
 
 Scenarios (Section VI-B): ``ideal`` (plant = model), ``mass`` (plant payload mass +50 %),
-``force`` (0.6 N step on the payload along world +x for 0.5 s, at ``disturbance_start``),
+``force`` (a step on the payload along world +x for 0.5 s at ``disturbance_start``, its size drawn
+per trial uniformly over the paper's 0.5-0.7 N: :func:`push_magnitude`),
 ``moment`` (0.04 N m step on the quadrotor about its body x axis for 0.5 s).
 """
 
@@ -31,11 +32,17 @@ if TYPE_CHECKING:
 
     from numpy.typing import ArrayLike
 
-__all__ = ["PAPER_TABLE1", "SCENARIOS", "TABLE1_PUSH_START_S", "Trial", "trials", "run_trial", "compile_trial_controllers", "run_table1", "aggregate", "table1_markdown", "write_results",
+__all__ = ["PAPER_TABLE1", "SCENARIOS", "TABLE1_PUSH_START_S", "Trial", "trials", "push_magnitude", "reduction_interval", "run_trial", "compile_trial_controllers", "run_table1", "aggregate", "table1_markdown", "write_results",
            "load_results", "load_rows"]
 
 #: when Table I's pushes start [s]: the paper does not say; after the 12 s flight's ramp-in
 TABLE1_PUSH_START_S = 6.0
+
+#: the slack variant's push: straight up on the payload, above its weight m_L g = 1.01 N
+SLACK_PUSH_N, SLACK_PUSH_S = 1.5, 0.2
+
+#: bootstrap resamples for the interval on the RMSE reduction
+BOOTSTRAP_RESAMPLES = 2000
 
 #: the four scenarios of Table I: nominal, +50 % payload mass, 0.6 N force on the payload, 0.04 N m moment
 SCENARIOS = ("ideal", "mass", "force", "moment")
@@ -81,8 +88,10 @@ VARIANTS = {
     "light-inputs": "ES-HPC-MPC's input weights / 100: the ES-CLF cost dominates the input regularisation",
     "hard-cbf": "CBF slack penalties x100 (1e2, 1e2): the barrier nearly hard",
     "cbf-first-node": "the CBF row only at the first predicted node (a safety filter) instead of all N",
-    "cbf-alpha-5": "CBF rate alpha = 5 1/s instead of 1 (the barrier lets h fall faster)",
-    "barrier-dev-code": "the development code's barrier: a circle, r_max = 0.30 m, K = diag(1, 1, 0)",
+    "cbf-alpha-1": "CBF rate alpha = 1 1/s (the development code's) instead of 20: it does not admit the fast references",
+    "barrier-cylinder": "the paper's literal K = diag(kappa_x, kappa_y, 0): a cylinder that ignores the depth",
+    "barrier-dev-code": "the development code's barrier: a circle, r_max = 0.30 m, K = diag(1, 1, 0), alpha = 1",
+    "push-up-slack": "the force scenario's push straight up (world +z) at 1.5 N for 0.2 s: more than m_L g, the cable goes slack",
 }
 
 
@@ -118,8 +127,10 @@ def variant_options(variant: str, controller: str) -> tuple[dict, dict]:
         cfg = MpcConfig(cbf_slack=(100.0, 100.0))
     elif variant == "cbf-first-node" and controller == "es-hpc-mpc":
         cfg = MpcConfig(cbf_nodes=1)
-    elif variant == "cbf-alpha-5" and controller == "es-hpc-mpc":
-        cfg = MpcConfig(barrier=replace(default_barrier(SystemParams()), alpha=5.0))
+    elif variant == "cbf-alpha-1" and controller == "es-hpc-mpc":
+        cfg = MpcConfig(barrier=replace(default_barrier(SystemParams()), alpha=1.0))
+    elif variant == "barrier-cylinder" and controller == "es-hpc-mpc":
+        cfg = MpcConfig(barrier=default_barrier(SystemParams(), cone=False))
     elif variant == "barrier-dev-code" and controller == "es-hpc-mpc":
         cfg = MpcConfig(barrier=PerceptionBarrier(r_max=0.30, kappa_x=1.0, kappa_y=1.0, alpha=1.0))
     opts = {"verbose": False}
@@ -131,12 +142,15 @@ def variant_options(variant: str, controller: str) -> tuple[dict, dict]:
 def trials(n_trials: int = 20, controllers: Sequence[str] = ("es-hpc-mpc", "baseline", "geometric"),
            scenarios: Sequence[str] = SCENARIOS, duration: float = 12.0, state: str = "estimated",
            disturbance_start: float = TABLE1_PUSH_START_S, seed: int = 0, variant: str = "default",
-           speeds: ArrayLike | None = None) -> list[Trial]:
+           speeds: ArrayLike | None = None, seeds: int = 1) -> list[Trial]:
     """The grid of trials: ``n_trials`` peak speeds evenly over 1.5-3.5 m/s (or the given
-    ``speeds``) per scenario and controller, each trial seeded from ``seed`` and its index
-    (the same sensor noise for every controller)."""
-    if not (isinstance(n_trials, int) and n_trials >= 1):
-        raise ValueError(f"n_trials must be a whole number >= 1, got {n_trials!r}")
+    ``speeds``) times ``seeds`` seeds per speed, per scenario and controller. Trial (speed i,
+    seed j) is seeded ``1000 seed + 100 j + i``: the same sensor noise and push for every
+    controller, so trials are paired by (speed, seed) across controllers."""
+    if not (isinstance(n_trials, int) and 1 <= n_trials <= 100):
+        raise ValueError(f"n_trials must be a whole number in [1, 100], got {n_trials!r}")
+    if not (isinstance(seeds, int) and 1 <= seeds <= 1000):
+        raise ValueError(f"seeds must be a whole number in [1, 1000] per speed, got {seeds!r}")
     if variant not in VARIANTS:
         raise ValueError(f"unknown variant {variant!r}; valid: {', '.join(VARIANTS)}")
     for s in scenarios:
@@ -147,13 +161,22 @@ def trials(n_trials: int = 20, controllers: Sequence[str] = ("es-hpc-mpc", "base
     speeds = np.asarray(speeds, dtype=float).reshape(-1)
     if len(speeds) != n_trials or not np.all(np.isfinite(speeds) & (speeds > 0)):
         raise ValueError(f"speeds must be {n_trials} positive peak speeds [m/s], got {list(speeds)!r}")
-    return [Trial(s, c, float(v), i, seed * 1000 + i, duration, state, disturbance_start, variant)
-            for s in scenarios for c in controllers for i, v in enumerate(speeds)]
+    return [Trial(s, c, float(v), i, seed * 1000 + 100 * j + i, duration, state, disturbance_start, variant)
+            for s in scenarios for c in controllers for j in range(seeds) for i, v in enumerate(speeds)]
+
+
+def push_magnitude(trial: Trial) -> float:
+    """The force scenario's push [N] of a trial: uniform over the paper's 0.5-0.7 N (Section
+    VI-B), drawn from the trial's seed, so both controllers of a pair get the same push."""
+    from eshpc.sim.disturbances import PAPER_PUSH_FORCE_RANGE_N
+
+    lo, hi = PAPER_PUSH_FORCE_RANGE_N
+    return float(np.random.default_rng([trial.seed, 7]).uniform(lo, hi))
 
 
 def run_trial(trial: Trial) -> dict:
     """One flight; never raises for a flight that goes wrong (it is reported)."""
-    from eshpc.sim.disturbances import PAPER_PUSH_DURATION_S, PAPER_PUSH_FORCE_N, StepForce
+    from eshpc.sim.disturbances import PAPER_PUSH_DURATION_S, StepForce
     from eshpc.study.flights import fly
     from eshpc.study.metrics import flight_summary
 
@@ -161,11 +184,16 @@ def run_trial(trial: Trial) -> dict:
     kw = {"disturbance": {"force": "force", "moment": "moment"}.get(trial.scenario, "none"),
           "mass_factor": 1.5 if trial.scenario == "mass" else 1.0, "state": trial.state,
           "disturbance_start": trial.disturbance_start}
+    if trial.scenario == "force":
+        kw["magnitude"] = push_magnitude(trial)
     if trial.variant == "force-on-quadrotor" and trial.scenario == "force":
-        kw["disturbance"] = [StepForce(PAPER_PUSH_FORCE_N, (1.0, 0.0, 0.0), start=trial.disturbance_start,
+        kw["disturbance"] = [StepForce(push_magnitude(trial), (1.0, 0.0, 0.0), start=trial.disturbance_start,
                                        duration=PAPER_PUSH_DURATION_S, target="quadrotor")]
     if trial.variant in ("force-0.5N", "force-0.7N") and trial.scenario == "force":
         kw["magnitude"] = float(trial.variant[6:9])
+    if trial.variant == "push-up-slack" and trial.scenario == "force":
+        kw["disturbance"] = [StepForce(SLACK_PUSH_N, (0.0, 0.0, 1.0), start=trial.disturbance_start,
+                                       duration=SLACK_PUSH_S, target="payload")]
     kw.update(fly_kw)
     opts = {"controller_options": opts} if opts else {}
     start = time.perf_counter()
@@ -173,6 +201,10 @@ def run_trial(trial: Trial) -> dict:
         rec, ref = fly(trial.controller, "lissajous", speed=trial.speed, duration=trial.duration, seed=trial.seed,
                        **kw, **opts)
         out = flight_summary(rec, ref)
+        after = rec.t >= ref.trajectory.ramp if hasattr(ref.trajectory, "ramp") else np.ones(len(rec), bool)
+        err = np.linalg.norm(rec.x[after][:, 0:3] - ref.payload_positions(rec.t[after]), axis=1)
+        out["rmse_after_ramp_m"] = float(np.sqrt(np.mean(err**2)))
+        out["push_n"] = kw.get("magnitude") if trial.scenario == "force" else None
         out["error"] = None
     except Exception as exc:  # noqa: BLE001 - a trial that fails is a result, not a crash
         out = {"payload_rmse_m": math.nan, "min_h": math.nan, "violation": None, "error": f"{type(exc).__name__}: {exc}"}
@@ -231,8 +263,16 @@ def aggregate(results: list[dict]) -> list[dict]:
         ok = np.isfinite(rm)
         viol = [bool(r["violation"]) for r in rs if r["violation"] is not None]
         paper = PAPER_TABLE1.get(scen, {}).get(ctrl)
+        def mean_of(key, rs=rs):
+            v = np.array([r.get(key, math.nan) for r in rs], float)
+            return float(np.nanmean(v)) if np.isfinite(v).any() else math.nan
+
         rows.append({"scenario": scen, "controller": ctrl, "variant": variant, "trials": len(rs),
                      "failed": int((~ok).sum()),
+                     "rmse_after_ramp_m": mean_of("rmse_after_ramp_m"),
+                     "min_h": _nanmin([r.get("min_h", math.nan) for r in rs]),
+                     "clf_active_share": mean_of("clf_active_share"), "cbf_active_share": mean_of("cbf_active_share"),
+                     "slack_share": mean_of("slack_share"),
                      "rmse_mean_m": float(rm[ok].mean()) if ok.any() else math.nan,
                      "rmse_std_m": float(rm[ok].std(ddof=1)) if ok.sum() > 1 else 0.0,
                      "violation_rate": float(np.mean(viol)) if viol else math.nan,
@@ -243,18 +283,46 @@ def aggregate(results: list[dict]) -> list[dict]:
         if r["controller"] == "es-hpc-mpc" and (r["scenario"], "baseline", r["variant"]) in by:
             b = by[(r["scenario"], "baseline", r["variant"])]["rmse_mean_m"]
             r["reduction_pct"] = float(100 * (b - r["rmse_mean_m"]) / b) if b and np.isfinite(b) else math.nan
+            r["reduction_ci95"] = reduction_interval(groups[(r["scenario"], "es-hpc-mpc", r["variant"])],
+                                                     groups[(r["scenario"], "baseline", r["variant"])])
             r["paper_reduction_pct"] = PAPER_TABLE1[r["scenario"]]["reduction"]
     return rows
 
 
+def _nanmin(values) -> float:
+    v = np.array([math.nan if x is None else x for x in values], float)
+    return float(np.nanmin(v)) if np.isfinite(v).any() else math.nan
+
+
+def reduction_interval(ours: Sequence[dict], baseline: Sequence[dict], resamples: int = BOOTSTRAP_RESAMPLES,
+                       seed: int = 0) -> list[float]:
+    """Paired bootstrap 95 % interval [low, high] of the RMSE reduction 100 (1 - mean_ES /
+    mean_baseline) [%]: trials are paired by (speed index, seed), the pairs resampled with
+    replacement (percentile interval, seeded). Pairs where either flight failed are dropped;
+    [nan, nan] with fewer than two pairs."""
+    def key(r):
+        return r["index"], r.get("seed")
+
+    b = {key(r): r["payload_rmse_m"] for r in baseline}
+    pairs = np.array([(r["payload_rmse_m"], b[key(r)]) for r in ours if key(r) in b], float).reshape(-1, 2)
+    pairs = pairs[np.isfinite(pairs).all(axis=1)]
+    if len(pairs) < 2:
+        return [math.nan, math.nan]
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, len(pairs), size=(resamples, len(pairs)))
+    red = 100.0 * (1.0 - pairs[idx, 0].mean(axis=1) / pairs[idx, 1].mean(axis=1))
+    return [float(np.percentile(red, 2.5)), float(np.percentile(red, 97.5))]
+
+
 def table1_markdown(rows: Iterable[dict]) -> str:
     """The aggregated Table I rows (:func:`aggregate`) as a Markdown table beside the paper's numbers."""
-    head = "| scenario | controller | RMSE [m] (mean +- std) | paper | violations | paper | reduction | paper |"
+    head = "| scenario | controller | RMSE [m] (mean +- std) | paper | violations | paper | reduction [95 % CI] | paper |"
     lines = [head, "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         paper = (f"{r['paper_rmse_mean_m']:.3f} +- {r['paper_rmse_std_m']:.3f}" if r["paper_rmse_mean_m"] is not None else "-")
         pv = f"{r['paper_violation_rate'] * 100:.0f} %" if r["paper_violation_rate"] is not None else "-"
-        red = f"{r['reduction_pct']:.1f} %" if "reduction_pct" in r else ""
+        ci = r.get("reduction_ci95") or [math.nan, math.nan]
+        red = (f"{r['reduction_pct']:.1f} % [{ci[0]:.0f}, {ci[1]:.0f}]" if "reduction_pct" in r else "")
         pred = f"{r['paper_reduction_pct']:.1f} %" if "paper_reduction_pct" in r else ""
         lines.append(f"| {r['scenario']} | {r['controller']} | {r['rmse_mean_m']:.3f} +- {r['rmse_std_m']:.3f} | {paper} | "
                      f"{r['violation_rate'] * 100:.0f} % | {pv} | {red} | {pred} |")

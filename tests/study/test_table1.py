@@ -4,6 +4,8 @@ failing trials reported, determinism serial vs parallel, the variants."""
 import json
 import math
 
+import numpy as np
+
 import pytest
 
 from eshpc.study.table1 import PAPER_TABLE1, VARIANTS, Trial, aggregate, run_trial, trials, variant_options, write_results
@@ -68,3 +70,33 @@ def test_variants_are_single_changes_and_validated():
     assert variant_options("payload-loop-x2", "baseline") == ({}, {"verbose": False})  # a CLF change only touches ES
     with pytest.raises(ValueError, match="unknown variant"):
         trials(2, variant="magic")
+
+
+def test_reduction_interval_is_paired_and_brackets_the_reduction():
+    from eshpc.study.table1 import reduction_interval
+
+    rng = np.random.default_rng(1)
+    base = [{"index": i, "seed": 7, "payload_rmse_m": float(v)} for i, v in enumerate(rng.uniform(0.05, 0.2, 20))]
+    half = [dict(r, payload_rmse_m=0.5 * r["payload_rmse_m"]) for r in base]
+    assert reduction_interval(half, base) == pytest.approx([50.0, 50.0])  # a constant ratio: no spread
+    noisy = [dict(r, payload_rmse_m=r["payload_rmse_m"] * float(rng.uniform(0.3, 0.9))) for r in base]
+    lo, hi = reduction_interval(noisy, base)
+    point = 100 * (1 - np.mean([r["payload_rmse_m"] for r in noisy]) / np.mean([r["payload_rmse_m"] for r in base]))
+    assert lo < point < hi and 0 < hi - lo < 40
+    shuffled = [dict(r, seed=8) for r in base]  # no pair shares (speed, seed): nothing to compare
+    assert all(math.isnan(v) for v in reduction_interval(noisy, shuffled))
+
+
+def test_pushes_are_paired_across_controllers_and_span_the_papers_range():
+    from eshpc.study.table1 import push_magnitude
+
+    grid = trials(20, controllers=("es-hpc-mpc", "baseline"), scenarios=("force",), seeds=3)
+    assert len(grid) == 120 and len({t.seed for t in grid}) == 60
+    by = {}
+    for t in grid:
+        by.setdefault((t.index, t.seed), set()).add(push_magnitude(t))
+    assert all(len(v) == 1 for v in by.values())  # the same push for both controllers of a pair
+    pushes = np.array([next(iter(v)) for v in by.values()])
+    assert pushes.min() >= 0.5 and pushes.max() <= 0.7 and pushes.std() > 0.03
+    with pytest.raises(ValueError, match="seeds"):
+        trials(2, seeds=0)

@@ -8,11 +8,11 @@ Stage function ``(x[22], u[4], r[19], r_dot[19], s) ->``
     x_next   RK4 step of the hybrid model over dt (eq. dynamics)
     A, B     its Jacobians
     g, H     gradient and Gauss-Newton Hessian of the stage cost in x
-    clf      V-dot(x, u) + |z|^2_W  (<= 0 required, eq. inequality_constraint_clf)
+    clf      V-dot(x, u) + gamma |z|^2_W  (<= 0 required, eq. inequality_constraint_clf; gamma = 1 in the paper)
     clf_x, clf_u
     cbf      h-dot(x) + alpha h(x)  (>= 0 required, eq. inequality_constraint_cbf)
     cbf_x
-    V, h     for diagnostics
+    V, h     the stage cost (ES: clf_cost_scale x the ES-CLF V) and the barrier h
 
 ES-HPC-MPC's stage cost is the ES-CLF itself, V(x, r, s) (running cost L = V dt and
 terminal cost V, eq. objective). Its gradient is exact; its Hessian is the Gauss-Newton
@@ -32,6 +32,7 @@ position) and an approximation for the attitude and rate errors e_R, e_omega, wh
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import asdict, dataclass, field
 
 import casadi as ca
@@ -83,6 +84,14 @@ class MpcConfig:
       with it the CLF constraint is violated at every node after any disturbance, the
       slack gradient drives the inputs bang-bang and the RTI loop diverges (shown in the
       chapter *ES-HPC-MPC*).
+    * clf_cost_scale : factor on the ES-CLF cost V (running and terminal); the constraint
+      rows are unchanged. It sets how much the tracking cost weighs against the input
+      weights without changing the decay the CLF rows demand.
+    * decay_gamma : factor gamma in (0, 1] on the decay matrices W of the CLF row,
+      V-dot + gamma |z|^2_W <= 0 (eq. inequality_constraint_clf). gamma W is still positive definite, so
+      a V that satisfies the row still decays exponentially, at the rate gamma lambda_min(W) /
+      lambda_max(P) instead of lambda_min(W) / lambda_max(P): a slower guaranteed rate, the same
+      kind of guarantee.
     """
 
     N: int = 20
@@ -93,6 +102,8 @@ class MpcConfig:
     clf_slack: tuple = (0.01, 1e-4)
     cbf_slack: tuple = (1.0, 1.0)
     terminal_weight: float = 1.0
+    clf_cost_scale: float = 1.0
+    decay_gamma: float = 1.0
     step_damping: float = 0.0  # Levenberg-Marquardt weight on each RTI step du (per stage, like input_weight)
     clf_nodes: int | None = None  # CLF rows at nodes 0..clf_nodes-1 (None: all N)
     cbf_nodes: int | None = None  # CBF rows at nodes 1..cbf_nodes (None: all N)
@@ -105,6 +116,11 @@ class MpcConfig:
             raise ValueError(f"MpcConfig.N must be a whole number in [2, 200], got {self.N!r}")
         if not (isinstance(self.dt, (int, float)) and 1e-4 <= self.dt <= 1.0):
             raise ValueError(f"MpcConfig.dt must be a step in [1e-4, 1] s, got {self.dt!r}")
+        if not (isinstance(self.clf_cost_scale, (int, float)) and math.isfinite(self.clf_cost_scale)
+                and self.clf_cost_scale > 0):
+            raise ValueError(f"MpcConfig.clf_cost_scale must be a finite number > 0, got {self.clf_cost_scale!r}")
+        if not (isinstance(self.decay_gamma, (int, float)) and 0 < self.decay_gamma <= 1):
+            raise ValueError(f"MpcConfig.decay_gamma must lie in (0, 1], got {self.decay_gamma!r}")
         if len(self.input_weight) != 4 or min(self.input_weight) <= 0:
             raise ValueError(f"MpcConfig.input_weight must be 4 positive numbers, got {self.input_weight!r}")
 
@@ -133,17 +149,18 @@ def _es_cost(params, cfg, x, r, s):
     """V (exact) and the Gauss-Newton residual whose ``|.|^2 / 2`` matches V to second order."""
     g = cfg.gains
     ex = clf_expressions(params, g, x, r, s, cfg.eps_norm)
+    w = math.sqrt(cfg.clf_cost_scale)
     L1 = _chol2([[g.k_q, g.c_1], [g.c_1, params.m_Q]]).T
     L3 = _chol2([[g.k_l, g.c_3], [g.c_3, params.m_L]]).T
     Jm = np.asarray(params.J)
     P2 = np.block([[g.k_R * np.eye(3), g.c_2 * np.eye(3)], [g.c_2 * np.eye(3), Jm]])
     L2 = np.linalg.cholesky(P2).T
-    res = ca.vertcat(
+    res = w * ca.vertcat(
         ca.mtimes(ca.DM(np.kron(L1, np.eye(3))), ca.vertcat(ex["e_xQ"], ex["e_vQ"])),
         ca.mtimes(ca.DM(L2), ca.vertcat(ex["e_R"], ex["e_w"])),
         s * ca.mtimes(ca.DM(np.kron(L3, np.eye(3))), ca.vertcat(ex["e_xL"], ex["e_vL"])),
     )
-    return ex["V"], res, ex
+    return cfg.clf_cost_scale * ex["V"], res, ex
 
 
 def _baseline_residual(params, cfg, x, r, s):
@@ -199,8 +216,9 @@ def stage_function(params: SystemParams, cfg: MpcConfig, kind: str) -> ca.Functi
         Jr = ca.jacobian(res, x)
         g = ca.jacobian(V, x).T
         H = ca.mtimes(Jr.T, Jr)
-        Vdot = ca.mtimes(ca.jacobian(V, x), xdot) + ca.mtimes(ca.jacobian(V, r), rd)
-        clf = Vdot + ex["zWz"]
+        # the row uses V itself, not the scaled cost: the decay demanded is independent of the scale
+        Vdot = ca.mtimes(ca.jacobian(ex["V"], x), xdot) + ca.mtimes(ca.jacobian(ex["V"], r), rd)
+        clf = Vdot + cfg.decay_gamma * ex["zWz"]
     else:
         res = _baseline_residual(params, cfg, x, r, s)
         Jr = ca.jacobian(res, x)

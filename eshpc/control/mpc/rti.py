@@ -29,9 +29,12 @@ from eshpc.state import NR, NU, NX, X
 from eshpc.control.mpc.codegen import compiled
 from eshpc.control.mpc.ocp import MpcConfig, stage_function
 
-__all__ = ["RtiSolver", "QpFailure"]
+__all__ = ["RtiSolver", "QpFailure", "ACTIVE_SLACK_TOL"]
 
 _INF = 1e30
+#: a CLF / CBF row counts as active when its dual is nonzero or its slack exceeds this (in the
+#: row's own scaled units: each row is divided by the norm of its input gradient)
+ACTIVE_SLACK_TOL = 1e-6
 # DAQP's primal tolerance. It applies to the least-distance rows, whose norms differ from
 # the unit-scaled QP rows by up to ~1e2 (the slack weights are 1e-4), so 1e-6 let the
 # warm-started answers violate a constraint by ~1e-5; 1e-9 keeps them within 1e-6.
@@ -296,9 +299,17 @@ class RtiSolver:
         dx = S[:, :, 1:] @ du + S[:, :, 0]
         self.X = self.X + dx
         self.X[:, X.q] /= np.linalg.norm(self.X[:, X.q], axis=1, keepdims=True)
+        # activity of the rows the applied input answers to: CLF at node 0, CBF at node 1 (the
+        # first the input can move): the row is on its bound (nonzero dual) or its slack is used
+        ic, ib = nw + nu, nw + nu + nc
+        s_clf0 = float(sol[nu]) if nc else np.nan
+        s_cbf1 = float(sol[nu + N]) if nb else np.nan
         self.last = {
             "V": float(V[0]), "h": float(h[0]), "clf_residual": float(clf[0]), "cbf_residual": float(cbf[1]),
             "slack_clf": float(sol[nu:nu + N].max()), "slack_cbf": float(sol[nu + N:].max()),
+            "slack_clf0": s_clf0, "slack_cbf1": s_cbf1,
+            "clf_active": float((len(lam) > ic and lam[ic] != 0) or s_clf0 > ACTIVE_SLACK_TOL) if nc else np.nan,
+            "cbf_active": float((len(lam) > ib and lam[ib] != 0) or s_cbf1 > ACTIVE_SLACK_TOL) if nb else np.nan,
             "qp_iterations": float(info.get("iterations", np.nan)),
             "t_linearize_ms": 1e3 * (t1 - t0), "t_condense_ms": 1e3 * (t2 - t1), "t_qp_ms": 1e3 * (t3 - t2),
         }

@@ -14,7 +14,7 @@ from eshpc.control.actuators import RotorLimits
 from eshpc.control.mpc import BaselineMpc, EsHpcMpc, MpcConfig
 
 #: a per-rotor ceiling just above hover (m g / 4 = 2.0 N), so the input bounds are active
-THRUST_MAX = 2.2
+THRUST_MAX = 2.05
 CFG = MpcConfig(N=6, limits=RotorLimits(thrust_max=THRUST_MAX))
 T0 = 1.0
 
