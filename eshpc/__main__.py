@@ -69,7 +69,7 @@ class _UsageError(Exception):
     """A value the parser let through but the command cannot use: exit 2, one line."""
 
 
-def _out_file(path: str | None) -> str | None:
+def _out_file(path: str | None, suffix: str = ".npz", option: str = "--out") -> str | None:
     """Check an ``--out`` file before any flying: not a folder, its folder creatable and writable."""
     if path is None:
         return None
@@ -79,11 +79,11 @@ def _out_file(path: str | None) -> str | None:
 
     p = Path(path)
     if p.is_dir():
-        raise _UsageError(f"--out {path} is a folder; give a file name (.npz)")
+        raise _UsageError(f"{option} {path} is a folder; give a file name ({suffix})")
     try:
         check_output_dir(p.parent if str(p.parent) else ".")
     except ValueError as exc:
-        raise _UsageError(f"--out {path}: {exc}") from None
+        raise _UsageError(f"{option} {path}: {exc}") from None
     return path
 
 
@@ -217,7 +217,7 @@ def _cmd_table1(args) -> int:
     from eshpc.study.table1 import aggregate, run_table1, table1_markdown, trials, write_results
 
     _out_dir(args.out)
-    tl = trials(args.trials, duration=args.duration, state=args.state, seed=args.seed)
+    tl = trials(args.trials, duration=args.duration, state=args.state, seed=args.seed, seeds=args.seeds)
     store = TrialStore(Path(args.out) / "trials", "table1")
     start = time.perf_counter()
     try:
@@ -229,7 +229,7 @@ def _cmd_table1(args) -> int:
         return 130
     rows = aggregate(results)
     failures = [r for r in results if r.get("error")]
-    config = {"trials": args.trials, "jobs": None if args.scheduler else args.jobs, "scheduler": args.scheduler,
+    config = {"trials": args.trials, "seeds_per_speed": args.seeds, "jobs": None if args.scheduler else args.jobs, "scheduler": args.scheduler,
               "duration_s": args.duration, "state": args.state, "seed": args.seed, "wall_s": time.perf_counter() - start, "reused_trials": store.reused,
               "failed_trials": len(failures)}
     paths = write_results(results, rows, args.out, config)
@@ -237,8 +237,10 @@ def _cmd_table1(args) -> int:
     for r in failures:
         reasons[r["error"]] = reasons.get(r["error"], 0) + 1
     if args.json:
-        print(_json({"rows": [{k: r.get(k) for k in ("scenario", "controller", "rmse_mean_m", "rmse_std_m",
-                                                        "violation_rate", "reduction_pct")} for r in rows],
+        keys = ("scenario", "controller", "trials", "failed", "rmse_mean_m", "rmse_std_m", "rmse_after_ramp_m",
+                "violation_rate", "min_h", "reduction_pct", "reduction_ci95", "clf_active_share",
+                "cbf_active_share", "slack_share")
+        print(_json({"rows": [{k: r.get(k) for k in keys if k in r or not k.startswith("reduction")} for r in rows],
                      "trials": len(results), "failed_trials": len(failures), "failure_reasons": reasons,
                      "reused_trials": store.reused, "saved": paths}))
     else:
@@ -350,6 +352,41 @@ def _cmd_figures(args) -> int:
     return 0
 
 
+def _cmd_tune(args) -> int:
+    from pathlib import Path
+
+    from eshpc.study.tuning import TuningSet, finished_trials, tune
+
+    _out_file(args.study, ".db", "--study")
+    _out_file(args.out, ".json")
+    try:
+        tset = TuningSet(scenarios=tuple(args.scenario), duration=args.duration, state=args.state,
+                         disturbance_start=args.disturbance_start)
+        doc = tune(args.controller, args.budget, study=args.study, seed=args.seed, jobs=args.jobs, tuning_set=tset,
+                   out=args.out, progress=not args.json)
+    except ValueError as exc:
+        raise _UsageError(str(exc)) from None
+    except KeyboardInterrupt:
+        print(f"eshpc tune: interrupted; {finished_trials(args.study, args.controller)} of {args.budget} trials are "
+              f"kept in {Path(args.study)}; run the same command again to continue", file=sys.stderr)
+        return 130
+    chosen = doc["chosen"]
+    summary = {"controller": doc["controller"], "budget": doc["budget"], "finished_trials": doc["finished_trials"],
+               "new_trials": doc["new_trials"], "chosen_trial": chosen["trial"], "chosen_values": chosen["values"],
+               "chosen_params": chosen["params"], "pareto_trials": len(doc["pareto_front"]),
+               "failed_flights": doc["failed_flights"], "saved": doc["saved"]}
+    if args.json:
+        print(_json(summary))
+    else:
+        for k, v in summary.items():
+            print(f"{k:16s} {v}")
+    if doc["failed_flights"]:
+        print(f"eshpc tune: warning: {doc['failed_flights']} tuning flights failed in "
+              f"{doc['trials_with_failed_flights']} trials (scored as penalties; see the trials' user attributes "
+              f"in {args.study})", file=sys.stderr)
+    return 0
+
+
 def _sweep_options(s: argparse.ArgumentParser) -> None:
     """--jobs and --scheduler: where a sweep's Table I flights run."""
     s.add_argument("--jobs", type=_count, default=os.cpu_count() or 1,
@@ -396,7 +433,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true", help="print the summary as JSON")
     s.set_defaults(func=_cmd_fly)
     s = sub.add_parser("table1", help="the simulation study of Table I (parallel, seeded, saved with provenance)")
-    s.add_argument("--trials", type=_count, default=20, help="Lissajous peak speeds over 1.5-3.5 m/s (default 20)")
+    s.add_argument("--trials", type=_count, default=20,
+                   help="Lissajous peak speeds over 1.5-3.5 m/s (default 20, at most 100)")
+    s.add_argument("--seeds", type=_count, default=1,
+                   help="seeds per speed (default 1): sensor noise and push size; trials are paired by speed and seed "
+                        "across controllers")
     _sweep_options(s)
     s.add_argument("--duration", type=_positive, default=12.0, help="seconds per flight (default 12)")
     s.add_argument("--state", choices=("estimated", "ideal"), default="estimated",
@@ -441,6 +482,34 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true", help="machine-readable output")
     s.add_argument("--quick", action="store_true", help="shorter flights (for smoke tests)")
     s.set_defaults(func=_cmd_bench)
+    from eshpc.study.table1 import SCENARIOS, TABLE1_PUSH_START_S
+    s = sub.add_parser("tune", help="equal-budget tuning of one MPC's weights with optuna (resumable, seeded)",
+                       description="Tune ES-HPC-MPC or the baseline on a tuning set disjoint from Table I's flights "
+                                   "(other peak speeds, other seeds; eshpc.study.tuning): two objectives, the mean "
+                                   "payload RMSE and -min h over the flights, minimised by seeded multivariate TPE, "
+                                   "one trial after another; the configuration chosen from the Pareto front (lowest "
+                                   "RMSE without a violation) is saved as JSON with the whole front. Give both "
+                                   "controllers the same --budget, --seed and tuning set.")
+    s.add_argument("--controller", choices=("es-hpc-mpc", "baseline"), required=True)
+    s.add_argument("--budget", type=_count, default=100,
+                   help="finished trials in total, those already in --study included (default 100); a rerun with "
+                        "the same budget runs nothing new, a larger one continues")
+    s.add_argument("--jobs", type=_count, default=os.cpu_count() or 1,
+                   help="worker processes for the flights inside one trial (default: all cores)")
+    s.add_argument("--study", default="results/tuning/tuning.db",
+                   help="the SQLite file of the optuna study (default results/tuning/tuning.db; one study per "
+                        "controller inside); an interrupted study resumes from it")
+    s.add_argument("--seed", type=_seed, default=0, help="seeds the sampler (default 0); the flights' seeds are fixed")
+    s.add_argument("--scenario", nargs="+", choices=SCENARIOS, default=list(SCENARIOS),
+                   help="Table I scenarios of the tuning set (default: all four)")
+    s.add_argument("--duration", type=_positive, default=12.0, help="seconds per flight (default 12, as Table I)")
+    s.add_argument("--disturbance-start", type=_nonneg, default=TABLE1_PUSH_START_S,
+                   help=f"start of the force and moment pushes [s] (default {TABLE1_PUSH_START_S:g}, as Table I)")
+    s.add_argument("--state", choices=("estimated", "ideal"), default="estimated",
+                   help="fly on the onboard estimator (default, as Table I) or on the true state")
+    s.add_argument("--out", help="the result (.json; default tuned-CONTROLLER.json beside --study; replaced atomically)")
+    s.add_argument("--json", action="store_true", help="print the summary as JSON, no progress bar")
+    s.set_defaults(func=_cmd_tune)
     return p
 
 

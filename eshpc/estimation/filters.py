@@ -259,8 +259,24 @@ class _BatchedUKF(UnscentedKalmanFilter):
     def _sigma_points(self, x: np.ndarray, P: np.ndarray) -> np.ndarray:
         """filterpy's MerweScaledSigmaPoints.sigma_points (same LAPACK call, same arithmetic)."""
         U, info = _dpotrf(self._lambda_n * P, lower=0, clean=1, overwrite_a=0)
-        if info != 0:  # let scipy raise its usual error
-            U = self.points_fn.sqrt(self._lambda_n * P)
+        if info != 0:
+            # rounding after a large update (a hard push, a slack phase) left P indefinite: use
+            # the nearest positive definite matrix (symmetric part, eigenvalues floored at a
+            # tiny share of the largest), keep it as the filter's P, and count the repair
+            # instead of ending the flight
+            S = 0.5 * (P + P.T)
+            w, V = np.linalg.eigh(S)
+            if not np.all(np.isfinite(w)):
+                raise FloatingPointError("the UKF covariance is not finite")
+            w = np.maximum(w, max(float(w.max()), 1e-12) * 1e-12)
+            P = (V * w) @ V.T
+            P = 0.5 * (P + P.T)
+            if x is self.x:
+                self.P = P
+            self.covariance_repairs = getattr(self, "covariance_repairs", 0) + 1
+            U, info = _dpotrf(self._lambda_n * P, lower=0, clean=1, overwrite_a=0)
+            if info != 0:  # let scipy raise its usual error
+                U = self.points_fn.sqrt(self._lambda_n * P)
         n = x.shape[0]
         sigmas = np.empty((2 * n + 1, n))
         sigmas[0] = x

@@ -202,8 +202,11 @@ def run_trial(trial: Trial) -> dict:
                        **kw, **opts)
         out = flight_summary(rec, ref)
         after = rec.t >= ref.trajectory.ramp if hasattr(ref.trajectory, "ramp") else np.ones(len(rec), bool)
-        err = np.linalg.norm(rec.x[after][:, 0:3] - ref.payload_positions(rec.t[after]), axis=1)
-        out["rmse_after_ramp_m"] = float(np.sqrt(np.mean(err**2)))
+        if after.any():
+            err = np.linalg.norm(rec.x[after][:, 0:3] - ref.payload_positions(rec.t[after]), axis=1)
+            out["rmse_after_ramp_m"] = float(np.sqrt(np.mean(err**2)))
+        else:  # a flight shorter than the ramp-in
+            out["rmse_after_ramp_m"] = math.nan
         out["push_n"] = kw.get("magnitude") if trial.scenario == "force" else None
         out["error"] = None
     except Exception as exc:  # noqa: BLE001 - a trial that fails is a result, not a crash
@@ -300,6 +303,9 @@ def reduction_interval(ours: Sequence[dict], baseline: Sequence[dict], resamples
     mean_baseline) [%]: trials are paired by (speed index, seed), the pairs resampled with
     replacement (percentile interval, seeded). Pairs where either flight failed are dropped;
     [nan, nan] with fewer than two pairs."""
+    if any("index" not in r for r in (*ours, *baseline)):
+        return [math.nan, math.nan]  # results without a speed index cannot be paired
+
     def key(r):
         return r["index"], r.get("seed")
 

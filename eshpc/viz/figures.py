@@ -26,7 +26,7 @@ if TYPE_CHECKING:
 
 __all__ = ["lissajous_disturbance_figure", "line_with_pushes_figure", "infeasible_step_figure",
            "payload_manipulation_figure", "camera_strip_figure", "table1_figure", "hover_push_figure",
-           "fault_figure", "limit_map_figure", "detector_chatter_figure", "FIGURES"]
+           "fault_figure", "limit_map_figure", "detector_chatter_figure", "pareto_fronts", "FIGURES"]
 
 COLORS = {"es-hpc-mpc": "tab:blue", "baseline": "tab:orange", "geometric": "tab:green",
           "aspect_K": "tab:blue", "symmetric_K": "tab:purple", "es-no-cbf": "tab:cyan"}
@@ -399,3 +399,27 @@ def detector_chatter_figure(r: dict[str, Any]) -> Figure:
     sw = r["switches"]
     fig.suptitle("Mode detector at its threshold: switches " + ", ".join(f"{k} {v}" for k, v in sw.items()))
     return fig
+
+
+def pareto_fronts(ax: Axes, fronts: dict[str, Sequence[tuple[float, float]]],
+                  chosen: dict[str, tuple[float, float]] | None = None) -> Axes:
+    """Each controller's Pareto front of an equal-budget tuning (:mod:`eshpc.study.tuning`) on
+    one axes: payload RMSE [m] against the violation measure -min h [m^2] (above 0: some tuning
+    flight left the camera's safe set), per controller a staircase through its points; with
+    ``chosen``, the configuration each controller's selection rule picked, ringed. Points come
+    from :func:`eshpc.study.tuning.pareto_points` of the saved results."""
+    for name, pts in fronts.items():
+        p = np.asarray(sorted(pts), float).reshape(-1, 2)
+        c = COLORS.get(name, None)
+        ax.step(100 * p[:, 0], p[:, 1], where="post", color=c, lw=1.0, alpha=0.6)
+        ax.plot(100 * p[:, 0], p[:, 1], "o", color=c, ms=4, label=f"{name} ({len(p)} Pareto-optimal)")
+        if chosen and name in chosen:
+            x, y = chosen[name]
+            ax.plot([100 * x], [y], "o", ms=11, mfc="none", mec=c, mew=1.8, label=f"{name}: chosen")
+    ax.axhline(0.0, color="r", lw=0.8, ls="--", label="$h = 0$ (above: the payload left the view)")
+    ax.set_xlabel("payload RMSE [cm]")
+    ax.set_ylabel(r"violation measure $-\min h(x)$ [m$^2$]")
+    ax.set_title("equal-budget tuning: Pareto fronts on the tuning set", fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return ax

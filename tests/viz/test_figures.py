@@ -14,3 +14,18 @@ def test_pushes_figure_and_camera_images(pushes):
     labelled(fig)
     imgs = camera_images(pushes.flights["es-hpc-mpc"].record, [0.5, 2.1])
     assert imgs[0].shape == (180, 320) and 0 <= imgs[0].min() < 0.5  # the dark payload disk is in the image
+
+
+def test_pareto_fronts_draws_both_controllers_labelled():
+    import matplotlib.pyplot as plt
+
+    from eshpc.viz.figures import pareto_fronts
+
+    fig, ax = plt.subplots()
+    fronts = {"es-hpc-mpc": [(0.05, -0.01), (0.04, 0.002)], "baseline": [(0.07, -0.02)]}
+    pareto_fronts(ax, fronts, chosen={"es-hpc-mpc": (0.05, -0.01)})
+    labelled(fig)
+    assert "[cm]" in ax.get_xlabel() and "min h" in ax.get_ylabel()
+    xs = sorted(x for line in ax.lines if line.get_marker() == "o" for x in line.get_xdata())
+    assert xs[0] == pytest.approx(4.0) and xs[-1] == pytest.approx(7.0)  # RMSE drawn in cm
+    plt.close(fig)

@@ -1,0 +1,181 @@
+"""Equal-budget tuning (eshpc.study.tuning): a tuning set disjoint from Table I's, search spaces
+around the configuration of record, failed flights scored and counted, a resumable and
+seeded study, the saved result read back (and refused when damaged)."""
+
+import json
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from eshpc.control.mpc import BaselineWeights, MpcConfig
+from eshpc.control.perception import default_barrier
+from eshpc.params import SystemParams
+from eshpc.study import table1, tuning
+from eshpc.study.tuning import (FORMAT, H_PENALTY_M2, RMSE_PENALTY_M, SEARCH_SPACES, TUNING_SEEDS, TUNING_SPEEDS,
+                                TuningSet, choose, config_from_params, default_params, load_tuned_config, load_tuning,
+                                pareto_front, tune)
+
+#: one short flight per trial: 2.5 s of Lissajous at one tuning speed, a push at 1 s
+SHORT = TuningSet(speeds=(TUNING_SPEEDS[1],), seeds=(TUNING_SEEDS[1],), scenarios=("force",), duration=2.5,
+                  disturbance_start=1.0)
+
+
+def test_tuning_set_is_disjoint_from_the_evaluation_set():
+    evaluation = table1.trials()
+    speeds = np.array(sorted({t.speed for t in evaluation}))
+    assert len(speeds) == 20 and np.allclose(speeds, np.linspace(1.5, 3.5, 20))
+    tset = TuningSet()
+    flights = tset.flights("es-hpc-mpc", MpcConfig())
+    assert len(flights) == 4 * len(table1.SCENARIOS) and {f.scenario for f in flights} == set(table1.SCENARIOS)
+    for v in {f.speed for f in flights}:
+        assert np.min(np.abs(speeds - v)) > 0.05  # midpoints: 1/19 m/s from the nearest Table I speed
+    assert min(tset.speeds) < 1.6 and max(tset.speeds) > 3.4  # spread over Table I's range
+    assert not {t.seed for t in evaluation} & {f.seed for f in flights}
+    for seed in range(0, 21):  # Table I's seeds for --seed 0..20, and beyond any of them
+        table_seeds = {t.seed for t in table1.trials(seed=seed, controllers=("baseline",), scenarios=("ideal",))}
+        assert min(tset.seeds) > max(table_seeds) + 99_999
+    assert len(set(tset.seeds)) == len(tset.seeds)
+
+
+def test_search_spaces_contain_the_configuration_of_record():
+    es = config_from_params("es-hpc-mpc", default_params("es-hpc-mpc"))
+    ref = MpcConfig()
+    for name in ("clf_cost_scale", "decay_gamma", "clf_slack", "cbf_slack", "input_weight"):
+        assert getattr(es, name) == getattr(ref, name), name
+    assert es.barrier == default_barrier(SystemParams())
+    bl = config_from_params("baseline", default_params("baseline"))
+    assert bl.baseline == BaselineWeights() and bl.input_weight == ref.input_weight
+    for space in SEARCH_SPACES.values():
+        for p in space.values():
+            assert 0 < p.low <= p.default <= p.high and p.log
+    assert SEARCH_SPACES["es-hpc-mpc"]["decay_gamma"].high == 1.0
+    with pytest.raises(ValueError, match="exactly"):
+        config_from_params("baseline", default_params("es-hpc-mpc"))
+    with pytest.raises(ValueError, match="cannot tune"):
+        default_params("geometric")
+
+
+def test_tuning_set_validation():
+    with pytest.raises(ValueError, match="does not fit"):
+        TuningSet(duration=2.5)  # the 6 s push of Table I after the end of the flight
+    with pytest.raises(ValueError, match="one seed per speed"):
+        TuningSet(speeds=(2.0, 3.0), seeds=(1,))
+    with pytest.raises(ValueError, match="scenarios"):
+        TuningSet(scenarios=("wind",))
+    assert TuningSet.from_dict(SHORT.to_dict()) == SHORT
+
+
+def test_pareto_front_and_selection_rule():
+    T = lambda n, r, h: SimpleNamespace(number=n, values=(r, h))  # noqa: E731
+    trials = [T(0, 0.05, 0.01), T(1, 0.06, -0.01), T(2, 0.07, -0.02), T(3, 0.08, -0.01), T(4, 0.04, 0.03)]
+    front = pareto_front(trials)
+    assert [t.number for t in front] == [4, 0, 1, 2]  # trial 3 is dominated by trial 1
+    assert choose(front).number == 1  # lowest RMSE among the ones without a violation
+    assert choose(pareto_front([T(0, 0.05, 0.01), T(1, 0.04, 0.02)])).number == 0  # none safe: least violation
+
+
+def _no_compile(monkeypatch):
+    monkeypatch.setattr(tuning, "compile_controllers", lambda configs: None)
+
+
+def _fake_flight(flight):
+    """A deterministic stand-in for a flight: smooth in the configuration's weights."""
+    w = np.log(np.array(flight.cfg.input_weight[:2]) / np.array(MpcConfig().input_weight[:2]))
+    b = np.log(flight.cfg.baseline.perception / BaselineWeights().perception)
+    return {"scenario": flight.scenario, "speed": flight.speed, "seed": flight.seed,
+            "payload_rmse_m": float(0.05 + 0.01 * np.sum((w - 0.5) ** 2) + 0.001 * flight.speed),
+            "min_h": float(0.01 * b - 0.005), "violation": bool(0.01 * b - 0.005 < 0), "diverged": False,
+            "fallbacks": 0, "error": None, "wall_s": 0.0}
+
+
+def test_a_flight_that_raises_is_counted_not_a_crash(tmp_path, monkeypatch):
+    _no_compile(monkeypatch)
+
+    def boom(*args, **kwargs):
+        raise RuntimeError("solver exploded")
+
+    monkeypatch.setattr(tuning, "fly", boom)
+    tset = TuningSet(speeds=TUNING_SPEEDS[:2], seeds=TUNING_SEEDS[:2], scenarios=("ideal",), duration=2.0)
+    doc = tune("baseline", 1, study=tmp_path / "s.db", tuning_set=tset, progress=False)
+    assert doc["new_trials"] == 1 and doc["failed_flights"] == 2 and doc["trials_with_failed_flights"] == 1
+    assert doc["chosen"]["values"] == {"payload_rmse_m": RMSE_PENALTY_M, "neg_min_h_m2": H_PENALTY_M2}
+    import optuna
+
+    t = optuna.load_study(study_name="eshpc-tune-baseline", storage=f"sqlite:///{tmp_path / 's.db'}").trials[0]
+    assert t.user_attrs["failed_flights"] == 2
+    assert t.user_attrs["failure_reasons"] == {"RuntimeError: solver exploded": 2}
+
+
+def test_seeded_study_is_reproducible_and_resumes(tmp_path, monkeypatch):
+    """With flights a function of the configuration, the proposals depend on the seed only:
+    a fresh study and one interrupted after 5 trials propose the same 12 (past TPE's 10
+    random start-up trials); a rerun with the same budget runs nothing."""
+    _no_compile(monkeypatch)
+    monkeypatch.setattr(tuning, "run_flight", _fake_flight)
+    kw = {"tuning_set": SHORT, "progress": False}
+    a = tune("baseline", 12, study=tmp_path / "a.db", seed=7, **kw)
+    assert a["new_trials"] == 12 and a["finished_trials"] == 12
+    assert tune("baseline", 5, study=tmp_path / "b.db", seed=7, **kw)["new_trials"] == 5
+    b = tune("baseline", 12, study=tmp_path / "b.db", seed=7, **kw)
+    assert b["new_trials"] == 7
+    assert tune("baseline", 12, study=tmp_path / "b.db", seed=7, **kw)["new_trials"] == 0
+    c = tune("baseline", 12, study=tmp_path / "c.db", seed=8, **kw)
+
+    import optuna
+
+    def params(name):
+        st = optuna.load_study(study_name="eshpc-tune-baseline", storage=f"sqlite:///{tmp_path / name}")
+        return [t.params for t in sorted(st.trials, key=lambda t: t.number)]
+
+    pa, pb, pc = params("a.db"), params("b.db"), params("c.db")
+    assert pa == pb
+    assert pa[0] == pc[0] == default_params("baseline")  # every study starts from the configuration of record
+    assert pa[1] != pc[1]
+    assert a["pareto_front"] == b["pareto_front"] and a["chosen"] == b["chosen"]
+    with pytest.raises(ValueError, match="another seed"):
+        tune("baseline", 13, study=tmp_path / "a.db", seed=9, **kw)
+    with pytest.raises(ValueError, match="not a database|cannot open"):
+        (tmp_path / "junk.db").write_text("not sqlite")
+        tune("baseline", 1, study=tmp_path / "junk.db", **kw)
+
+
+def test_bad_tuning_files_give_a_clear_error(tmp_path):
+    good = {"format": FORMAT, "controller": "baseline", "chosen": {"params": default_params("baseline")},
+            "pareto_front": []}
+    p = tmp_path / "t.json"
+    p.write_text(json.dumps(good))
+    assert load_tuned_config(p).baseline == BaselineWeights()
+    cases = [("not json {", "not a JSON file"), (json.dumps({"format": "other"}), "not an eshpc tuning result"),
+             (json.dumps({**good, "controller": "geometric"}), "'controller'"),
+             (json.dumps({**good, "chosen": {}}), "chosen.params"),
+             (json.dumps({**good, "chosen": {"params": {**default_params("baseline"), "extra": 1.0}}}), "unknown"),
+             (json.dumps({**good, "chosen": {"params": {**default_params("baseline"), "omega": 1e9}}}), "omega"),
+             (json.dumps({**good, "chosen": {"params": {**default_params("baseline"), "omega": "x"}}}), "omega")]
+    for text, msg in cases:
+        p.write_text(text)
+        with pytest.raises(ValueError, match=msg) as exc:
+            load_tuned_config(p)
+        assert str(p) in str(exc.value)
+    with pytest.raises(ValueError, match="no tuning result"):
+        load_tuned_config(tmp_path / "missing.json")
+
+
+@pytest.mark.slow
+def test_a_real_budget_2_study_saves_resumes_and_repeats(tmp_path):
+    doc = tune("baseline", 2, study=tmp_path / "s.db", seed=3, tuning_set=SHORT, progress=False)
+    out = tmp_path / "tuned-baseline.json"
+    assert doc["new_trials"] == 2 and doc["saved"] == str(out) and out.is_file()
+    saved = load_tuning(out)
+    assert saved["budget"] == 2 and saved["tuning_set"] == SHORT.to_dict() and saved["environment"]["packages"]
+    assert saved["chosen"]["trial"] in {e["trial"] for e in saved["pareto_front"]}
+    assert saved["default"]["params"] == default_params("baseline")
+    for e in saved["pareto_front"]:
+        assert math.isfinite(e["values"]["payload_rmse_m"]) and e["failed_flights"] == 0
+    assert load_tuned_config(out) == config_from_params("baseline", saved["chosen"]["params"])
+    assert tune("baseline", 2, study=tmp_path / "s.db", seed=3, tuning_set=SHORT, progress=False)["new_trials"] == 0
+    assert tune("baseline", 3, study=tmp_path / "s.db", seed=3, tuning_set=SHORT, progress=False)["new_trials"] == 1
+    again = tune("baseline", 2, study=tmp_path / "fresh.db", seed=3, tuning_set=SHORT, progress=False,
+                 out=tmp_path / "again.json")
+    assert again["pareto_front"] == saved["pareto_front"]  # the same proposals, the same flights
