@@ -1,7 +1,24 @@
-"""After a build: every page of _toc.yml exists as HTML, its images and animations
+r"""After a build: every page of _toc.yml exists as HTML, its images and animations
 are there, no page shows an execution error, every notebook page offers its ``.ipynb``
 download, and the API reference documents every public name of every module.
-Exit 1 with a list otherwise."""
+Exit 1 with a list otherwise.
+
+Typed numbers. A number in the book's prose must come from the cell that computed it
+(MyST-NB ``glue``, rendered as ``<span class="pasted-text">``), or be a number the prose
+quotes (the paper's, a reference note's, a setting the page states and the cell uses). The
+check reads the built HTML of every page, drops what cells produced and what is not prose
+(code cells and their outputs, including the tables cells print; code, literal blocks;
+math; glued values; the bibliography), and reports every decimal number (``\d+\.\d+``)
+left in the text. A quoted number is allowed by a line of ``tools/book_numbers_allowed.txt``:
+
+    book/mpc  0.77  REFERENCE.md: acados RTI median
+
+(page, number, and the reason it may be typed; the reason is required). Pages in
+``TYPED_NUMBERS_STRICT`` fail the check on a typed number; the other pages only print a
+warning (their prose is not yet converted); the API reference and the bibliography
+(``TYPED_NUMBERS_EXEMPT``) are not prose and are skipped. Integers are not checked: they are mostly
+counts and labels of the setup (N = 20 nodes, 150 Hz), and a check that flagged them
+would drown the decimals that are results."""
 
 from __future__ import annotations
 
@@ -55,14 +72,79 @@ def api_missing(html: Path) -> list[str]:
     return missing
 
 
+#: pages whose prose may not type a decimal number that no cell glued (fail); other pages warn
+TYPED_NUMBERS_STRICT = ("book/intro", "book/stability", "book/mpc", "book/baseline", "book/estimation",
+                        "book/robot_experiments", "book/robustness", "book/using_eshpc", "book/notation")
+#: pages that are not prose: the API reference (signatures and docstrings) and the bibliography
+TYPED_NUMBERS_EXEMPT = ("book/api", "book/references")
+ALLOWED_NUMBERS = ROOT / "tools" / "book_numbers_allowed.txt"
+DECIMAL = re.compile(r"(?<![\w.])\d+\.\d+(?![\w])")
+#: what is not prose, or not typed: cells and their outputs, code, math, glued values, citations
+NOT_PROSE = ("div.cell", "div.cell_output", "pre", "code", "span.math", "div.math", "script", "style",
+             ".pasted-text", ".pasted-inline", ".pasted-block", ".pasted-math", "div.bibliography",
+             "dl.citation", "a.headerlink", "nav")
+
+
+def allowed_numbers(path: Path = ALLOWED_NUMBERS) -> dict[str, set[str]]:
+    """page -> the numbers its prose may type, from the allow-list file (see the module docstring)."""
+    out: dict[str, set[str]] = {}
+    if not path.is_file():
+        return out
+    for n, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
+        line = line.strip()
+        if not line or line.startswith("#"):
+            continue
+        parts = line.split(None, 2)
+        if len(parts) < 3:
+            raise ValueError(f"{path.name}:{n}: need 'page number reason', got {line!r}")
+        out.setdefault(parts[0], set()).add(parts[1])
+    return out
+
+
+def typed_numbers(page: str, html: str, allowed: dict[str, set[str]] | None = None) -> list[str]:
+    """The decimal numbers the prose of ``page`` types (not glued, not allowed), with context."""
+    from bs4 import BeautifulSoup
+
+    allowed = allowed_numbers() if allowed is None else allowed
+    soup = BeautifulSoup(html, "html.parser")
+    main = soup.find("article") or soup.find("main") or soup
+    for sel in NOT_PROSE:
+        for el in main.select(sel):
+            el.decompose()
+    found = []
+    for block in main.find_all(["p", "li", "td", "th", "dt", "dd", "h1", "h2", "h3", "h4", "figcaption"]):
+        if block.find(["p", "li", "td", "th"]):  # its own paragraphs are read on their own
+            continue
+        text = " ".join(block.get_text(" ").split())
+        for m in DECIMAL.finditer(text):
+            if m.group() not in allowed.get(page, set()):
+                ctx = text[max(0, m.start() - 40):m.end() + 30]
+                found.append(f"{page}: typed number {m.group()} in prose: ...{ctx}...")
+    return found
+
+
+def typed_number_warnings(html_dir: Path) -> list[str]:
+    """The typed numbers of the pages that are not strict (printed, not failed)."""
+    allowed = allowed_numbers()
+    out = []
+    for page in toc_files(ROOT / "_toc.yml"):
+        html = html_dir / f"{page}.html"
+        if page not in TYPED_NUMBERS_STRICT and page not in TYPED_NUMBERS_EXEMPT and html.is_file():
+            out += typed_numbers(page, html.read_text(encoding="utf-8"), allowed)
+    return out
+
+
 def check(html_dir: Path) -> list[str]:
     problems = []
+    allowed = allowed_numbers()
     for page in toc_files(ROOT / "_toc.yml"):
         html = html_dir / f"{page}.html"
         if not html.is_file():
             problems.append(f"{page}: no {html}")
             continue
         text = html.read_text(encoding="utf-8")
+        if page in TYPED_NUMBERS_STRICT:
+            problems += typed_numbers(page, text, allowed)
         for src in re.findall(r'<img[^>]+src="([^"]+)"', text):
             if src.startswith("data:") or src.startswith("http"):
                 continue
@@ -94,6 +176,10 @@ def main(argv: list[str]) -> int:
         return 2
     problems = check(html_dir)
     pages = toc_files(ROOT / "_toc.yml")
+    warnings = typed_number_warnings(html_dir)
+    if warnings:
+        print(f"book check: {len(warnings)} typed numbers on pages not yet checked strictly (warnings):\n  "
+              + "\n  ".join(warnings))
     if problems:
         print("book check FAILED:\n  " + "\n  ".join(problems))
         return 1

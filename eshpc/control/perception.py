@@ -7,15 +7,15 @@ The paper's K is a fixed matrix; with the development code's K = diag(1, 1, 0) t
 {h >= 0} is a cylinder about the optical axis: it ignores the depth, so a payload behind
 the lens or close to it (where a small lateral offset leaves the image) counts as safe.
 This package's default barrier means visibility instead: the same ellipse, written in
-normalised image coordinates (x_C / z_C, y_C / z_C) and multiplied by z_C^2 (z_C |z_C|, so
+normalised image coordinates (x_C / z_C, y_C / z_C) and multiplied by z_C^2 (z_C abs(z_C), so
 the set lies in front of the lens),
 
-    h(x) = r_max^2 z_C |z_C| / d^2 - kappa_x x_C^2 - kappa_y y_C^2,
+    h(x) = r_max^2 z_C abs(z_C) / d^2 - kappa_x x_C^2 - kappa_y y_C^2,
 
 a cone with its apex at the lens whose cross-section at the reference depth d = l - 0.075 m
 (the hover depth) is the paper's ellipse. h >= 0 if and only if z_C >= 0 and the payload's
 image lies in the ellipse that fills ``margin`` of the image's half-extents, at every depth.
-z |z| has the continuous derivative 2 |z|, so h is C^1 and the CBF row is well defined.
+z abs(z) has the continuous derivative 2 abs(z), so h is C^1 and the CBF row is well defined.
 ``PerceptionBarrier(depth=None)`` is the paper's literal cylinder (the development code's).
 
 Shape: kappa_x / kappa_y = (720 / 1280)^2 (with square pixels), an ellipse 16/9 times wider
@@ -66,7 +66,7 @@ ADMISSIBLE_ALPHA = 20.0
 
 @dataclass(frozen=True)
 class PerceptionBarrier:
-    """h = r_max^2 z|z| / depth^2 - kappa_x x_C^2 - kappa_y y_C^2 (a visibility cone), or with
+    """h = r_max^2 z abs(z) / depth^2 - kappa_x x_C^2 - kappa_y y_C^2 (a visibility cone), or with
     ``depth=None`` the paper's literal h = r_max^2 - kappa_x x_C^2 - kappa_y y_C^2 (a cylinder);
     CBF rate ``alpha`` [1/s]."""
 

@@ -202,6 +202,8 @@ class PayloadEKF:
             return None
         t0, xq0, Rq0 = self._last_meas
         dt = sample.t - t0
+        if not dt > 1e-6:  # a second detection at the same instant carries no rate
+            return None
         vq = (xq - xq0) / dt
         z = np.concatenate([xq, vq])
         Rz = np.zeros((6, 6))
@@ -223,7 +225,26 @@ class PayloadEKF:
             self._in_a_row = 0
         self._last_meas = (sample.t, xq, Rq)
         self.last_body_position = xq
-        self.ekf.update(z, lambda x: self._H(x, R, omega), lambda x: self._h(x, R, omega, dt / 2, acc), R=Rz)
+        x_prev, P_prev = self.ekf.x.copy(), self.ekf.P.copy()
+        try:
+            self.ekf.update(z, lambda x: self._H(x, R, omega), lambda x: self._h(x, R, omega, dt / 2, acc), R=Rz)
+            ok = bool(np.all(np.isfinite(self.ekf.x)) and np.all(np.isfinite(self.ekf.P)))
+        except (np.linalg.LinAlgError, ValueError):  # singular or non-finite innovation covariance
+            ok = False
+        if not ok:
+            # a wild (ungated, spurious) detection broke the update: drop it and keep the
+            # prediction if that is still finite, else restart the filter from this detection
+            # (cable direction and rate in the world frame); count it, the flight goes on
+            self.failed_updates = getattr(self, "failed_updates", 0) + 1
+            if np.all(np.isfinite(x_prev)) and np.all(np.isfinite(P_prev)):
+                self.ekf.x, self.ekf.P = x_prev, P_prev
+            else:
+                n = float(np.linalg.norm(xq))
+                rej = self.rejections
+                self.reset(R @ xq / n if n > 0 else -_E3, R @ vq / self.params.l)
+                self.rejections = rej
+                self._last_meas = (sample.t, xq, Rq)
+            return math.nan
         if s == 1 and np.linalg.norm(xq) > p.l - 0.02:
             # keep xi on the unit sphere while the camera agrees the cable is at full length;
             # a detection well inside the sphere is left alone so the detector can see it

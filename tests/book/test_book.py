@@ -76,6 +76,26 @@ def test_book_checker_can_fail(built_book, tmp_path):
     assert any("animation" in p for p in problems) and any("image" in p for p in problems)
 
 
+def test_typed_number_check_can_fail():
+    """The prose check reports a typed decimal, and nothing that a cell produced, glued, or
+    that the allow-list quotes (no build needed: a page made up here)."""
+    html = ('<html><body><article>'
+            '<p>RMSE 1.23 cm, glued <span class="pasted-text">4.56</span>, math '
+            '<span class="math notranslate nohighlight">\\(x = 7.89\\)</span>, code <code>dt=0.02</code>, '
+            'quoted 0.77 ms</p>'
+            '<div class="cell"><div class="cell_output"><table><tr><td>9.99</td></tr></table></div></div>'
+            '<table><tr><td>typed in a table 2.5</td></tr></table>'
+            '<ul><li>typed in a list 3.25</li></ul>'
+            '</article></body></html>')
+    found = check_book.typed_numbers("book/mpc", html, {"book/mpc": {"0.77"}})
+    numbers = sorted(f.split("typed number ")[1].split()[0] for f in found)
+    assert numbers == ["1.23", "2.5", "3.25"], found
+    assert check_book.typed_numbers("book/other", html, {"book/mpc": {"0.77"}, "book/other": {"1.23", "2.5", "3.25", "0.77"}}) == []
+    allowed = check_book.allowed_numbers()      # the real allow-list parses, and every entry names a page
+    pages = set(check_book.toc_files(ROOT / "_toc.yml"))
+    assert allowed and set(allowed) <= pages
+
+
 def _browser():
     if CHROMIUM is None:
         if os.environ.get("CI"):

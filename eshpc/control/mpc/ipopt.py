@@ -87,16 +87,19 @@ class IpoptSolver:
         self.X = None
         self.U = None
         self._lam = None
+        self._shift_stages = 0.0  # kept by RtiSolver.shift (its warm-start bookkeeping)
         self.last = {}
 
     def reset(self) -> None:
         """Forget the plan and the multipliers (the next solve needs :meth:`initialize` first)."""
         self.X = self.U = self._lam = None
+        self._shift_stages = 0.0
 
     def initialize(self, X0: ArrayLike, U0: ArrayLike) -> None:
         """Set the plan: predicted states ``X0`` (N+1, 22) and inputs ``U0`` (N, 4)."""
         self.X, self.U = np.array(X0, float), np.array(U0, float)
         self._lam = None
+        self._shift_stages = 0.0
 
     def shift(self, fraction: float) -> None:
         """Move the plan forward by ``fraction`` of a stage, as :meth:`RtiSolver.shift`."""

@@ -88,7 +88,7 @@ class MpcConfig:
       rows are unchanged. It sets how much the tracking cost weighs against the input
       weights without changing the decay the CLF rows demand.
     * decay_gamma : factor gamma in (0, 1] on the decay matrices W of the CLF row,
-      V-dot + gamma |z|^2_W <= 0 (eq. inequality_constraint_clf). gamma W is still positive definite, so
+      ``V-dot + gamma |z|^2_W <= 0`` (eq. inequality_constraint_clf). gamma W is still positive definite, so
       a V that satisfies the row still decays exponentially, at the rate gamma lambda_min(W) /
       lambda_max(P) instead of lambda_min(W) / lambda_max(P): a slower guaranteed rate, the same
       kind of guarantee.

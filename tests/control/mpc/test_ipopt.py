@@ -73,3 +73,14 @@ def test_converged_plan_is_a_flight_of_the_model_within_the_rotor_limits(solved,
     assert T.min() >= 0.2 - 1e-6 and T.max() <= THRUST_MAX + 1e-6
     assert T.max() >= THRUST_MAX - 1e-6  # the ceiling is active: the check is not vacuous
     assert sol.last["slack_clf"] >= -1e-7 and sol.last["slack_cbf"] >= -1e-7
+
+
+def test_the_converged_controller_flies_several_steps_without_a_fallback(params, ref):
+    """Each step after the first shifts the previous plan (the RTI's shift) before solving:
+    the IPOPT controller must do that too, not fall back on a failed step."""
+    ctrl = EsHpcMpc(params, ref, MpcConfig(N=6), solver="ipopt", verbose=False)
+    for k in range(4):
+        t = T0 + k / ctrl.rate
+        ctrl(t, ref.state(t), 1)
+        assert ctrl.diagnostics["fallback"] == 0.0, getattr(ctrl, "last_error", "")
+    assert ctrl.failures == 0
