@@ -32,7 +32,7 @@ if TYPE_CHECKING:
 
     from numpy.typing import ArrayLike
 
-__all__ = ["PAPER_TABLE1", "SCENARIOS", "TABLE1_PUSH_START_S", "Trial", "trials", "push_magnitude", "reduction_interval", "run_trial", "compile_trial_controllers", "run_table1", "aggregate", "table1_markdown", "write_results",
+__all__ = ["PAPER_TABLE1", "SCENARIOS", "TABLE1_PUSH_START_S", "Trial", "LADDER", "tuned_config", "tuned_config_path", "trials", "push_magnitude", "reduction_interval", "run_trial", "compile_trial_controllers", "run_table1", "aggregate", "table1_markdown", "write_results",
            "load_results", "load_rows"]
 
 #: when Table I's pushes start [s]: the paper does not say; after the 12 s flight's ramp-in
@@ -91,6 +91,8 @@ VARIANTS = {
     "cbf-alpha-1": "CBF rate alpha = 1 1/s (the development code's) instead of 20: it does not admit the fast references",
     "barrier-cylinder": "the paper's literal K = diag(kappa_x, kappa_y, 0): a cylinder that ignores the depth",
     "barrier-dev-code": "the development code's barrier: a circle, r_max = 0.30 m, K = diag(1, 1, 0), alpha = 1",
+    "cost-only": "ES-HPC-MPC with the ES-CLF cost alone: CLF and CBF slacks ~0, both constraints switched off",
+    "tuned": "each MPC flies the configuration its equal-budget tuning study chose (eshpc/data/tuned-*.json)",
     "push-up-slack": "the force scenario's push straight up (world +z) at 1.5 N for 0.2 s: more than m_L g, the cable goes slack",
 }
 
@@ -127,6 +129,10 @@ def variant_options(variant: str, controller: str) -> tuple[dict, dict]:
         cfg = MpcConfig(cbf_slack=(100.0, 100.0))
     elif variant == "cbf-first-node" and controller == "es-hpc-mpc":
         cfg = MpcConfig(cbf_nodes=1)
+    elif variant == "cost-only" and controller == "es-hpc-mpc":
+        cfg = MpcConfig(clf_slack=(1e-8, 1e-8), cbf_slack=(1e-6, 1e-6))
+    elif variant == "tuned" and controller in ("es-hpc-mpc", "baseline"):
+        cfg = tuned_config(controller)
     elif variant == "cbf-alpha-1" and controller == "es-hpc-mpc":
         cfg = MpcConfig(barrier=replace(default_barrier(SystemParams()), alpha=1.0))
     elif variant == "barrier-cylinder" and controller == "es-hpc-mpc":
@@ -137,6 +143,27 @@ def variant_options(variant: str, controller: str) -> tuple[dict, dict]:
     if cfg is not None:
         opts["cfg"] = cfg
     return fly_kw, opts
+
+
+#: the ablation ladder of ES-HPC-MPC: each rung adds one ingredient (variant, label)
+LADDER = (("cost-only", "ES-CLF cost only"), ("no-cbf", "+ CLF rows"), ("no-clf-constraint", "cost + CBF rows"),
+          ("default", "full (cost + CLF + CBF)"))
+
+
+def tuned_config_path(controller: str) -> Path:
+    """Where the committed tuned configuration of ``controller`` lives (package data)."""
+    return Path(__file__).resolve().parent.parent / "data" / f"tuned-{controller}.json"
+
+
+def tuned_config(controller: str):
+    """The :class:`~eshpc.control.mpc.MpcConfig` the committed tuning study chose for ``controller``."""
+    from eshpc.study.tuning import load_tuned_config
+
+    path = tuned_config_path(controller)
+    if not path.is_file():
+        raise ValueError(f"no tuned configuration for {controller} at {path}; run "
+                         f"'python -m eshpc tune --controller {controller} --out {path}' (README, Tuning)")
+    return load_tuned_config(path)
 
 
 def trials(n_trials: int = 20, controllers: Sequence[str] = ("es-hpc-mpc", "baseline", "geometric"),
@@ -398,20 +425,24 @@ def run_variants(variants: Iterable[str] = tuple(VARIANTS), *, speeds: Sequence[
     return aggregate(run_table1(tl, jobs=jobs, progress=progress, store=store))
 
 
-def _tracking_verdict(ours: float, paper: float) -> str:
+def _tracking_verdict(ours: float, paper: float, ci: Sequence[float] | None = None) -> str:
     if not np.isfinite(ours):
         return "not measured"
+    if ci is not None and len(ci) == 2 and np.all(np.isfinite(ci)) and ci[0] <= 0 <= ci[1]:
+        return "inconclusive (the 95 % interval spans 0)"
     if np.sign(ours) != np.sign(paper):
         return "not reproduced"
     return "reproduced" if abs(ours - paper) <= 15.0 else "partly (same sign, different size)"
 
 
-def verdicts(rows: Iterable[dict]) -> list[dict]:
+def verdicts(rows: Iterable[dict], variant: str = "default") -> list[dict]:
     """The claims of Section VI-B, each with the paper's number, this reproduction's and a
-    verdict by a fixed rule: tracking claims are *reproduced* when the error reduction has
-    the paper's sign and lies within 15 percentage points of it, *partly* with the sign
-    only, *not reproduced* otherwise; perception claims compare violation rates."""
-    by = {(r["scenario"], r["controller"]): r for r in rows if r.get("variant", "default") == "default"}
+    verdict by a fixed rule: a tracking claim is *inconclusive* when the paired bootstrap 95 %
+    interval of the error reduction spans 0; otherwise *reproduced* when the reduction has the
+    paper's sign and lies within 15 percentage points of it, *partly* with the sign only, *not
+    reproduced* with the opposite sign. Perception claims compare violation rates. ``variant``
+    selects the rows (the settings of record, or e.g. ``tuned``)."""
+    by = {(r["scenario"], r["controller"]): r for r in rows if r.get("variant", "default") == variant}
     names = {"ideal": "ideal model", "mass": "payload mass +50 %", "force": "0.6 N force", "moment": "0.04 N m moment"}
     out = []
     for s in SCENARIOS:
@@ -420,10 +451,12 @@ def verdicts(rows: Iterable[dict]) -> list[dict]:
             continue
         paper = PAPER_TABLE1[s]["reduction"]
         ours = es.get("reduction_pct", math.nan)
+        ci = es.get("reduction_ci95")
         better = "ES-HPC-MPC" if paper > 0 else "the baseline"
+        shown = f"{ours:+.1f} %" + (f" [{ci[0]:+.0f}, {ci[1]:+.0f}]" if ci and np.all(np.isfinite(ci)) else "")
         out.append({"claim": f"{names[s]}: {better} tracks the payload better ({paper:+.1f} % error reduction)",
-                    "paper": f"{paper:+.1f} %", "this reproduction": f"{ours:+.1f} %",
-                    "verdict": _tracking_verdict(ours, paper)})
+                    "paper": f"{paper:+.1f} %", "this reproduction": shown,
+                    "verdict": _tracking_verdict(ours, paper, ci)})
     es_rates = {s: by[(s, "es-hpc-mpc")]["violation_rate"] for s in SCENARIOS if (s, "es-hpc-mpc") in by}
     bl_rates = {s: by[(s, "baseline")]["violation_rate"] for s in SCENARIOS if (s, "baseline") in by}
     if es_rates:

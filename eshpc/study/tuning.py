@@ -10,7 +10,8 @@ baseline measures the hands as much as the methods. Here both controllers get th
   :data:`TUNING_SEEDS`; disjoint from :func:`eshpc.study.table1.trials`, tested), so a tuned
   configuration is judged on Table I's own grid afterwards, not on the flights it was tuned on;
 * a stated **search space** each (:data:`SEARCH_SPACES`): every range is log-uniform over one
-  decade either side of the configuration of record (x0.1 to x10), except ``decay_gamma``,
+  decade either side of the configuration of record (x0.1 to x10), except ``clf_cost_scale``
+  (x0.1 to x1000: the ES-CLF cost weighs the payload ~200 times less than the baseline's), ``decay_gamma``,
   which may only weaken the decay (0.1 to 1), and the CBF rate ``cbf_alpha`` (x0.5 to x10:
   much below its default the barrier rejects Table I's references themselves, see
   :data:`eshpc.control.perception.ADMISSIBLE_ALPHA`). The first trial of every study is the
@@ -149,7 +150,10 @@ _BAR = default_barrier(SystemParams())
 #: the search space of each controller (name -> :class:`Param`); see :func:`config_from_params`
 SEARCH_SPACES: dict[str, dict[str, Param]] = {
     "es-hpc-mpc": {
-        "clf_cost_scale": _decade(_CFG.clf_cost_scale, "factor on the ES-CLF cost V (running and terminal) [-]"),
+        # three decades up, not one: with the loop-matched gains the ES-CLF cost weighs the payload
+        # about 200 times less than the baseline's cost does, so x10 could not close that gap
+        "clf_cost_scale": Param(_CFG.clf_cost_scale / 10, _CFG.clf_cost_scale * 1000, _CFG.clf_cost_scale,
+                                "factor on the ES-CLF cost V (running and terminal) [-]"),
         "decay_gamma": Param(0.1, 1.0, _CFG.decay_gamma, "factor gamma on W in the CLF row "
                                                          "V-dot + gamma |z|^2_W <= 0 [-]"),
         "clf_slack_lin": _decade(_CFG.clf_slack[0], "linear penalty on the CLF slack [1/W]"),

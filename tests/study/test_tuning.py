@@ -179,3 +179,23 @@ def test_a_real_budget_2_study_saves_resumes_and_repeats(tmp_path):
     again = tune("baseline", 2, study=tmp_path / "fresh.db", seed=3, tuning_set=SHORT, progress=False,
                  out=tmp_path / "again.json")
     assert again["pareto_front"] == saved["pareto_front"]  # the same proposals, the same flights
+
+
+def test_the_committed_configurations_were_tuned_equally_and_load():
+    """The configurations Table I's 'tuned' variant flies: both present, tuned with the same
+    budget, seed and tuning set, valid inside their search spaces, and each the one its own
+    selection rule picks from its own front."""
+    from eshpc.study.table1 import tuned_config, tuned_config_path
+    from eshpc.study.tuning import load_tuning, same_conditions
+
+    docs = [load_tuning(tuned_config_path(c)) for c in ("es-hpc-mpc", "baseline")]
+    same_conditions(*docs)
+    for doc in docs:
+        assert doc["budget"] >= 10 and len(doc["pareto_front"]) >= 1
+        cfg = tuned_config(doc["controller"])
+        assert cfg != type(cfg)()  # the tuning moved the configuration of record
+        front = doc["pareto_front"]
+        ok = [e for e in front if e["values"]["neg_min_h_m2"] <= 0]
+        pick = (min(ok, key=lambda e: e["values"]["payload_rmse_m"]) if ok
+                else min(front, key=lambda e: e["values"]["neg_min_h_m2"]))
+        assert pick["params"] == doc["chosen"]["params"]
