@@ -71,9 +71,10 @@ def test_saved_table1_round_trip_and_foreign_files(tmp_path):
     write_results(res, rows, tmp_path, {"trials": 2})
     assert load_rows(tmp_path) == rows
     v = {x["claim"]: x["verdict"] for x in verdicts(rows)}
-    assert v and all(x in ("reproduced", "not reproduced") or x.startswith("partly") for x in v.values())
-    # equal errors: a reduction of 0 has neither the paper's positive nor its negative sign
-    assert sum(x == "not reproduced" for x in v.values()) >= 4
+    assert v and all(x in ("reproduced", "not reproduced") or x.startswith(("partly", "inconclusive"))
+                     for x in v.values())
+    # equal errors: the paired interval of a zero reduction spans 0, so no tracking claim is decided
+    assert sum(x.startswith("inconclusive") for x in v.values()) == 4
     labelled(table1_figure(rows))
     bad = tmp_path / "other.json"
     bad.write_text(json.dumps({"format": "something-else"}))
