@@ -21,10 +21,12 @@
 from __future__ import annotations
 
 import math
+import warnings
 from time import perf_counter as _clock
 from typing import TYPE_CHECKING
 
 import numpy as np
+import scipy.linalg
 from filterpy.kalman import ExtendedKalmanFilter, MerweScaledSigmaPoints, UnscentedKalmanFilter
 from scipy.linalg.lapack import dpotrf as _dpotrf
 
@@ -164,8 +166,16 @@ class PayloadEKF:
             G = np.vstack([0.5 * dt * dt * np.eye(3), dt * np.eye(3)])
             self._GQ = G @ G.T * self.q_accel**2
             self._GQ_key = key
-        self.ekf.x = self._step(x, f, R, s, dt)
-        self.ekf.P = F @ self.ekf.P @ F.T + self._GQ
+        with np.errstate(invalid="ignore", over="ignore"):  # checked just below
+            x_new = self._step(x, f, R, s, dt)
+            P_new = F @ self.ekf.P @ F.T + self._GQ
+        if not (np.all(np.isfinite(x_new)) and np.all(np.isfinite(P_new))):
+            # the state ran away (a wild detection got in): keep the last finite estimate, and
+            # let the next detection restart the filter (see update); counted, not raised
+            self.failed_predictions = getattr(self, "failed_predictions", 0) + 1
+            self._restart = True
+            return
+        self.ekf.x, self.ekf.P = x_new, P_new
         if s == 1:
             self._project()
 
@@ -226,17 +236,24 @@ class PayloadEKF:
         self._last_meas = (sample.t, xq, Rq)
         self.last_body_position = xq
         x_prev, P_prev = self.ekf.x.copy(), self.ekf.P.copy()
-        try:
-            self.ekf.update(z, lambda x: self._H(x, R, omega), lambda x: self._h(x, R, omega, dt / 2, acc), R=Rz)
-            ok = bool(np.all(np.isfinite(self.ekf.x)) and np.all(np.isfinite(self.ekf.P)))
-        except (np.linalg.LinAlgError, ValueError):  # singular or non-finite innovation covariance
-            ok = False
+        restart = getattr(self, "_restart", False)
+        ok = False
+        if not restart:
+            try:
+                with np.errstate(invalid="ignore", over="ignore", divide="ignore"), warnings.catch_warnings():
+                    warnings.simplefilter("error", scipy.linalg.LinAlgWarning)  # ill-conditioned S: a failure
+                    self.ekf.update(z, lambda x: self._H(x, R, omega), lambda x: self._h(x, R, omega, dt / 2, acc),
+                                    R=Rz)
+                ok = bool(np.all(np.isfinite(self.ekf.x)) and np.all(np.isfinite(self.ekf.P)))
+            except (np.linalg.LinAlgError, ValueError, scipy.linalg.LinAlgWarning):
+                ok = False
         if not ok:
+            self._restart = False
             # a wild (ungated, spurious) detection broke the update: drop it and keep the
             # prediction if that is still finite, else restart the filter from this detection
             # (cable direction and rate in the world frame); count it, the flight goes on
             self.failed_updates = getattr(self, "failed_updates", 0) + 1
-            if np.all(np.isfinite(x_prev)) and np.all(np.isfinite(P_prev)):
+            if not restart and np.all(np.isfinite(x_prev)) and np.all(np.isfinite(P_prev)):
                 self.ekf.x, self.ekf.P = x_prev, P_prev
             else:
                 n = float(np.linalg.norm(xq))

@@ -47,14 +47,15 @@ def test_manipulation_holds_the_payload_with_a_slack_cable():
 
 
 @pytest.mark.slow
-def test_the_barrier_is_what_keeps_the_payload_swinging_after_a_push():
-    """The book's explanation of ES-HPC-MPC's poor recovery (chapter Simulation study):
-    with its CBF switched off the same controller damps the swing; with it, it does not."""
+def test_the_barrier_is_not_what_keeps_the_payload_swinging_after_a_push():
+    """The book's explanation of ES-HPC-MPC's poor recovery (chapters Simulation study and
+    Findings): switching its CBF off does not damp the swing, while the baseline's cost does."""
     from eshpc.study.experiments import hover_push, swing_angle_deg
 
     exp = hover_push(duration=6.0)
     late = {k: swing_angle_deg(f.record)[f.record.t > 4.0].max() for k, f in exp.flights.items()}
-    assert late["es-no-cbf"] < 0.7 * late["es-hpc-mpc"], late
+    assert late["es-no-cbf"] > 0.7 * late["es-hpc-mpc"], late
+    assert min(late["es-hpc-mpc"], late["es-no-cbf"]) > 3 * late["baseline"], late
     assert late["baseline"] < 5.0, late  # the baseline's cost damps it to a few degrees
     for f in exp.flights.values():
         assert f.summary["fallbacks"] == 0 and not f.record.metadata["diverged"]

@@ -86,3 +86,14 @@ def test_the_detector_does_not_chatter_at_its_threshold():
     sw = r["switches"]
     assert sw["bare threshold"] > 100  # the raw condition flips with every noise sample
     assert sw["low-pass + hysteresis"] <= 6 < sw["low-pass only"]
+
+
+@pytest.mark.slow
+def test_ungated_spurious_detections_degrade_the_flight_but_never_end_it():
+    """10 % wild detections drive the ungated payload EKF to singular and non-finite updates;
+    the filter drops or restarts, counts it, and the flight runs to its end."""
+    from eshpc.study.robustness import fault_flights
+
+    (r,) = fault_flights(faults=("10 % spurious detections",), duration=4.0)
+    assert r["error"] is None and len(r["record"]) > 0
+    assert abs(r["record"].t[-1] - 4.0) < 0.01
