@@ -557,7 +557,12 @@ class StateEstimator:
         self.diagnostics = {"s_hat": float(s_hat), "visible": visible, "camera_frame": frame,
                             "nis": float("nan") if nis is None else nis,
                             "time_since_seen": t - self.t_last_seen, "rejected": float(self.ekf.rejections),
-                            "P_xi_trace": float(np.trace(self.ekf.ekf.P[0:3, 0:3]))}
+                            "P_xi_trace": float(np.trace(self.ekf.ekf.P[0:3, 0:3])),
+                            # numerical repairs so far (counted, never raised): UKF covariances made
+                            # positive definite, payload-EKF updates dropped or restarted, predictions held
+                            "ukf_repairs": float(getattr(self.ukf.ukf, "covariance_repairs", 0)),
+                            "ekf_failures": float(getattr(self.ekf, "failed_updates", 0)
+                                                  + getattr(self.ekf, "failed_predictions", 0))}
         return x_hat, s_hat
 
     def _camera_cov(self, det: CameraSample) -> np.ndarray:

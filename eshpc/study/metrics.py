@@ -101,7 +101,9 @@ def flight_summary(record: Record, reference: FlatReference, params: SystemParam
       mean_slack_clf, mean_slack_cbf : mean of those rows' slacks over the control steps;
     * slack_share : share of samples with a slack cable; impacts : slack-to-taut impacts;
     * diverged : the plant diverged; min_quad_height_m : the quadrotor's lowest height [m];
-    * max_payload_estimate_error_m : largest payload estimate error [m] (on the estimator only).
+    * max_payload_estimate_error_m : largest payload estimate error [m] (on the estimator only);
+      estimator_ukf_repairs, estimator_ekf_failures : the estimator's numerical repairs (UKF
+      covariances made positive definite; payload-EKF updates dropped or restarted), counted.
     """
     params = params or reference.params
     cb = cbf_series(record, params, barrier or default_barrier(params))
@@ -126,4 +128,7 @@ def flight_summary(record: Record, reference: FlatReference, params: SystemParam
     }
     if "x_hat" in record.controller:
         out["max_payload_estimate_error_m"] = float(np.abs(payload_estimate_error(record)[1]).max())
+        for key in ("ukf_repairs", "ekf_failures"):
+            v = np.asarray(record.controller.get(f"est_{key}", []), float)
+            out[f"estimator_{key}"] = int(np.nanmax(v)) if v.size and np.isfinite(v).any() else 0
     return out

@@ -464,7 +464,7 @@ def verdicts(rows: Iterable[dict], variant: str = "default") -> list[dict]:
         fewer = all(es_rates[s] <= bl_rates.get(s, 1.0) for s in es_rates)
         out.append({"claim": "ES-HPC-MPC keeps the payload in view in every trial (0 % violations everywhere)",
                     "paper": "0 % in all four", "this reproduction": ", ".join(f"{s} {100 * v:.0f} %" for s, v in es_rates.items()),
-                    "verdict": "reproduced" if zero else ("partly (fewer violations than the baseline)" if fewer
+                    "verdict": "reproduced" if zero else ("partly (nowhere more violations than the baseline)" if fewer
                                                           else "not reproduced")})
     for s in ("force", "moment"):
         if s in bl_rates and s in es_rates:

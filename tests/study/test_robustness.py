@@ -97,3 +97,4 @@ def test_ungated_spurious_detections_degrade_the_flight_but_never_end_it():
     (r,) = fault_flights(faults=("10 % spurious detections",), duration=4.0)
     assert r["error"] is None and len(r["record"]) > 0
     assert abs(r["record"].t[-1] - 4.0) < 0.01
+    assert r["estimator_ekf_failures"] > 0  # what went wrong is counted and reported
