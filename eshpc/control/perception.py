@@ -213,9 +213,9 @@ def reference_margins(barrier: PerceptionBarrier, reference: FlatReference, time
         need = math.inf
     else:
         need = float(np.max(-hdot[falling] / h[falling])) if falling.any() else 0.0
-    return {"t": times, "h": h, "cbf": hdot + barrier.alpha * h, "min_h": float(h.min()),
-            "min_h_share": float(h.min() / barrier.r_max**2), "min_cbf": float(np.min(hdot + barrier.alpha * h)),
-            "alpha_needed": need}
+    cbf = hdot + barrier.alpha * h
+    return {"t": times, "h": h, "cbf": cbf, "min_h": float(h.min()), "min_h_share": float(h.min() / barrier.r_max**2),
+            "min_cbf": float(cbf.min()), "alpha_needed": need}
 
 
 def required_alpha(barrier: PerceptionBarrier, references: Sequence[FlatReference], dt: float = 1 / 150) -> float:

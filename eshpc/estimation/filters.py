@@ -98,6 +98,9 @@ class PayloadEKF:
         self.max_rejections = int(max_rejections)
         self.rejections = 0
         self._in_a_row = 0
+        self.failed_updates = 0  # updates dropped or restarted (singular, ill-conditioned, non-finite)
+        self.failed_predictions = 0  # predictions that ran away and were held
+        self._restart = False  # the next detection restarts the filter
         self._GQ_key = None
         self._GQ = None
         self._R_QC = quat_to_rot_np(params.camera_quaternion)
@@ -172,7 +175,7 @@ class PayloadEKF:
         if not (np.all(np.isfinite(x_new)) and np.all(np.isfinite(P_new))):
             # the state ran away (a wild detection got in): keep the last finite estimate, and
             # let the next detection restart the filter (see update); counted, not raised
-            self.failed_predictions = getattr(self, "failed_predictions", 0) + 1
+            self.failed_predictions += 1
             self._restart = True
             return
         self.ekf.x, self.ekf.P = x_new, P_new
@@ -236,7 +239,7 @@ class PayloadEKF:
         self._last_meas = (sample.t, xq, Rq)
         self.last_body_position = xq
         x_prev, P_prev = self.ekf.x.copy(), self.ekf.P.copy()
-        restart = getattr(self, "_restart", False)
+        restart = self._restart
         ok = False
         if not restart:
             try:
@@ -252,7 +255,7 @@ class PayloadEKF:
             # a wild (ungated, spurious) detection broke the update: drop it and keep the
             # prediction if that is still finite, else restart the filter from this detection
             # (cable direction and rate in the world frame); count it, the flight goes on
-            self.failed_updates = getattr(self, "failed_updates", 0) + 1
+            self.failed_updates += 1
             if not restart and np.all(np.isfinite(x_prev)) and np.all(np.isfinite(P_prev)):
                 self.ekf.x, self.ekf.P = x_prev, P_prev
             else:
@@ -293,6 +296,7 @@ class _BatchedUKF(UnscentedKalmanFilter):
         self._sigmas_stale = False
         pts = self.points_fn
         self._lambda_n = (pts.alpha**2 * (pts.n + pts.kappa) - pts.n) + pts.n  # filterpy's (lambda_ + n), rounding included
+        self.covariance_repairs = 0  # indefinite covariances replaced by the nearest positive definite one
 
     def _sigma_points(self, x: np.ndarray, P: np.ndarray) -> np.ndarray:
         """filterpy's MerweScaledSigmaPoints.sigma_points (same LAPACK call, same arithmetic)."""
@@ -311,7 +315,7 @@ class _BatchedUKF(UnscentedKalmanFilter):
             P = 0.5 * (P + P.T)
             if x is self.x:
                 self.P = P
-            self.covariance_repairs = getattr(self, "covariance_repairs", 0) + 1
+            self.covariance_repairs += 1
             U, info = _dpotrf(self._lambda_n * P, lower=0, clean=1, overwrite_a=0)
             if info != 0:  # let scipy raise its usual error
                 U = self.points_fn.sqrt(self._lambda_n * P)
@@ -560,9 +564,8 @@ class StateEstimator:
                             "P_xi_trace": float(np.trace(self.ekf.ekf.P[0:3, 0:3])),
                             # numerical repairs so far (counted, never raised): UKF covariances made
                             # positive definite, payload-EKF updates dropped or restarted, predictions held
-                            "ukf_repairs": float(getattr(self.ukf.ukf, "covariance_repairs", 0)),
-                            "ekf_failures": float(getattr(self.ekf, "failed_updates", 0)
-                                                  + getattr(self.ekf, "failed_predictions", 0))}
+                            "ukf_repairs": float(self.ukf.ukf.covariance_repairs),
+                            "ekf_failures": float(self.ekf.failed_updates + self.ekf.failed_predictions)}
         return x_hat, s_hat
 
     def _camera_cov(self, det: CameraSample) -> np.ndarray:

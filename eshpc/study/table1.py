@@ -32,7 +32,7 @@ if TYPE_CHECKING:
 
     from numpy.typing import ArrayLike
 
-__all__ = ["PAPER_TABLE1", "SCENARIOS", "TABLE1_PUSH_START_S", "Trial", "LADDER", "tuned_config", "tuned_config_path", "trials", "push_magnitude", "reduction_interval", "run_trial", "compile_trial_controllers", "run_table1", "aggregate", "table1_markdown", "write_results",
+__all__ = ["PAPER_TABLE1", "SCENARIOS", "TABLE1_PUSH_START_S", "Trial", "LADDER", "tuned_config", "tuned_config_path", "trials", "push_magnitude", "scenario_fly_kwargs", "reduction_interval", "run_trial", "compile_trial_controllers", "run_table1", "aggregate", "table1_markdown", "write_results",
            "load_results", "load_rows"]
 
 #: when Table I's pushes start [s]: the paper does not say; after the 12 s flight's ramp-in
@@ -201,6 +201,18 @@ def push_magnitude(trial: Trial) -> float:
     return float(np.random.default_rng([trial.seed, 7]).uniform(lo, hi))
 
 
+def scenario_fly_kwargs(trial: Trial) -> dict:
+    """The arguments of :func:`eshpc.study.flights.fly` that make a flight ``trial.scenario``
+    of Table I (disturbance, plant mass, state, push start and, for ``force``, the push drawn
+    by :func:`push_magnitude`); shared by Table I and the tuning set."""
+    kw = {"disturbance": {"force": "force", "moment": "moment"}.get(trial.scenario, "none"),
+          "mass_factor": 1.5 if trial.scenario == "mass" else 1.0, "state": trial.state,
+          "disturbance_start": trial.disturbance_start}
+    if trial.scenario == "force":
+        kw["magnitude"] = push_magnitude(trial)
+    return kw
+
+
 def run_trial(trial: Trial) -> dict:
     """One flight; never raises for a flight that goes wrong (it is reported)."""
     from eshpc.sim.disturbances import PAPER_PUSH_DURATION_S, StepForce
@@ -208,17 +220,14 @@ def run_trial(trial: Trial) -> dict:
     from eshpc.study.metrics import flight_summary
 
     fly_kw, opts = variant_options(trial.variant, trial.controller)
-    kw = {"disturbance": {"force": "force", "moment": "moment"}.get(trial.scenario, "none"),
-          "mass_factor": 1.5 if trial.scenario == "mass" else 1.0, "state": trial.state,
-          "disturbance_start": trial.disturbance_start}
-    if trial.scenario == "force":
-        kw["magnitude"] = push_magnitude(trial)
+    kw = scenario_fly_kwargs(trial)
     if trial.variant == "force-on-quadrotor" and trial.scenario == "force":
-        kw["disturbance"] = [StepForce(push_magnitude(trial), (1.0, 0.0, 0.0), start=trial.disturbance_start,
+        kw["disturbance"] = [StepForce(kw["magnitude"], (1.0, 0.0, 0.0), start=trial.disturbance_start,
                                        duration=PAPER_PUSH_DURATION_S, target="quadrotor")]
     if trial.variant in ("force-0.5N", "force-0.7N") and trial.scenario == "force":
         kw["magnitude"] = float(trial.variant[6:9])
     if trial.variant == "push-up-slack" and trial.scenario == "force":
+        kw["magnitude"] = SLACK_PUSH_N
         kw["disturbance"] = [StepForce(SLACK_PUSH_N, (0.0, 0.0, 1.0), start=trial.disturbance_start,
                                        duration=SLACK_PUSH_S, target="payload")]
     kw.update(fly_kw)

@@ -69,7 +69,7 @@ from eshpc.sim.disturbances import PAPER_PUSH_DURATION_S
 from eshpc.sim.provenance import environment_info, package_versions
 from eshpc.study.flights import compile_controllers, fly
 from eshpc.study.metrics import flight_summary
-from eshpc.study.table1 import SCENARIOS, TABLE1_PUSH_START_S, Trial, push_magnitude
+from eshpc.study.table1 import SCENARIOS, TABLE1_PUSH_START_S, Trial, scenario_fly_kwargs
 from eshpc.validate import finite_number, state_kind
 from eshpc.validate import jobs as check_jobs
 from eshpc.validate import seed as check_seed
@@ -298,11 +298,8 @@ def run_flight(flight: TuningFlight) -> dict:
     never raises: a flight that fails has its reason in ``error``."""
     start = time.perf_counter()
     try:
-        kw = {"magnitude": push_magnitude(flight.table1_trial())} if flight.scenario == "force" else {}
+        kw = scenario_fly_kwargs(flight.table1_trial())
         rec, ref = fly(flight.controller, "lissajous", speed=flight.speed, duration=flight.duration, seed=flight.seed,
-                       disturbance={"force": "force", "moment": "moment"}.get(flight.scenario, "none"),
-                       mass_factor=1.5 if flight.scenario == "mass" else 1.0, state=flight.state,
-                       disturbance_start=flight.disturbance_start,
                        controller_options={"cfg": flight.cfg, "verbose": False}, **kw)
         s = flight_summary(rec, ref)
         out = {"scenario": flight.scenario, "speed": flight.speed, "seed": flight.seed,
