@@ -51,9 +51,18 @@ def _flight_timing(controller: str, N: int, duration: float) -> dict:
 
 def _estimated_flight(duration: float) -> dict:
     """Wall time of the Table I flight on the estimator (ES-HPC-MPC, Lissajous 2.5 m/s, payload
-    push) and where it goes: the runner's accumulators (``metadata['timing_s']``)."""
+    push) and where it goes: the runner's accumulators (``metadata['timing_s']``).
+
+    Measured in a process that has flown once before (a 0.2 s flight of the same kind), as every
+    flight of a sweep but a worker's first is: the compiled functions are loaded and the
+    symbolic model built. What a process's first flight adds is ``first_flight_extra_s``
+    (loading the compiled libraries from the disk cache, building the CasADi expressions)."""
     from eshpc.study.flights import fly
 
+    t0 = time.perf_counter()
+    fly("es-hpc-mpc", "lissajous", speed=2.5, disturbance="force", duration=0.2, state="estimated",
+        controller_options={"verbose": False})
+    warmup = time.perf_counter() - t0
     t0 = time.perf_counter()
     rec, _ = fly("es-hpc-mpc", "lissajous", speed=2.5, disturbance="force", duration=duration,
                  state="estimated", controller_options={"verbose": False})
@@ -63,6 +72,7 @@ def _estimated_flight(duration: float) -> dict:
     for part in ("controller", "plant", "sensors", "estimator", "runner"):
         out[f"{part}_s"] = tm.get(f"{part}_s", float("nan"))
     out["setup_s"] = wall - out["loop_s"]  # reference table, controller build, record assembly
+    out["first_flight_extra_s"] = max(warmup - 0.2 / duration * out["loop_s"] - out["setup_s"], 0.0)
     return out
 
 
@@ -192,7 +202,8 @@ def format_bench(r: dict) -> str:
     if ef:
         lines += ["", f"Table I flight on the estimator ({ef['duration_s']:.0f} s, es-hpc-mpc, lissajous 2.5 m/s, force push): "
                   f"{ef['wall_s']:.2f} s wall = controller {ef['controller_s']:.2f} + plant {ef['plant_s']:.2f} + sensors "
-                  f"{ef['sensors_s']:.2f} + estimator {ef['estimator_s']:.2f} + runner {ef['runner_s']:.2f} + set-up {ef['setup_s']:.2f} s"]
+                  f"{ef['sensors_s']:.2f} + estimator {ef['estimator_s']:.2f} + runner {ef['runner_s']:.2f} + set-up {ef['setup_s']:.2f} s "
+                  f"(a process's first flight adds {ef.get('first_flight_extra_s', float('nan')):.2f} s)"]
     lines += ["", "ES-HPC-MPC horizon sweep:"]
     for N, s in r["horizon_sweep"].items():
         lines.append(f"  N = {N:>3s}: median {s['median_ms']:.2f} ms, p99 {s['p99_ms']:.2f} ms, max {s['max_ms']:.2f} ms")

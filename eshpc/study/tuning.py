@@ -46,7 +46,7 @@ propose the same configurations (optuna's own parallel trials would not). ``jobs
 flies the tuning set's flights of one trial in parallel (:func:`eshpc.sim.parallel.map_flights`).
 
 The MPC weights are compiled into the controller's C code, so every trial builds one library
-(a few seconds, cached in :func:`eshpc.control.mpc.codegen.cache_dir`, about 0.2 MB each).
+(a few seconds, cached in :func:`eshpc.model.codegen.cache_dir`, about 0.2 MB each).
 """
 
 from __future__ import annotations

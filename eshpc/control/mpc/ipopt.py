@@ -88,6 +88,7 @@ class IpoptSolver:
         self.U = None
         self._lam = None
         self._shift_stages = 0.0  # kept by RtiSolver.shift (its warm-start bookkeeping)
+        self._shift_key = self._shift_ix = None  # RtiSolver.shift's interpolation cache
         self.last = {}
 
     def reset(self) -> None:

@@ -26,7 +26,7 @@ from threadpoolctl import ThreadpoolController
 
 from eshpc.params import SystemParams
 from eshpc.state import NR, NU, NX, X
-from eshpc.control.mpc.codegen import compiled
+from eshpc.model.codegen import compiled
 from eshpc.control.mpc.ocp import MpcConfig, stage_function
 
 __all__ = ["RtiSolver", "QpFailure", "ACTIVE_SLACK_TOL"]
@@ -43,6 +43,32 @@ _PTOL = 1e-9
 # and, when the other core is busy (a second flight, an estimator, the plant), its threads
 # wait on each other: the median step went from 1.7 ms to over 20 ms. One BLAS thread per solve.
 _BLAS = ThreadpoolController()
+
+
+_STAGES: dict = {}  # (params, cfg, kind) -> (compiled N+1-stage Function, its build info)
+
+
+def _compiled_stages(params: SystemParams, cfg: MpcConfig, kind: str, verbose: bool) -> tuple:
+    """The N + 1 stage linearisations as one compiled Function, loaded once per process and
+    configuration (hashing and loading the library cost some 30 ms, which a sweep's every
+    controller would pay again). Later solvers get the same Function and a build info saying
+    it was cached."""
+    key = (params, cfg, kind)
+    hit = _STAGES.get(key)
+    if hit is not None:
+        return hit[0], {**hit[1], "cached": True, "build_s": 0.0}
+    fn, info = compiled(stage_function(params, cfg, kind).map(cfg.N + 1, "serial"), verbose=verbose)
+    if len(_STAGES) >= 32:  # a tuning study builds many configurations: keep the memory bounded
+        _STAGES.pop(next(iter(_STAGES)))
+    _STAGES[key] = (fn, dict(info))
+    return fn, info
+
+
+def _normalize_quaternions(Xp: np.ndarray) -> None:
+    """Scale each node's quaternion of the plan ``Xp`` (N+1, 22) to unit norm, in place
+    (interpolated and Gauss-Newton-updated quaternions leave the unit sphere)."""
+    q = Xp[:, X.q]
+    q /= np.sqrt(np.einsum("ij,ij->i", q, q))[:, None]
 
 
 class QpFailure(RuntimeError):
@@ -65,8 +91,7 @@ class RtiSolver:
         self.constrain_clf = (kind == "es-hpc-mpc") if constrain_clf is None else constrain_clf
         self.constrain_cbf = (kind == "es-hpc-mpc") if constrain_cbf is None else constrain_cbf
         start = time.perf_counter()
-        fn = stage_function(params, cfg, kind).map(cfg.N + 1, "serial")
-        self._fn, self.build_info = compiled(fn, verbose=verbose)
+        self._fn, self.build_info = _compiled_stages(params, cfg, kind, verbose)
         self.build_info["startup_s"] = time.perf_counter() - start
         N = cfg.N
         self.nw = NU * N + 2 * N
@@ -126,8 +151,12 @@ class RtiSolver:
         self._cbf_diag = flat[(nu + nc) * self.nw + nu + N::self.nw + 1][:nb]
         self._rhs = np.empty((nu, len(self._Aq) + 1), order="F")
         self._rw = self.Rw.diagonal().copy()
-        self._diag = lambda a: np.einsum("ii->i", a)  # noqa: E731 - writeable diagonal view
+        # the condensed [q | Q] (4N x 1+4N) is written into one buffer; its diagonal is a strided view
+        self._Qbuf = np.zeros((N, NU, 1 + nu))
+        self._Qdiag = self._Qbuf.reshape(-1)[1::nu + 2][:nu]
         self._shift_stages = 0.0
+        self._shift_key = None  # the fraction whose interpolation indices are in _shift_ix
+        self._shift_ix = None
         self.X = None  # (N+1, 22) predicted states
         self.U = None  # (N, 4) predicted inputs
         self._sense = None
@@ -154,16 +183,21 @@ class RtiSolver:
         if self.X is None or fraction <= 0:
             return
         self._shift_stages += fraction
-        N = self.cfg.N
-        idx = np.arange(N + 1) + fraction
-        i = np.minimum(np.floor(idx).astype(int), N)
-        a = (idx - i)[:, None]
-        j = np.minimum(i + 1, N)
-        self.X = (1 - a) * self.X[i] + a * self.X[j]
-        self.X[:, X.q] /= np.linalg.norm(self.X[:, X.q], axis=1, keepdims=True)
-        iu = np.minimum(i[:N], N - 1)
-        ju = np.minimum(iu + 1, N - 1)
-        self.U = (1 - a[:N]) * self.U[iu] + a[:N] * self.U[ju]
+        # a flight shifts by the same fraction (control period / dt) at every call: the
+        # interpolation indices and weights are computed once per fraction
+        if self._shift_key != fraction:
+            N = self.cfg.N
+            idx = np.arange(N + 1) + fraction
+            i = np.minimum(np.floor(idx).astype(int), N)
+            a = (idx - i)[:, None]
+            j = np.minimum(i + 1, N)
+            iu = np.minimum(i[:N], N - 1)
+            self._shift_key = fraction
+            self._shift_ix = (i, j, 1.0 - a, a, iu, np.minimum(iu + 1, N - 1), 1.0 - a[:N], a[:N])
+        i, j, b, a, iu, ju, bu_, au = self._shift_ix
+        self.X = b * self.X[i] + a * self.X[j]
+        _normalize_quaternions(self.X)
+        self.U = bu_ * self.U[iu] + au * self.U[ju]
 
     # -- one iteration -------------------------------------------------------------
     def solve(self, x0: np.ndarray, s: int, R: np.ndarray, RD: np.ndarray, UREF: np.ndarray) -> np.ndarray:
@@ -219,10 +253,11 @@ class RtiSolver:
             P[k] += W[k]
         # [q_i | Q_i,0..i] = B_i^T P_{i+1} [S_{i+1}; e_0] (the upper block triangle comes out zero)
         PB = np.matmul(Bt[:N], P[1:, :NX, :])  # (N, 4, 23) = B_i^T P_{i+1}[:22, :]
-        Qb = np.matmul(PB, Z[1:]).reshape(nu, 1 + nu)
+        np.matmul(PB, Z[1:], out=self._Qbuf)
+        Qb = self._Qbuf.reshape(nu, 1 + nu)
         S = Z[:, :NX, :]
         Q = Qb[:, 1:]  # lower block triangle; the Cholesky factorisation reads only the lower triangle
-        self._diag(Q)[:] += self._rd
+        self._Qdiag += self._rd
         q = Qb[:, 0] + self._rw * (self.U - UREF).ravel()
         # -- constraint rows of the QP in w = [du, d_clf, d_cbf] -----------------------------
         nc, nb = self._nc, self._nb
@@ -298,7 +333,7 @@ class RtiSolver:
         self.U = self.U + du.reshape(N, NU)
         dx = S[:, :, 1:] @ du + S[:, :, 0]
         self.X = self.X + dx
-        self.X[:, X.q] /= np.linalg.norm(self.X[:, X.q], axis=1, keepdims=True)
+        _normalize_quaternions(self.X)
         # activity of the rows the applied input answers to: CLF at node 0, CBF at node 1 (the
         # first the input can move): the row is on its bound (nonzero dual) or its slack is used
         ic, ib = nw + nu, nw + nu + nc

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import eshpc
-from eshpc.control.mpc import EsHpcMpc
+from eshpc.control.mpc import EsHpcMpc, MpcConfig
 
 
 def _clarabel(H, f, A, bu, bl):
@@ -124,3 +124,18 @@ def test_warm_started_qps_at_n40_agree_with_clarabel(params, ref):
     c = EsHpcMpc(params, ref, MpcConfig(N=40), verbose=False)
     assert c.solver.warm_start
     _assert_clarabel_agrees(_flight_qps(c, 1.5, push_start=0.5)[60::25])
+
+
+@pytest.mark.slow
+def test_compiled_stages_are_cached_on_disk_and_loaded_once_per_process(params, ref, tmp_path, monkeypatch):
+    monkeypatch.setenv("ESHPC_CACHE", str(tmp_path))
+    from eshpc.control.mpc import rti
+    rti.stage_function.cache_clear()
+    rti._STAGES.clear()
+    a = EsHpcMpc(params, ref, MpcConfig(N=5), verbose=False)
+    rti._STAGES.clear()  # a new process: only the disk cache is left
+    b = EsHpcMpc(params, ref, MpcConfig(N=5), verbose=False)
+    c = EsHpcMpc(params, ref, MpcConfig(N=5), verbose=False)  # same process: the loaded library
+    assert not a.solver.build_info["cached"] and b.solver.build_info["cached"] and c.solver.build_info["cached"]
+    assert c.solver._fn is b.solver._fn and a.solver._fn is not b.solver._fn
+    assert len(list(tmp_path.glob("*eshpc_stage_*.so"))) == 1

@@ -4,18 +4,6 @@ and the on-disk cache is reused."""
 import numpy as np
 import pytest
 
-from eshpc.control.mpc import EsHpcMpc, MpcConfig
-
-
-@pytest.mark.slow
-def test_compiled_functions_are_cached(params, ref, tmp_path, monkeypatch):
-    monkeypatch.setenv("ESHPC_CACHE", str(tmp_path))
-    from eshpc.control.mpc import rti
-    rti.stage_function.cache_clear()
-    a = EsHpcMpc(params, ref, MpcConfig(N=5), verbose=False)
-    b = EsHpcMpc(params, ref, MpcConfig(N=5), verbose=False)
-    assert not a.solver.build_info["cached"] and b.solver.build_info["cached"]
-    assert len(list(tmp_path.glob("*.so"))) == 1
 
 
 # -- the compiler and its cache on their own ------------------------------------------------
@@ -39,7 +27,7 @@ def cache(tmp_path, monkeypatch):
 
 
 def test_compiled_function_computes_what_the_interpreted_one_does(cache, rng):
-    from eshpc.control.mpc.codegen import compiled
+    from eshpc.model.codegen import compiled
 
     fn = _function()
     c, info = compiled(fn, verbose=False)
@@ -54,7 +42,7 @@ def test_compiled_function_computes_what_the_interpreted_one_does(cache, rng):
 
 def test_compiled_model_matches_the_interpreted_model(cache, params, rng):
     from eshpc import cable_tension, make_state
-    from eshpc.control.mpc.codegen import compiled
+    from eshpc.model.codegen import compiled
 
     fn = cable_tension(params)
     c, info = compiled(fn, verbose=False)
@@ -66,7 +54,7 @@ def test_compiled_model_matches_the_interpreted_model(cache, params, rng):
 
 
 def test_the_cache_is_reused_and_keyed_by_the_function(cache, capsys):
-    from eshpc.control.mpc.codegen import compiled
+    from eshpc.model.codegen import compiled
 
     _, first = compiled(_function(), verbose=True)
     assert "compiling g to C once" in capsys.readouterr().err
@@ -88,7 +76,7 @@ def test_the_cache_is_reused_and_keyed_by_the_function(cache, capsys):
 def test_cache_directory_is_eshpc_cache_or_the_home_cache(tmp_path, monkeypatch):
     from pathlib import Path
 
-    from eshpc.control.mpc.codegen import cache_dir
+    from eshpc.model.codegen import cache_dir
 
     monkeypatch.setenv("ESHPC_CACHE", str(tmp_path / "here"))
     assert cache_dir() == tmp_path / "here"
@@ -98,7 +86,7 @@ def test_cache_directory_is_eshpc_cache_or_the_home_cache(tmp_path, monkeypatch)
 
 
 def test_without_a_compiler_the_interpreted_function_is_used(cache, monkeypatch):
-    from eshpc.control.mpc.codegen import compiled
+    from eshpc.model.codegen import compiled
 
     monkeypatch.setenv("CC", "no-such-compiler-eshpc")
     fn = _function()

@@ -16,8 +16,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from eshpc.control.mpc import codegen
-from eshpc.control.mpc.codegen import compiled
+from eshpc.model import codegen
+from eshpc.model.codegen import compiled
 
 XS = (0.3, -1.2, 2.5)
 EXPECTED = {"sin": lambda x: np.sin(x) * x, "cos": lambda x: np.cos(x) + 1}
