@@ -32,7 +32,7 @@ if TYPE_CHECKING:
 
     from numpy.typing import ArrayLike
 
-__all__ = ["PAPER_TABLE1", "SCENARIOS", "TABLE1_PUSH_START_S", "Trial", "LADDER", "tuned_config", "tuned_config_path", "trials", "push_magnitude", "scenario_fly_kwargs", "reduction_interval", "run_trial", "compile_trial_controllers", "run_table1", "aggregate", "table1_markdown", "write_results",
+__all__ = ["PAPER_TABLE1", "SCENARIOS", "TABLE1_PUSH_START_S", "Trial", "LADDER", "tuned_config", "tuned_config_path", "trials", "push_magnitude", "scenario_fly_kwargs", "reduction_interval", "mean_interval", "wilson_interval", "run_trial", "compile_trial_controllers", "run_table1", "aggregate", "table1_markdown", "write_results",
            "load_results", "load_rows"]
 
 #: when Table I's pushes start [s]: the paper does not say; after the 12 s flight's ramp-in
@@ -314,7 +314,9 @@ def aggregate(results: list[dict]) -> list[dict]:
                      "slack_share": mean_of("slack_share"),
                      "rmse_mean_m": float(rm[ok].mean()) if ok.any() else math.nan,
                      "rmse_std_m": float(rm[ok].std(ddof=1)) if ok.sum() > 1 else 0.0,
+                     "rmse_ci95": mean_interval(rm[ok]),
                      "violation_rate": float(np.mean(viol)) if viol else math.nan,
+                     "violation_ci95": wilson_interval(sum(viol), len(viol)),
                      "paper_rmse_mean_m": paper[0] if paper else None, "paper_rmse_std_m": paper[1] if paper else None,
                      "paper_violation_rate": paper[2] if paper else None})
     by = {(r["scenario"], r["controller"], r["variant"]): r for r in rows}
@@ -331,6 +333,34 @@ def aggregate(results: list[dict]) -> list[dict]:
 def _nanmin(values) -> float:
     v = np.array([math.nan if x is None else x for x in values], float)
     return float(np.nanmin(v)) if np.isfinite(v).any() else math.nan
+
+
+def mean_interval(values: Sequence[float], resamples: int = BOOTSTRAP_RESAMPLES, seed: int = 0) -> list[float]:
+    """Bootstrap 95 % interval [low, high] of the mean of ``values`` (percentile interval of the
+    means of ``resamples`` seeded resamples with replacement; non-finite values dropped);
+    [nan, nan] with fewer than two values. With a handful of trials it is wide, as it should be."""
+    v = np.asarray(values, float)
+    v = v[np.isfinite(v)]
+    if len(v) < 2:
+        return [math.nan, math.nan]
+    m = v[np.random.default_rng(seed).integers(0, len(v), size=(resamples, len(v)))].mean(axis=1)
+    return [float(np.percentile(m, 2.5)), float(np.percentile(m, 97.5))]
+
+
+def wilson_interval(k: int, n: int, z: float = 1.959963984540054) -> list[float]:
+    """Wilson score 95 % interval [low, high] of a rate of ``k`` events in ``n`` trials (it stays
+    inside [0, 1] and is not empty at k = 0 or k = n, unlike the normal approximation);
+    [nan, nan] for n = 0."""
+    if n <= 0:
+        return [math.nan, math.nan]
+    if not 0 <= k <= n:
+        raise ValueError(f"wilson_interval needs 0 <= k <= n, got k = {k}, n = {n}")
+    p = k / n
+    den = 1.0 + z * z / n
+    mid = (p + z * z / (2 * n)) / den
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    # at k = 0 (k = n) the bound is 0 (1) exactly; the formula leaves round-off there
+    return [0.0 if k == 0 else max(0.0, mid - half), 1.0 if k == n else min(1.0, mid + half)]
 
 
 def reduction_interval(ours: Sequence[dict], baseline: Sequence[dict], resamples: int = BOOTSTRAP_RESAMPLES,

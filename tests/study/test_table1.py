@@ -100,3 +100,30 @@ def test_pushes_are_paired_across_controllers_and_span_the_papers_range():
     assert pushes.min() >= 0.5 and pushes.max() <= 0.7 and pushes.std() > 0.03
     with pytest.raises(ValueError, match="seeds"):
         trials(2, seeds=0)
+
+
+def test_wilson_interval_matches_scipy_and_stays_inside_unit_interval():
+    from scipy.stats import binomtest
+
+    from eshpc.study.table1 import wilson_interval
+    for k, n in ((0, 3), (1, 3), (3, 3), (2, 20), (7, 40)):
+        ref = binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")
+        lo, hi = wilson_interval(k, n)
+        assert lo == pytest.approx(ref.low, abs=1e-9) and hi == pytest.approx(ref.high, abs=1e-9)
+        assert 0.0 <= lo <= k / n <= hi <= 1.0
+    assert all(math.isnan(v) for v in wilson_interval(0, 0))
+    with pytest.raises(ValueError, match="0 <= k <= n"):
+        wilson_interval(4, 3)
+
+
+def test_mean_interval_covers_the_true_mean_about_95_percent_of_the_time():
+    from eshpc.study.table1 import mean_interval
+    rng = np.random.default_rng(7)
+    hits = 0
+    for i in range(300):
+        lo, hi = mean_interval(rng.normal(2.0, 1.0, size=30), resamples=1000, seed=i)
+        hits += lo <= 2.0 <= hi
+    # the percentile bootstrap of a mean of 30 normal draws under-covers slightly (about 93-94 %)
+    assert 0.89 <= hits / 300 <= 0.98
+    assert mean_interval([1.0, 1.0, 1.0]) == [1.0, 1.0]
+    assert all(math.isnan(v) for v in mean_interval([1.0, float("nan")]))
