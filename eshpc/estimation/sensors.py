@@ -14,14 +14,17 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from eshpc.model.camera import CameraIntrinsics, project
-from eshpc.model.so3 import quat_to_rot_np
 from eshpc.params import SystemParams
 from eshpc.state import X
 from eshpc.validate import seed as check_seed
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 __all__ = ["SensorConfig", "Sensors", "ImuSample", "VioSample", "CameraSample"]
 
@@ -143,32 +146,70 @@ class Sensors:
         """Reseed the generator and redraw the biases: the same measurements again."""
         c = self.config
         self.rng = np.random.default_rng(self.seed)
-        self.b_g = self.rng.normal(0, c.gyro_bias, 3)
-        self.b_a = self.rng.normal(0, c.accel_bias, 3)
+        # the gyro and accelerometer biases live in one array (b_g, b_a are views of it), so that a
+        # sample updates and adds both with one numpy operation each
+        self._b = np.empty(6)
+        self._b[0:3] = self.rng.normal(0, c.gyro_bias, 3)
+        self._b[3:6] = self.rng.normal(0, c.accel_bias, 3)
+        self._noise_sd = np.repeat([c.gyro_noise, c.accel_noise], 3)
         self._pending: list[CameraSample] = []
         self._bias_steps = sorted(c.imu_bias_steps, key=lambda st: st[0])  # applied in time order
         self._steps_done = 0
         self.outliers = 0  # spurious detections delivered so far (fault injection)
 
+    @property
+    def b_g(self) -> np.ndarray:
+        """The gyro bias now (3,) [rad/s] (a view: changing it changes the sensor)."""
+        return self._b[0:3]
+
+    @b_g.setter
+    def b_g(self, value: ArrayLike) -> None:
+        self._b[0:3] = value
+
+    @property
+    def b_a(self) -> np.ndarray:
+        """The accelerometer bias now (3,) [m/s^2] (a view: changing it changes the sensor)."""
+        return self._b[3:6]
+
+    @b_a.setter
+    def b_a(self, value: ArrayLike) -> None:
+        self._b[3:6] = value
+
     def imu(self, t: float, x: np.ndarray, xdot: np.ndarray) -> ImuSample:
         """Gyro and accelerometer from the true state and its derivative (specific force
         R^T (a_Q + g e3))."""
+        m = self.imu_vector(t, x, xdot)
+        return ImuSample(t, m[0:3], m[3:6])
+
+    def imu_vector(self, t: float, x: np.ndarray, xdot: np.ndarray) -> np.ndarray:
+        """The readings of :meth:`imu` as one array [gyro (3), accel (3)] (the estimator's hot
+        path at the plant rate: no sample object)."""
         c = self.config
         # one draw of 12 standard normals: the same numbers, in the same order, as four
         # rng.normal(0, sigma, 3) calls (normal(0, s) is 0 + s * standard_normal)
         n = self.rng.standard_normal(12)
-        self.b_g += 0.0 + c.bias_walk * n[0:3]
-        self.b_a += 0.0 + c.bias_walk * n[3:6]
+        self._b += 0.0 + c.bias_walk * n[0:6]
         steps = self._bias_steps
         while self._steps_done < len(steps) and t >= steps[self._steps_done][0]:
             _, dg, da = steps[self._steps_done]
-            self.b_g += np.asarray(dg, float)
-            self.b_a += np.asarray(da, float)
+            self._b[0:3] += np.asarray(dg, float)
+            self._b[3:6] += np.asarray(da, float)
             self._steps_done += 1
-        R = quat_to_rot_np(x[X.q])
-        f_spec = R.T @ (xdot[X.vQ] + np.array([0.0, 0.0, self.params.g]))
-        return ImuSample(t, x[X.omega] + self.b_g + (0.0 + c.gyro_noise * n[6:9]),
-                         f_spec + self.b_a + (0.0 + c.accel_noise * n[9:12]))
+        # R(q)^T (a_Q + g e3) on Python floats: R as quat_to_rot_np builds it (q normalised
+        # first), without the small arrays that dominated a sample's cost
+        w, qx, qy, qz = x[X.q].tolist()
+        nq = math.sqrt(w * w + qx * qx + qy * qy + qz * qz)
+        w, qx, qy, qz = w / nq, qx / nq, qy / nq, qz / nq
+        ax, ay, az = xdot[X.vQ].tolist()
+        ax, ay, az = ax + 0.0, ay + 0.0, az + self.params.g
+        m = np.empty(6)
+        m[0:3] = x[X.omega]
+        m[3] = (1 - 2 * (qy * qy + qz * qz)) * ax + 2 * (qx * qy + w * qz) * ay + 2 * (qx * qz - w * qy) * az
+        m[4] = 2 * (qx * qy - w * qz) * ax + (1 - 2 * (qx * qx + qz * qz)) * ay + 2 * (qy * qz + w * qx) * az
+        m[5] = 2 * (qx * qz + w * qy) * ax + 2 * (qy * qz - w * qx) * ay + (1 - 2 * (qx * qx + qy * qy)) * az
+        m += self._b
+        m += 0.0 + self._noise_sd * n[6:12]
+        return m
 
     def vio(self, t: float, x: np.ndarray) -> VioSample | None:
         """A VIO pose and velocity; None inside a dropout window."""

@@ -36,3 +36,29 @@ def test_bad_fault_configuration_is_rejected():
         SensorConfig(camera_outlier_rate=1.5)
     with pytest.raises(ValueError, match="imu_bias_steps"):
         SensorConfig(imu_bias_steps=((1.0, (0.1, 0.0), (0, 0, 0)),))
+
+
+def test_imu_is_the_rotation_formula_bit_for_bit():
+    """Sensors.imu's readings (computed on Python floats) against the formula on numpy arrays:
+    R(q)^T (a_Q + g e3) plus bias and noise, the same bits, the same random numbers drawn."""
+    from eshpc.model.so3 import quat_to_rot_np
+
+    p = SystemParams()
+    s = Sensors(p, seed=3)
+    rng = np.random.default_rng(1)
+    c = s.config
+    for _ in range(500):
+        x, xd = rng.normal(size=22), rng.normal(size=22) * 5
+        state = s.rng.bit_generator.state
+        b = np.concatenate([s.b_g, s.b_a])
+        imu = s.imu(0.0, x, xd)
+        after = s.rng.bit_generator.state
+        s.rng.bit_generator.state = state
+        n = s.rng.standard_normal(12)
+        assert s.rng.bit_generator.state == after  # twelve normals drawn, no more
+        b[0:3] += 0.0 + c.bias_walk * n[0:3]
+        b[3:6] += 0.0 + c.bias_walk * n[3:6]
+        f = quat_to_rot_np(x[X.q]).T @ (xd[X.vQ] + np.array([0.0, 0.0, p.g]))
+        assert np.array_equal(imu.gyro, x[X.omega] + b[0:3] + (0.0 + c.gyro_noise * n[6:9]))
+        assert np.array_equal(imu.accel, f + b[3:6] + (0.0 + c.accel_noise * n[9:12]))
+        assert np.array_equal(np.concatenate([s.b_g, s.b_a]), b)
