@@ -30,5 +30,6 @@ parts:
       - file: book/api
   - caption: Appendix
     chapters:
+      - file: book/paper_map
       - file: book/notation
       - file: book/references
