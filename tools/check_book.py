@@ -74,13 +74,15 @@ def api_missing(html: Path) -> list[str]:
 
 #: pages whose prose may not type a decimal number that no cell glued (fail); other pages warn
 TYPED_NUMBERS_STRICT = ("book/intro", "book/stability", "book/mpc", "book/baseline", "book/estimation",
-                        "book/robot_experiments", "book/robustness", "book/using_eshpc", "book/notation")
+                        "book/robot_experiments", "book/robustness", "book/using_eshpc", "book/notation",
+                        "book/findings")
 #: pages that are not prose: the API reference (signatures and docstrings) and the bibliography
 TYPED_NUMBERS_EXEMPT = ("book/api", "book/references")
 ALLOWED_NUMBERS = ROOT / "tools" / "book_numbers_allowed.txt"
 DECIMAL = re.compile(r"(?<![\w.])\d+\.\d+(?![\w])")
 #: what is not prose, or not typed: cells and their outputs, code, math, glued values, citations
-NOT_PROSE = ("div.cell", "div.cell_output", "pre", "code", "span.math", "div.math", "script", "style",
+NOT_PROSE = ("div.cell", "div.cell_output", "div.output.text_html",  # the last: glued HTML pasted from another page
+             "pre", "code", "span.math", "div.math", "script", "style",
              ".pasted-text", ".pasted-inline", ".pasted-block", ".pasted-math", "div.bibliography",
              "dl.citation", "a.headerlink", "nav")
 

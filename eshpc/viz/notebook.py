@@ -13,7 +13,7 @@ from eshpc.runmode import fast_mode
 if TYPE_CHECKING:
     from eshpc.sim.trial_store import TrialStore
 
-__all__ = ["study_store", "mode_banner", "animation_path", "animation_bundle", "show_animation", "markdown_table", "table_markdown",
+__all__ = ["study_store", "mode_banner", "animation_path", "animation_bundle", "show_animation", "markdown_table", "glue_table", "table_markdown",
            "documented_at"]
 
 
@@ -118,6 +118,18 @@ def markdown_table(rows: Iterable[Mapping[str, Any]], columns: Sequence[str] | N
     from IPython.display import Markdown, display
 
     display(Markdown(table_markdown(rows, columns)))
+
+
+def glue_table(name: str, rows: Iterable[Mapping[str, Any]], columns: Sequence[str] | None = None) -> None:
+    """Glue a list of dicts as an HTML table under ``name`` (MyST-NB ``glue``, not displayed), so
+    that another page can paste the table this page computed (``{glue}`` with ``:doc:``): the
+    first page's verdict tables come from the chapters' cells of the same build."""
+    from IPython.display import HTML
+    from markdown_it import MarkdownIt
+    from myst_nb import glue
+
+    html = MarkdownIt("commonmark").enable("table").render(table_markdown(rows, columns))
+    glue(name, HTML(html), display=False)
 
 
 def documented_at(module: str, name: str) -> str:

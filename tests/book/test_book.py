@@ -84,6 +84,7 @@ def test_typed_number_check_can_fail():
             '<span class="math notranslate nohighlight">\\(x = 7.89\\)</span>, code <code>dt=0.02</code>, '
             'quoted 0.77 ms</p>'
             '<div class="cell"><div class="cell_output"><table><tr><td>9.99</td></tr></table></div></div>'
+            '<div class="output text_html"><table><tr><td>pasted from another page 8.88</td></tr></table></div>'
             '<table><tr><td>typed in a table 2.5</td></tr></table>'
             '<ul><li>typed in a list 3.25</li></ul>'
             '</article></body></html>')
@@ -165,6 +166,91 @@ def test_every_page_renders_its_figures_and_math(built_book):
             if name not in ("book/references",):
                 assert page.locator("main").inner_text().strip(), name
         browser.close()
+
+
+#: tables that may scroll sideways in the text column: {(page, text of the first header row): reason}.
+#: None today; a table that must scroll is listed here with the reason, any other that does fails.
+TABLES_THAT_MAY_SCROLL: dict[tuple[str, str], str] = {}
+
+#: for every table: the page, its first header row, and the widths of the element that scrolls it
+#: (the theme's ``pst-scrollable-table-container``, or the nearest ancestor that scrolls sideways)
+_TABLE_WIDTHS_JS = """() => Array.from(document.querySelectorAll('article table')).map(t => {
+  let w = t.parentElement;
+  while (w && w !== document.body && !['auto', 'scroll'].includes(getComputedStyle(w).overflowX)) w = w.parentElement;
+  if (!w || w === document.body) w = t.parentElement;
+  const row = t.querySelector('tr');
+  return {head: row ? row.innerText.replace(/\\s+/g, ' ').trim().slice(0, 80) : '',
+          scroll: w.scrollWidth, client: w.clientWidth, table: t.getBoundingClientRect().width};
+})"""
+_IMAGE_WIDTHS_JS = """() => { const a = document.querySelector('article').getBoundingClientRect();
+  return Array.from(document.querySelectorAll('article img')).map(i => {
+    const r = i.getBoundingClientRect(); return {src: i.getAttribute('src'), right: r.right, article: a.right}; }); }"""
+
+
+def test_every_table_fits_its_column(built_book):
+    """Pages a reader can see whole: at a laptop's 1280 px, no table scrolls sideways (its
+    scroll wrapper's content is no wider than the wrapper) unless listed above with its reason,
+    and no figure reaches past the text column (book/_static/eshpc.css)."""
+    sync_playwright = _browser()
+    pages = check_book.toc_files(ROOT / "_toc.yml")
+    too_wide, seen = [], 0
+    with sync_playwright() as p:
+        browser = _launch(p)
+        page = browser.new_page(viewport={"width": 1280, "height": 900})
+        for name in pages:
+            page.goto((built_book / f"{name}.html").as_uri())
+            page.wait_for_load_state("load")
+            for t in page.evaluate(_TABLE_WIDTHS_JS):
+                seen += 1
+                if t["scroll"] > t["client"] + 1 and (name, t["head"]) not in TABLES_THAT_MAY_SCROLL:
+                    too_wide.append(f"{name}: table '{t['head']}' is {t['scroll']} px in a {t['client']} px column")
+            too_wide += [f"{name}: image {i['src']} ends at {i['right']:.0f} px, past the column's {i['article']:.0f} px"
+                         for i in page.evaluate(_IMAGE_WIDTHS_JS) if i["right"] > i["article"] + 1]
+        browser.close()
+    assert seen > 20  # the pages' tables were found
+    assert not too_wide, "\n".join(too_wide)
+
+
+page_times = _tool("page_times")
+
+
+def test_page_times_reads_a_build_and_keeps_the_other_mode(tmp_path):
+    """tools/page_times.py: per-page times from the pickled Sphinx environment (MyST-NB's
+    exec_data), the mode from each page's banner; a FAST build leaves a recorded full run in
+    place; a mode never recorded shows as 'not measured' (no build needed: a made-up one)."""
+    import pickle
+    from types import SimpleNamespace
+
+    build = tmp_path / "_build"
+    (build / ".doctrees").mkdir(parents=True)
+    (build / "html" / "book").mkdir(parents=True)
+    env = SimpleNamespace(nb_metadata={
+        "book/a": {"exec_data": {"runtime": 12.34, "mtime": 1.7e9, "succeeded": True}},
+        "book/b": {"exec_data": {"runtime": 3.0, "mtime": 1.7e9, "succeeded": False}},   # failed: not a time
+        "book/c": {"exec_data": {"runtime": 5.0, "mtime": 1.7e9, "succeeded": True}},    # no banner: the build's mode
+        "book/d": {}})
+    (build / ".doctrees" / "environment.pickle").write_bytes(pickle.dumps(env))
+    banner = '<p class="admonition-title">FAST mode</p>'
+    for page, html in (("a", banner), ("b", banner), ("c", "<p>no banner</p>")):
+        (build / "html" / "book" / f"{page}.html").write_text(html)
+    out = tmp_path / "page_times.json"
+    out.write_text('{"format": "eshpc-page-times/1", "full": {"pages": {"book/a": 100.0}, "total": 100.0}}')
+    data = page_times.update(build, out)
+    assert data["FAST"]["pages"] == {"book/a": 12.3, "book/c": 5.0} and data["full"]["pages"] == {"book/a": 100.0}
+    rows = page_times.page_time_rows(page_times.load(out), ["book/a", "book/c", "book/d"])
+    assert rows == [{"page": "book/a", "full run": "100 s", "FAST run": "12 s"},
+                    {"page": "book/c", "full run": "not measured", "FAST run": "5.0 s"},
+                    {"page": "book/d", "full run": "not measured", "FAST run": "not measured"}]
+
+
+def test_page_times_of_the_built_book(built_book):
+    """The real build records a FAST time for every notebook page (the mechanism the first
+    page's table relies on exists in this MyST-NB)."""
+    measured = page_times.measure(built_book.parent)
+    notebooks = [p for p in check_book.toc_files(ROOT / "_toc.yml") if check_book.is_notebook(p)]
+    assert set(measured) == {"FAST"}, measured.keys()
+    assert set(measured["FAST"]["pages"]) == set(notebooks)
+    assert all(t > 0 for t in measured["FAST"]["pages"].values())
 
 
 # -- reuse and teaching -------------------------------------------------------------------
