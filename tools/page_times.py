@@ -63,9 +63,10 @@ def read_exec_data(build: Path) -> dict[str, dict]:
     return {doc: dict(m["exec_data"]) for doc, m in meta.items() if m.get("exec_data")}
 
 
-def _commit() -> str | None:
+def _commit(repo: Path = ROOT) -> str | None:
+    """The commit of the checkout that was built (the build directory's parent), not of this tool's."""
     try:
-        out = subprocess.run(["git", "-C", str(ROOT), "describe", "--always", "--dirty"], capture_output=True,
+        out = subprocess.run(["git", "-C", str(repo), "describe", "--always", "--dirty"], capture_output=True,
                              text=True, timeout=10)
         return out.stdout.strip() or None
     except (OSError, subprocess.SubprocessError):
@@ -90,7 +91,7 @@ def measure(build: Path) -> dict[str, dict]:
         entry = out.setdefault(mode, {"pages": {}, "mtime": 0.0})
         entry["pages"][doc] = round(float(data["runtime"]), 1)
         entry["mtime"] = max(entry["mtime"], float(data.get("mtime") or 0.0))
-    commit, cpus = _commit(), os.cpu_count()
+    commit, cpus = _commit(build.resolve().parent), os.cpu_count()
     for entry in out.values():
         entry["measured"] = _dt.datetime.fromtimestamp(entry.pop("mtime")).strftime("%Y-%m-%d %H:%M")
         entry.update(commit=commit, cpus=cpus, total=round(sum(entry["pages"].values()), 1))

@@ -37,7 +37,7 @@ if TYPE_CHECKING:
     from eshpc.sim.trial_store import TrialStore
     from collections.abc import Iterable, Sequence
 
-__all__ = ["FAULTS", "fault_flights", "OUTCOMES", "limit_map", "classify", "long_flight", "run_specs",
+__all__ = ["FAULTS", "fault_flights", "OUTCOMES", "limit_map", "classify", "long_flight", "long_flights", "run_specs",
            "detector_chatter"]
 
 #: name -> (sensor configuration, estimator options, solver fault) of each injected fault; the
@@ -227,6 +227,35 @@ def long_flight(controller: str = "es-hpc-mpc", minutes: float | None = None, st
     return LongFlightResult(controller, float(rec.t[-1]), float(np.abs(d[taut] - ref.params.l).max()) if taut.any() else 0.0,
                             float(np.abs(np.linalg.norm(rec.x[:, X.q], axis=1) - 1).max()), stat(first), stat(last),
                             rss0, _rss_mb(), rec_mb, payload_rmse(rec, ref), wall)
+
+
+def _long_flight_job(spec: dict) -> dict:
+    """One :func:`long_flight` as a JSON dict (a worker of :func:`long_flights`)."""
+    from dataclasses import asdict
+
+    r = long_flight(spec["controller"], minutes=spec["minutes"], state=spec["state"], speed=spec["speed"])
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(r).items()}
+
+
+def long_flights(controllers: Iterable[str] = ("geometric", "baseline", "es-hpc-mpc"), minutes: float | None = None,
+                 state: str = "ideal", speed: float = 2.0, jobs: int = 1,
+                 store: TrialStore | None = None) -> list[LongFlightResult]:
+    """:func:`long_flight` for each controller, over ``jobs`` processes (one flight per core, so
+    each one's step times are its own core's); with ``store`` the results are kept and reused
+    while the package's source is unchanged (:mod:`eshpc.sim.trial_store`), so a rebuild after a
+    prose edit does not fly half an hour again. The keys hold the controller, the minutes
+    (resolved: FAST and full differ), state and speed."""
+    from eshpc.sim.parallel import map_flights
+    from eshpc.study.flights import compile_controllers
+
+    minutes = fast_or_full(1.0, 10.0) if minutes is None else minutes
+    if not (isinstance(minutes, (int, float)) and math.isfinite(minutes) and minutes > 0):
+        raise ValueError(f"minutes must be a positive number, got {minutes!r}")
+    specs = [{"kind": "long-flight", "controller": c, "minutes": float(minutes), "state": state, "speed": float(speed)}
+             for c in controllers]
+    compile_controllers()
+    out = map_flights(_long_flight_job, specs, jobs=check_jobs(jobs), store=store)
+    return [LongFlightResult(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}) for d in out]
 
 
 def detector_chatter(*, amplitude: float = 0.01, frequency: float = 1.0, noise: float = 0.01,

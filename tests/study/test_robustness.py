@@ -98,3 +98,20 @@ def test_ungated_spurious_detections_degrade_the_flight_but_never_end_it():
     assert r["error"] is None and len(r["record"]) > 0
     assert abs(r["record"].t[-1] - 4.0) < 0.01
     assert r["estimator_ekf_failures"] > 0  # what went wrong is counted and reported
+
+
+@pytest.mark.slow
+def test_long_flights_in_parallel_equal_serial_and_are_reused_from_the_store(tmp_path):
+    from eshpc.sim.trial_store import TrialStore
+    from eshpc.study.robustness import long_flight, long_flights
+
+    store = TrialStore(tmp_path, "long-flights")
+    par = long_flights(("geometric", "baseline"), minutes=0.1, jobs=2, store=store)
+    ser = long_flight("baseline", minutes=0.1)
+    assert [r.controller for r in par] == ["geometric", "baseline"]
+    # the flight itself is deterministic; only the timing and memory fields differ between runs
+    assert par[1].payload_rmse_m == ser.payload_rmse_m and par[1].duration_s == ser.duration_s
+    assert par[1].max_taut_length_error_m == ser.max_taut_length_error_m
+    again = long_flights(("geometric", "baseline"), minutes=0.1, jobs=2, store=store)
+    assert again == par  # from the store: the same measured numbers, not a new flight
+    assert isinstance(again[0].step_ms_first_minute, tuple)
