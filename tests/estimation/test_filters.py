@@ -315,3 +315,21 @@ def test_imu_average_is_np_mean_of_the_samples(params):
         est._imu_sum, est._imu_n = None, 0
         assert np.array_equal(m[0:3], np.mean([s.gyro for s in samples], axis=0))
         assert np.array_equal(m[3:6], np.mean([s.accel for s in samples], axis=0))
+
+
+def test_a_non_finite_ekf_update_is_dropped_and_counted(params):
+    """A detection that makes the update non-finite is dropped (the prediction kept), counted in
+    ``failed_updates``, and the filter goes on."""
+    from eshpc.estimation.sensors import CameraSample
+
+    ekf = PayloadEKF(params)
+    ekf.reset(np.array([0.0, 0.0, -1.0]), np.zeros(3))
+    q, w = np.array([1.0, 0, 0, 0]), np.zeros(3)
+    good = np.array([0.0, 0.0, params.l * 0.9])
+    assert ekf.update(CameraSample(0.0, np.zeros(2), 10.0, good), np.zeros((3, 3)), q, w, 1) is None  # stored only
+    x0 = ekf.ekf.x.copy()
+    bad = CameraSample(1 / 30, np.zeros(2), 10.0, np.array([np.nan, 0.0, params.l]))
+    nis = ekf.update(bad, 1e-4 * np.eye(3), q, w, 1)
+    assert ekf.failed_updates == 1 and np.isnan(nis)
+    np.testing.assert_array_equal(ekf.ekf.x, x0)
+    assert np.all(np.isfinite(ekf.ekf.P))
