@@ -31,7 +31,7 @@ import scipy.linalg
 from filterpy.kalman import ExtendedKalmanFilter, MerweScaledSigmaPoints, UnscentedKalmanFilter
 from scipy.linalg.lapack import dpotrf as _dpotrf
 
-from eshpc.model.codegen import compiled
+from eshpc.model.codegen import compiled_once
 from eshpc.model.fastcall import NumpyFunction
 from eshpc.model.so3 import quat_to_rot, quat_to_rot_np
 from eshpc.params import SystemParams
@@ -64,17 +64,11 @@ _NEAR_PI = math.pi - 1e-6  # log_so3_batch hands rotations this close to pi to t
 # expressions, compiled to C and cached (:func:`eshpc.model.codegen.compiled`), and called through
 # NumpyFunction. They agree with the numpy code to floating-point round-off (summation order).
 
-_KERNELS: dict = {}
-
-
 def _kernel(key: tuple, build: Callable[[], ca.Function]) -> NumpyFunction:
     """A NumpyFunction (own buffers, so filters never share memory) of the compiled Function that
-    ``build()`` makes; built and compiled once per process and ``key``."""
-    fn = _KERNELS.get(key)
-    if fn is None:
-        fn, _ = compiled(build(), verbose=False)
-        _KERNELS[key] = fn
-    return NumpyFunction(fn)
+    ``build()`` makes; built and compiled once per process and ``key``
+    (:func:`eshpc.model.codegen.compiled_once`)."""
+    return NumpyFunction(compiled_once(("estimator",) + tuple(key), build)[0])
 
 
 def _mat3(A: list, B: list) -> list:

@@ -29,7 +29,7 @@ from pathlib import Path
 
 import casadi as ca
 
-__all__ = ["cache_dir", "compiled"]
+__all__ = ["cache_dir", "compiled", "compiled_once", "forget_compiled"]
 
 CFLAGS = ["-O2", "-fPIC", "-shared"]  # no -march=native: a cached library must run on any x86-64
 RECORD = ".sha256"  # the hash record of NAME.so is NAME.so.sha256
@@ -300,3 +300,27 @@ def compiled(fn: ca.Function, *, verbose: bool = True) -> tuple[ca.Function, dic
     if verbose:
         print(f"eshpc: built {so.name} in {info['build_s']:.1f} s", file=sys.stderr, flush=True)
     return ca.external(fn.name(), str(so)), info
+
+
+_LOADED: dict = {}  # key -> (compiled Function, its build info), this process's libraries
+_LOADED_MAX = 64  # a tuning study builds many MPC configurations: keep the memory bounded
+
+
+def compiled_once(key, build, *, verbose: bool = False) -> tuple[ca.Function, dict]:
+    """:func:`compiled` of ``build()`` (a function returning the CasADi Function), built, hashed
+    and loaded once per process and hashable ``key``: serialising a Function for its hash and
+    loading its library cost some 30 ms, which every controller or filter of a sweep would pay
+    again. Later calls return the same Function and a build info saying it was cached."""
+    hit = _LOADED.get(key)
+    if hit is not None:
+        return hit[0], {**hit[1], "cached": True, "build_s": 0.0}
+    fn, info = compiled(build(), verbose=verbose)
+    if len(_LOADED) >= _LOADED_MAX:
+        _LOADED.pop(next(iter(_LOADED)))
+    _LOADED[key] = (fn, dict(info))
+    return fn, info
+
+
+def forget_compiled() -> None:
+    """Drop this process's loaded libraries (:func:`compiled_once`); the disk cache stays."""
+    _LOADED.clear()

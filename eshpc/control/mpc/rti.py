@@ -26,7 +26,7 @@ from threadpoolctl import ThreadpoolController
 
 from eshpc.params import SystemParams
 from eshpc.state import NR, NU, NX, X
-from eshpc.model.codegen import compiled
+from eshpc.model.codegen import compiled_once
 from eshpc.control.mpc.ocp import MpcConfig, stage_function
 
 __all__ = ["RtiSolver", "QpFailure", "ACTIVE_SLACK_TOL"]
@@ -45,23 +45,11 @@ _PTOL = 1e-9
 _BLAS = ThreadpoolController()
 
 
-_STAGES: dict = {}  # (params, cfg, kind) -> (compiled N+1-stage Function, its build info)
-
-
 def _compiled_stages(params: SystemParams, cfg: MpcConfig, kind: str, verbose: bool) -> tuple:
     """The N + 1 stage linearisations as one compiled Function, loaded once per process and
-    configuration (hashing and loading the library cost some 30 ms, which a sweep's every
-    controller would pay again). Later solvers get the same Function and a build info saying
-    it was cached."""
-    key = (params, cfg, kind)
-    hit = _STAGES.get(key)
-    if hit is not None:
-        return hit[0], {**hit[1], "cached": True, "build_s": 0.0}
-    fn, info = compiled(stage_function(params, cfg, kind).map(cfg.N + 1, "serial"), verbose=verbose)
-    if len(_STAGES) >= 32:  # a tuning study builds many configurations: keep the memory bounded
-        _STAGES.pop(next(iter(_STAGES)))
-    _STAGES[key] = (fn, dict(info))
-    return fn, info
+    configuration (:func:`eshpc.model.codegen.compiled_once`)."""
+    return compiled_once(("rti-stages", params, cfg, kind),
+                         lambda: stage_function(params, cfg, kind).map(cfg.N + 1, "serial"), verbose=verbose)
 
 
 def _normalize_quaternions(Xp: np.ndarray) -> None:

@@ -130,10 +130,11 @@ def test_warm_started_qps_at_n40_agree_with_clarabel(params, ref):
 def test_compiled_stages_are_cached_on_disk_and_loaded_once_per_process(params, ref, tmp_path, monkeypatch):
     monkeypatch.setenv("ESHPC_CACHE", str(tmp_path))
     from eshpc.control.mpc import rti
+    from eshpc.model.codegen import forget_compiled
     rti.stage_function.cache_clear()
-    rti._STAGES.clear()
+    forget_compiled()
     a = EsHpcMpc(params, ref, MpcConfig(N=5), verbose=False)
-    rti._STAGES.clear()  # a new process: only the disk cache is left
+    forget_compiled()  # a new process: only the disk cache is left
     b = EsHpcMpc(params, ref, MpcConfig(N=5), verbose=False)
     c = EsHpcMpc(params, ref, MpcConfig(N=5), verbose=False)  # same process: the loaded library
     assert not a.solver.build_info["cached"] and b.solver.build_info["cached"] and c.solver.build_info["cached"]
