@@ -12,6 +12,7 @@ cache the Function is used as is (interpreted, several times slower), with a war
 from __future__ import annotations
 
 import atexit
+import ctypes
 import errno
 import fcntl
 import hashlib
@@ -29,7 +30,7 @@ from pathlib import Path
 
 import casadi as ca
 
-__all__ = ["cache_dir", "compiled", "compiled_once", "forget_compiled"]
+__all__ = ["cache_dir", "compiled", "compiled_once", "compiled_kernel", "forget_compiled"]
 
 CFLAGS = ["-O2", "-fPIC", "-shared"]  # no -march=native: a cached library must run on any x86-64
 RECORD = ".sha256"  # the hash record of NAME.so is NAME.so.sha256
@@ -217,22 +218,21 @@ class _BuildError(RuntimeError):
     pass
 
 
-def _build(fn: ca.Function, cc: str, so: Path) -> None:
-    """Generate and compile ``fn`` in a private temporary directory next to ``so``, then move the
-    library and its hash record into place (a failed build leaves no file behind)."""
+def _build(write_source, flags: list, cc: str, so: Path) -> None:
+    """Write the C source (``write_source(tmpdir)`` returns its path) and compile it in a private
+    temporary directory next to ``so``, then move the library and its hash record into place (a
+    failed build leaves no file behind)."""
     tmp = Path(tempfile.mkdtemp(prefix=".build-", dir=so.parent))
     try:
-        gen = ca.CodeGenerator(so.stem + ".c")
-        gen.add(fn)
-        csrc = gen.generate(str(tmp) + os.sep)
+        csrc = str(write_source(tmp))
         lib = tmp / so.name
-        proc = subprocess.run([cc, *CFLAGS, csrc, "-o", str(lib), "-lm"], check=False, capture_output=True, text=True)
+        proc = subprocess.run([cc, *flags, csrc, "-o", str(lib), "-lm"], check=False, capture_output=True, text=True)
         if proc.returncode != 0 or not lib.is_file():
             last = ([ln for ln in proc.stderr.splitlines() if ln.strip()] or [f"exit status {proc.returncode}"])[-1]
             raise _BuildError(f"{Path(cc).name}: {last.strip()[:300]}")
         os.chmod(lib, 0o700)  # whatever the umask: a group-writable library would be refused
         with open(lib, "rb") as f:
-            record = {"library": so.name, "sha256": _sha256(f), "casadi": ca.__version__, "cflags": CFLAGS}
+            record = {"library": so.name, "sha256": _sha256(f), "casadi": ca.__version__, "cflags": flags}
         rec = tmp / (so.name + RECORD)
         with os.fdopen(os.open(rec, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600), "w") as f:
             json.dump(record, f)
@@ -242,11 +242,49 @@ def _build(fn: ca.Function, cc: str, so: Path) -> None:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-def _load(fn: ca.Function, so: Path) -> ca.Function | None:
+def _cached_library(name: str, label: str, write_source, flags: list, load, info: dict, verbose: bool):
+    """``load(path)`` of the library ``name`` in the (trusted) cache, built first from
+    ``write_source`` if it is absent, damaged or unloadable; ``(None, why)`` when it cannot be had.
+    ``info`` gets ``cached``, ``build_s`` and ``path``."""
+    d = cache_dir()
+    why = _unsafe(d)
+    if why:
+        private = _private_dir()
+        if private is None:
+            return None, f"not using the compile cache {d} ({why}) and no private directory could be made"
+        _warn(f"eshpc: not using the compile cache {d} ({why}): using the private directory {private} instead")
+        d = private
+    so = d / name
+    info["path"] = str(so)
+    if _check(so) is None and (lib := load(so)) is not None:
+        info["cached"] = True
+        return lib, None
+    cc = shutil.which(os.environ.get("CC", "gcc"))
+    if cc is None:
+        return None, "no C compiler found (set CC or install gcc)"
     try:
-        return ca.external(fn.name(), str(so))
-    except RuntimeError:
-        return None
+        _make_dir(d)
+        waiting = f"eshpc: waiting for another process compiling {label} ..." if verbose else None
+        with _lock(d / (name + ".lock"), waiting):
+            why = _check(so)
+            if why is None and (lib := load(so)) is not None:  # built while we waited
+                info["cached"] = True
+                return lib, None
+            if why:
+                _warn(f"eshpc: not loading {so} ({why}): rebuilding it")
+            if verbose:
+                print(f"eshpc: compiling {label} to C once (cached in {d}) ...", file=sys.stderr, flush=True)
+            start = time.perf_counter()
+            _build(write_source, flags, cc, so)
+            info["build_s"] = time.perf_counter() - start
+    except _BuildError as e:
+        return None, f"compiling {label} failed ({e})"
+    except OSError as e:
+        return None, f"cannot write the compile cache {d} ({e.strerror or e})"
+    if verbose:
+        print(f"eshpc: built {so.name} in {info['build_s']:.1f} s", file=sys.stderr, flush=True)
+    lib = load(so)
+    return (lib, None) if lib is not None else (None, f"the freshly built {so.name} does not load")
 
 
 def compiled(fn: ca.Function, *, verbose: bool = True) -> tuple[ca.Function, dict]:
@@ -255,51 +293,90 @@ def compiled(fn: ca.Function, *, verbose: bool = True) -> tuple[ca.Function, dic
     key_src = fn.serialize() + ca.__version__ + " ".join(CFLAGS)
     key = hashlib.sha256(key_src.encode()).hexdigest()[:16]
     name = f"{fn.name()}_{key}.so"
-    d = cache_dir()
-    info = {"cached": False, "build_s": 0.0, "path": str(d / name)}
+    info = {"cached": False, "build_s": 0.0, "path": str(cache_dir() / name)}
 
-    def interpreted(why: str):
-        warnings.warn(f"eshpc: {why}: {_INTERPRETED}", RuntimeWarning, stacklevel=3)
+    def write(tmp: Path) -> str:
+        gen = ca.CodeGenerator(Path(name).stem + ".c")
+        gen.add(fn)
+        return gen.generate(str(tmp) + os.sep)
+
+    lib, why = _cached_library(name, fn.name(), write, CFLAGS, lambda so: _load_named(fn.name(), so), info, verbose)
+    if lib is None:
+        warnings.warn(f"eshpc: {why}: {_INTERPRETED}", RuntimeWarning, stacklevel=2)
         info["interpreted"] = True
         return fn, info
+    return lib, info
 
-    why = _unsafe(d)
-    if why:
-        private = _private_dir()
-        if private is None:
-            return interpreted(f"not using the compile cache {d} ({why}) and no private directory could be made")
-        _warn(f"eshpc: not using the compile cache {d} ({why}): using the private directory {private} instead")
-        d = private
-    so = d / name
-    info["path"] = str(so)
-    if _check(so) is None and (lib := _load(fn, so)) is not None:
-        info["cached"] = True
-        return lib, info
-    cc = shutil.which(os.environ.get("CC", "gcc"))
-    if cc is None:
-        return interpreted("no C compiler found (set CC or install gcc)")
+
+def _load_named(fname: str, so: Path) -> ca.Function | None:
     try:
-        _make_dir(d)
-        waiting = f"eshpc: waiting for another process compiling {fn.name()} ..." if verbose else None
-        with _lock(d / (name + ".lock"), waiting):
-            why = _check(so)
-            if why is None and (lib := _load(fn, so)) is not None:  # built while we waited
-                info["cached"] = True
-                return lib, info
-            if why:
-                _warn(f"eshpc: not loading {so} ({why}): rebuilding it")
-            if verbose:
-                print(f"eshpc: compiling {fn.name()} to C once (cached in {d}) ...", file=sys.stderr, flush=True)
-            start = time.perf_counter()
-            _build(fn, cc, so)
-            info["build_s"] = time.perf_counter() - start
-    except _BuildError as e:
-        return interpreted(f"compiling {fn.name()} failed ({e})")
-    except OSError as e:
-        return interpreted(f"cannot write the compile cache {d} ({e.strerror or e})")
-    if verbose:
-        print(f"eshpc: built {so.name} in {info['build_s']:.1f} s", file=sys.stderr, flush=True)
-    return ca.external(fn.name(), str(so)), info
+        return ca.external(fname, str(so))
+    except RuntimeError:
+        return None
+
+
+#: flags of the hand-written kernels (condense.c): vectorised for this CPU (the library's name
+#: carries a hash of the CPU's identity, :func:`_cpu_identity`); without -march=native if the
+#: compiler refuses it
+KERNEL_CFLAGS = ["-O3", "-march=native", "-fPIC", "-shared"]
+
+
+def _cpu_identity() -> str:
+    """What -march=native compiles for: the CPU's model and feature flags (Linux), else the
+    platform's machine and processor names."""
+    import platform
+
+    try:
+        with open("/proc/cpuinfo") as f:
+            lines = [ln for ln in f.read().split("\n\n")[0].splitlines()
+                     if ln.split(":")[0].strip() in ("vendor_id", "model name", "flags", "Features", "CPU part")]
+        if lines:
+            return "\n".join(lines)
+    except OSError:
+        pass
+    return f"{platform.machine()} {platform.processor()}"
+
+
+def compiled_kernel(source: Path, *, verbose: bool = False) -> tuple[ctypes.CDLL | None, dict]:
+    """The C source file ``source`` (part of the package) compiled and cached like a CasADi
+    Function (named by a hash of the source and flags, its SHA-256 checked before each load),
+    loaded with ctypes; ``(None, info)`` with ``info['why']`` when it cannot be had (no compiler,
+    no private cache), for the caller to fall back to its numpy code. Loaded once per process."""
+    source = Path(source)
+    text = source.read_bytes()
+    hit = _KERNELS.get(source)
+    if hit is not None:
+        return hit, {"cached": True, "build_s": 0.0, "path": str(hit._name)}
+    for flags in (KERNEL_CFLAGS, [f for f in KERNEL_CFLAGS if not f.startswith("-march")]):
+        key = hashlib.sha256(text + " ".join(flags).encode() + _cpu_identity().encode()).hexdigest()[:16]
+        lib, info = _kernel_library(source, text, f"{source.stem}_{key}.so", flags, verbose)
+        if lib is not None:
+            _KERNELS[source] = lib
+            break
+    return lib, info
+
+
+def _kernel_library(source: Path, text: bytes, name: str, flags: list, verbose: bool):
+    info = {"cached": False, "build_s": 0.0, "path": str(cache_dir() / name)}
+
+    def write(tmp: Path) -> Path:
+        dst = tmp / (Path(name).stem + ".c")
+        dst.write_bytes(text)
+        return dst
+
+    def load(so: Path):
+        try:
+            return ctypes.CDLL(str(so))
+        except OSError:
+            return None
+
+    lib, why = _cached_library(name, source.name, write, flags, load, info, verbose)
+    if lib is None:
+        info["why"] = why
+    return lib, info
+
+
+_KERNELS: dict = {}  # source path -> ctypes.CDLL, this process's loaded kernels
 
 
 _LOADED: dict = {}  # key -> (compiled Function, its build info), this process's libraries

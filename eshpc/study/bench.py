@@ -161,6 +161,9 @@ def run_bench(quick: bool = False, progress: bool = True) -> dict:
                                                   "processor": platform.processor() or platform.machine()},
               "environment": environment_info(), "flight": "Lissajous 2.4 m/s, 0.6 N payload push, "
                                                             f"{duration:.0f} s at 150 Hz"}
+    from eshpc.control.mpc.rti import condensing_path
+
+    result["condensing"] = condensing_path()
     with tempfile.TemporaryDirectory() as cache:
         log("bench: first build (empty cache) ...")
         result["first_build_s"] = _startup(cache)
@@ -186,7 +189,7 @@ def run_bench(quick: bool = False, progress: bool = True) -> dict:
 def format_bench(r: dict) -> str:
     """The result of :func:`run_bench` as a plain-text report."""
     lines = [f"machine: {r['machine']['platform']}, {r['machine']['cpus']} CPUs; budget {r['budget_ms']:.2f} ms (150 Hz); run it on an otherwise idle machine",
-             f"flight: {r['flight']}",
+             f"flight: {r['flight']}; condensing: {r.get('condensing', '?')}",
              f"first build (empty cache): {r['first_build_s']:.1f} s; cached start: {r['cached_start_s']:.1f} s", "",
              f"{'controller':14s} {'median':>8s} {'p95':>8s} {'p99':>8s} {'max':>8s}   linearize condense  QP   [ms]"]
     for name, s in r["controllers"].items():

@@ -320,3 +320,36 @@ def test_a_build_leaves_the_working_directory_alone(cache, tmp_path, monkeypatch
     assert not info["cached"] and info["build_s"] > 0
     _assert_computes(c)
     assert moves == [] and os.getcwd() == str(work) and list(work.iterdir()) == []
+
+
+# -- hand-written kernels (condense.c) go through the same checks ---------------------------
+
+def _kernel_info(source):
+    lib, info = codegen.compiled_kernel(Path(source))
+    return {**info, "loaded": lib is not None}
+
+
+def test_a_damaged_or_planted_kernel_is_rebuilt_not_loaded(cache, tmp_path, monkeypatch):
+    """The C kernel's library is named by its source, flags and CPU, hash-recorded at build, and
+    refused (rebuilt) when its bytes differ; a kernel that cannot be built is reported, not loaded."""
+    src = tmp_path / "twice.c"
+    src.write_text("double eshpc_twice(double x) { return 2.0 * x; }\n")
+    first = _in_child(_kernel_info, src)
+    assert first["loaded"] and not first["cached"]
+    so = Path(first["path"])
+    assert so.parent == cache and json.loads(so.with_name(so.name + ".sha256").read_text())["sha256"] == _sha(so)
+    assert _in_child(_kernel_info, src)["cached"]  # a later process loads the checked file
+    so.write_bytes(os.urandom(so.stat().st_size))  # damaged (or replaced by someone else)
+    bad = _sha(so)
+    monkeypatch.setattr(codegen, "_KERNELS", {})
+    with pytest.warns(RuntimeWarning, match="differs from the one recorded at build time"):
+        lib, info = codegen.compiled_kernel(src)
+    assert not info["cached"] and _sha(so) != bad
+    import ctypes
+    lib.eshpc_twice.restype, lib.eshpc_twice.argtypes = ctypes.c_double, [ctypes.c_double]
+    assert lib.eshpc_twice(1.25) == 2.5
+    broken = tmp_path / "broken.c"
+    broken.write_text("this is not C\n")
+    lib, info = codegen.compiled_kernel(broken)
+    assert lib is None and "compiling broken.c failed" in info["why"]
+    assert not list(cache.glob("broken_*.so"))

@@ -2,13 +2,15 @@
 
 Per call: shift the previous plan by the time that has passed (warm start), evaluate all
 N + 1 stage linearisations in one compiled CasADi call, condense the multiple-shooting QP
-onto the inputs and slacks in numpy, solve it with DAQP (a dual active-set solver for
-dense QPs, warm-started from the previous active set), and apply the first input.
+onto the inputs and slacks, solve it with DAQP (a dual active-set solver for dense QPs,
+warm-started from the previous active set), and apply the first input.
 
 Condensing is O(N^2) on preallocated buffers whose upper block triangle stays zero: a
-forward sweep for the state sensitivities (one matmul per node) and a backward sweep of
-23 x 23 cost-to-go matrices on the state augmented with a constant 1, from which the
-condensed Hessian and gradient come in two batched products. The condensed QP is handed to
+forward sweep for the state sensitivities and a backward sweep of 23 x 23 cost-to-go
+matrices on the state augmented with a constant 1, from which the condensed Hessian and
+gradient follow. The sweeps run in one call of a small C kernel (``condense.c``, compiled
+once for this CPU and cached like the CasADi code), or in numpy where no C compiler is
+found (``condensing='numpy'``, the reference the kernel is tested against). The condensed QP is handed to
 DAQP in least-distance form (its Hessian factorised by LAPACK here, DAQP gets H = I), which
 is the same QP with the same constraints; only the solution is mapped back.
 
@@ -17,7 +19,10 @@ QP variables: w = [du_0 .. du_{N-1} (4N), d_clf_0 .. d_clf_{N-1} (N), d_cbf_1 ..
 
 from __future__ import annotations
 
+import ctypes
 import time
+import warnings
+from pathlib import Path
 
 import daqp
 import numpy as np
@@ -26,12 +31,13 @@ from threadpoolctl import ThreadpoolController
 
 from eshpc.params import SystemParams
 from eshpc.state import NR, NU, NX, X
-from eshpc.model.codegen import compiled_once
+from eshpc.model.codegen import compiled_kernel, compiled_once
 from eshpc.control.mpc.ocp import MpcConfig, stage_function
 
-__all__ = ["RtiSolver", "QpFailure", "ACTIVE_SLACK_TOL"]
+__all__ = ["RtiSolver", "QpFailure", "ACTIVE_SLACK_TOL", "condensing_path"]
 
 _INF = 1e30
+_KERNEL_SOURCE = Path(__file__).with_name("condense.c")
 #: a CLF / CBF row counts as active when its dual is nonzero or its slack exceeds this (in the
 #: row's own scaled units: each row is divided by the norm of its input gradient)
 ACTIVE_SLACK_TOL = 1e-6
@@ -50,6 +56,11 @@ def _compiled_stages(params: SystemParams, cfg: MpcConfig, kind: str, verbose: b
     configuration (:func:`eshpc.model.codegen.compiled_once`)."""
     return compiled_once(("rti-stages", params, cfg, kind),
                          lambda: stage_function(params, cfg, kind).map(cfg.N + 1, "serial"), verbose=verbose)
+
+
+def condensing_path() -> str:
+    """'c' if the compiled condensing kernel is available here (built or cached), else 'numpy'."""
+    return "c" if compiled_kernel(_KERNEL_SOURCE)[0] is not None else "numpy"
 
 
 def _normalize_quaternions(Xp: np.ndarray) -> None:
@@ -72,7 +83,10 @@ class RtiSolver:
     """
 
     def __init__(self, params: SystemParams, cfg: MpcConfig, kind: str, *, constrain_clf: bool | None = None,
-                 constrain_cbf: bool | None = None, verbose: bool = True, warm_start: bool = True):
+                 constrain_cbf: bool | None = None, verbose: bool = True, warm_start: bool = True,
+                 condensing: str = "auto"):
+        if condensing not in ("auto", "c", "numpy"):
+            raise ValueError(f"condensing must be 'auto', 'c' or 'numpy', got {condensing!r}")
         self.params, self.cfg, self.kind = params, cfg, kind
         self.warm_start = warm_start
         self.keep_qp = False  # keep the last QP's data (for checking it with another solver)
@@ -149,6 +163,8 @@ class RtiSolver:
         self.U = None  # (N, 4) predicted inputs
         self._sense = None
         self.last = {}
+        self._kernel = None if condensing == "numpy" else self._condense_kernel(condensing == "c", verbose)
+        self.condensing = "numpy" if self._kernel is None else "c"
 
     def reset(self) -> None:
         """Forget the plan (the next solve needs :meth:`initialize` first)."""
@@ -207,8 +223,6 @@ class RtiSolver:
         self._in[4][:] = float(s)
         self._trigger()
         o = self._out
-        xn = o[0]
-        g = o[3]
         clf, clf_x, clf_u = o[5], o[6].reshape(n1, NX), o[7].reshape(n1, NU)
         cbf, cbf_x, V, h = o[8], o[9].reshape(n1, NX), o[10], o[11]
         t1 = time.perf_counter()
@@ -216,34 +230,11 @@ class RtiSolver:
         # Z[k] = [S_k; e_0] with S_k = [m_k | Su_k] (22 x 1+4N) and e_0 the constant row that
         # carries the affine terms. Only the lower block triangle is ever written (columns of
         # du_j, j < k, at node k), so the rest stays zero without re-zeroing. Forward sweep:
-        # one small matmul per node; backward sweep: 23 x 23 products, independent of N.
+        # one small matmul per node; backward sweep: 23 x 23 products, linear in N.
         nu, nw = NU * N, self.nw
-        At = o[1].reshape(n1, NX, NX)  # At[k] = A_k^T (C-contiguous)
-        Bt = o[2].reshape(n1, NU, NX)  # Bt[k] = B_k^T
-        Hc = o[4].reshape(n1, NX, NX)  # symmetric
-        Z, AD, W, P, tmp, wt = self._Z, self._AD, self._W, self._P, self._tmp, self._wt
-        Z[0, :NX, 0] = x0 - self.X[0]
-        self._Bblk[:] = Bt[:N].transpose(0, 2, 1)
-        AD[:, :NX, :NX] = At[:N].transpose(0, 2, 1)
-        AD[:, :NX, NX] = xn[:N] - self.X[1:]
-        np.multiply(Hc, wt[:, None, None], out=W[:, :NX, :NX])
-        np.multiply(g, wt[:, None], out=W[:, :NX, NX])
-        W[:, NX, :NX] = W[:, :NX, NX]
-        for k in range(N):  # S_{k+1} = [A_k | d_k] [S_k; e_0]
-            c = 1 + NU * k
-            np.matmul(AD[k, :NX], Z[k, :, :c], out=Z[k + 1, :NX, :c])
-        # backward: P_k = W_k + A~_k^T P_{k+1} A~_k on the augmented state [x; 1]
-        # (A~ = [[A, d], [0, 1]], W = w [[H, g], [g^T, 0]]), linear in N
-        P[N] = W[N]
-        for k in range(N - 1, 0, -1):
-            np.matmul(P[k + 1], AD[k], out=tmp)
-            np.matmul(AD[k].T, tmp, out=P[k])
-            P[k] += W[k]
-        # [q_i | Q_i,0..i] = B_i^T P_{i+1} [S_{i+1}; e_0] (the upper block triangle comes out zero)
-        PB = np.matmul(Bt[:N], P[1:, :NX, :])  # (N, 4, 23) = B_i^T P_{i+1}[:22, :]
-        np.matmul(PB, Z[1:], out=self._Qbuf)
+        self._condense(o, x0)
         Qb = self._Qbuf.reshape(nu, 1 + nu)
-        S = Z[:, :NX, :]
+        S = self._Z[:, :NX, :]
         Q = Qb[:, 1:]  # lower block triangle; the Cholesky factorisation reads only the lower triangle
         self._Qdiag += self._rd
         q = Qb[:, 0] + self._rw * (self.U - UREF).ravel()
@@ -338,6 +329,79 @@ class RtiSolver:
         }
         return self.U[0].copy()
 
+    def _condense(self, o, x0) -> None:
+        """Fill ``_Z`` (the state sensitivities [S_k; e_0]) and ``_Qbuf`` ([q | Q] of the
+        condensed QP, lower block triangle) from the stage outputs ``o``: by the compiled
+        kernel (``condense.c``) when it is available, else by :meth:`_condense_numpy`."""
+        if self._kernel is not None:
+            self._kernel(o, x0)
+        else:
+            self._condense_numpy(o, x0)
+
+    def _condense_kernel(self, required: bool, verbose: bool):
+        """``kernel(o, x0)``: the compiled ``condense.c`` bound to this solver's buffers, or None
+        (with a warning) when it cannot be built; ``required`` makes that an error instead."""
+        lib, info = compiled_kernel(_KERNEL_SOURCE, verbose=verbose)
+        if lib is None:
+            msg = f"eshpc: the compiled condensing kernel is not available ({info['why']}); using numpy"
+            if required:
+                raise RuntimeError(msg.replace("; using numpy", ""))
+            warnings.warn(msg, RuntimeWarning, stacklevel=3)
+            return None
+        fn = lib.eshpc_condense
+        fn.restype = ctypes.c_int
+        fn.argtypes = [ctypes.c_int] * 3 + [ctypes.c_void_p] * 12
+        N = self.cfg.N
+        n = NX + 1
+        self._work = np.zeros(3 * n * n + NU * n)
+        self._x0 = np.zeros(NX)
+        o = self._out
+        if not all(a.flags.c_contiguous and a.dtype == np.float64
+                   for a in (*o[:5], self._in[0], self._wt, self._Z, self._P, self._Qbuf, self._work)):
+            raise RuntimeError("RtiSolver: a condensing buffer is not a C-contiguous float64 array")
+        ptr = [a.ctypes.data for a in (o[1], o[2], o[4], o[3], o[0], self._in[0], self._x0, self._wt, self._Z,
+                                       self._P, self._Qbuf, self._work)]
+        x0buf = self._x0
+
+        def kernel(o_, x0) -> None:  # o_ is self._out, whose pointers are bound above
+            x0buf[:] = x0
+            if fn(N, NX, NU, *ptr) != 0:
+                raise QpFailure("condensing kernel rejected its dimensions")
+
+        return kernel
+
+    def _condense_numpy(self, o, x0) -> None:
+        """The condensing sweeps in numpy (the reference for the compiled kernel, and the path
+        used without a C compiler)."""
+        N = self.cfg.N
+        n1 = N + 1
+        xn, g = o[0], o[3]
+        At = o[1].reshape(n1, NX, NX)  # At[k] = A_k^T (C-contiguous)
+        Bt = o[2].reshape(n1, NU, NX)  # Bt[k] = B_k^T
+        Hc = o[4].reshape(n1, NX, NX)  # symmetric
+        Z, AD, W, P, tmp, wt = self._Z, self._AD, self._W, self._P, self._tmp, self._wt
+        Z[0, :NX, 0] = x0 - self.X[0]
+        self._Bblk[:] = Bt[:N].transpose(0, 2, 1)
+        AD[:, :NX, :NX] = At[:N].transpose(0, 2, 1)
+        AD[:, :NX, NX] = xn[:N] - self.X[1:]
+        np.multiply(Hc, wt[:, None, None], out=W[:, :NX, :NX])
+        np.multiply(g, wt[:, None], out=W[:, :NX, NX])
+        W[:, NX, :NX] = W[:, :NX, NX]
+        for k in range(N):  # S_{k+1} = [A_k | d_k] [S_k; e_0]
+            c = 1 + NU * k
+            np.matmul(AD[k, :NX], Z[k, :, :c], out=Z[k + 1, :NX, :c])
+        # backward: P_k = W_k + A~_k^T P_{k+1} A~_k on the augmented state [x; 1]
+        # (A~ = [[A, d], [0, 1]], W = w [[H, g], [g^T, 0]]), linear in N
+        P[N] = W[N]
+        for k in range(N - 1, 0, -1):
+            np.matmul(P[k + 1], AD[k], out=tmp)
+            np.matmul(AD[k].T, tmp, out=P[k])
+            P[k] += W[k]
+        # [q_i | Q_i,0..i] = B_i^T P_{i+1} [S_{i+1}; e_0] (the upper block triangle comes out zero)
+        PB = np.matmul(Bt[:N], P[1:, :NX, :])  # (N, 4, 23) = B_i^T P_{i+1}[:22, :]
+        np.matmul(PB, Z[1:], out=self._Qbuf)
+
+    # -- warm start of the active set ------------------------------------------------
     def _warm_sense(self, m: int):
         """The previous active set, moved by the whole stages the plan was shifted (the last
         stage's entries held), or None (cold start)."""

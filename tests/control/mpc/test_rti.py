@@ -86,13 +86,16 @@ def _dense_condensing(solver, x0, UREF):
     return Q, q
 
 
+@pytest.mark.parametrize("condensing", ["c", "numpy"])
 @pytest.mark.parametrize("kind", ["es-hpc-mpc", "baseline"])
-def test_condensing_matches_the_dense_formula(params, ref, kind):
-    """The O(N^2) sweeps give the textbook condensed QP, also after many steps (the buffers'
-    upper block triangle is never written and must stay zero)."""
+def test_condensing_matches_the_dense_formula(params, ref, kind, condensing):
+    """The O(N^2) sweeps (the compiled kernel and the numpy code) give the textbook condensed
+    QP, also after many steps (the buffers' upper block triangle is never written and must stay
+    zero). N = 7 leaves column blocks of every width the kernel has (8, 4 and single columns)."""
     from eshpc.control.mpc import BaselineMpc, MpcConfig
     cls = EsHpcMpc if kind == "es-hpc-mpc" else BaselineMpc
-    c = cls(params, ref, MpcConfig(N=7), verbose=False)
+    c = cls(params, ref, MpcConfig(N=7), verbose=False, condensing=condensing)
+    assert c.solver.condensing == condensing
     c.solver.keep_qp = True
     checked = []
     orig = c.solver.solve
@@ -140,3 +143,52 @@ def test_compiled_stages_are_cached_on_disk_and_loaded_once_per_process(params, 
     assert not a.solver.build_info["cached"] and b.solver.build_info["cached"] and c.solver.build_info["cached"]
     assert c.solver._fn is b.solver._fn and a.solver._fn is not b.solver._fn
     assert len(list(tmp_path.glob("*eshpc_stage_*.so"))) == 1
+
+
+@pytest.mark.parametrize("N", [2, 3, 5, 12])
+def test_the_condensing_kernel_equals_the_numpy_sweeps_on_random_stages(params, N):
+    """Random dense stage data with random exact zeros (the kernel skips zero coefficients):
+    the compiled sweeps and the numpy ones agree to rounding, for horizons whose column counts
+    hit every block width."""
+    from eshpc.control.mpc.rti import RtiSolver
+
+    sv = RtiSolver(params, MpcConfig(N=N), "es-hpc-mpc", verbose=False, condensing="c")
+    rng = np.random.default_rng(N)
+    for _ in range(3):
+        for o in sv._out[:5]:
+            o[:] = rng.normal(size=o.shape) * (rng.random(o.shape) > 0.3)
+        H = sv._out[4].reshape(N + 1, 22, 22)
+        H[:] = H + H.transpose(0, 2, 1)  # the stage Hessians are symmetric
+        sv.X = rng.normal(size=(N + 1, 22))
+        sv._in[0][:] = sv.X
+        x0 = rng.normal(size=22)
+        sv._Z[:, :22, :] = 0.0
+        sv._Qbuf[:] = 0.0
+        sv._condense_numpy(sv._out, x0)
+        Z, Q = sv._Z.copy(), sv._Qbuf.copy()
+        # the kernel must write every (nonzero) entry it is responsible for and leave the zero
+        # upper block triangle alone: everything else starts as NaN
+        sv._Z[:, :22, :] = np.where(Z[:, :22, :] == 0, 0.0, np.nan)
+        sv._Qbuf[:] = np.where(Q == 0, 0.0, np.nan)
+        sv._kernel(sv._out, x0)
+        assert np.allclose(sv._Z, Z, rtol=1e-12, atol=1e-12 * np.abs(Z).max())
+        assert np.allclose(sv._Qbuf, Q, rtol=1e-12, atol=1e-12 * np.abs(Q).max())
+
+
+@pytest.mark.filterwarnings("ignore:eshpc.*interpreted CasADi Function:RuntimeWarning")  # the stages, too
+def test_without_a_compiler_the_numpy_condensing_is_used(params, tmp_path, monkeypatch):
+    """No C compiler (and nothing cached): a warning, the numpy sweeps, the same QP; asking
+    for the kernel explicitly is then an error that says why."""
+    from eshpc.control.mpc.rti import RtiSolver
+    from eshpc.model import codegen
+
+    monkeypatch.setattr(codegen, "_KERNELS", {})
+    monkeypatch.setenv("ESHPC_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setenv("CC", "no-such-compiler-eshpc")
+    with pytest.warns(RuntimeWarning, match="condensing kernel is not available .*no C compiler"):
+        sv = RtiSolver(params, MpcConfig(N=3), "baseline", verbose=False)
+    assert sv.condensing == "numpy"
+    with pytest.raises(RuntimeError, match="no C compiler"):
+        RtiSolver(params, MpcConfig(N=3), "baseline", verbose=False, condensing="c")
+    with pytest.raises(ValueError, match="condensing must be"):
+        RtiSolver(params, MpcConfig(N=3), "baseline", verbose=False, condensing="fortran")
