@@ -26,6 +26,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 book: $(STAMP)
+	ESHPC_BOOK_BUILD=1 $(PY) tools/book_cache.py _build
 	ESHPC_BOOK_BUILD=1 $(VENV)/bin/jupyter-book build . --all -W --keep-going
 	$(PY) tools/check_book.py _build/html
 
@@ -40,7 +41,7 @@ pdf: $(STAMP)
 	@test -s _build/latex/eshpc.pdf && echo "PDF: _build/latex/eshpc.pdf"
 
 test: $(STAMP)
-	$(PY) -m pytest
+	$(PY) -m pytest -n auto --dist loadgroup
 
 clean:
 	rm -rf _build book/_static/anim

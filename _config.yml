@@ -7,7 +7,10 @@ only_build_toc_files: true
 exclude_patterns: [".pytest_cache/*", ".hypothesis/*", ".ci/*", ".venv/*", "_build/*", "tests/*", "figures/*", "README.md", "**/.ipynb_checkpoints", "tools/*"]
 
 execute:
-  execute_notebooks: force
+  # A page is executed again only when its code cells change; tools/book_cache.py (run by
+  # `make book` first) empties this cache whenever anything else the outputs depend on changed:
+  # the eshpc package, dependencies, FAST/full mode, any page's code, the files pages read.
+  execute_notebooks: cache
   timeout: 1800            # the full-size pages run long sweeps; FAST pages take seconds
   raise_on_error: true     # a failing cell fails the build
   allow_errors: false

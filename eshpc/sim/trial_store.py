@@ -31,11 +31,12 @@ DEPENDENCIES = ("casadi", "numpy", "scipy", "filterpy", "daqp")
 
 @functools.lru_cache(maxsize=1)
 def code_hash() -> str:
-    """SHA-256 of the package's source: the relative path and bytes of every ``.py`` file of eshpc
-    and of its data files (``data/*.json``: the tuned configurations flights may load)."""
+    """SHA-256 of the package's source: the relative path and bytes of every ``.py`` and ``.c``
+    file of eshpc (the condensing kernel) and of its data files (``data/*.json``: the tuned
+    configurations flights may load)."""
     root = Path(__file__).resolve().parents[1]
     h = hashlib.sha256()
-    for path in sorted([*root.rglob("*.py"), *root.glob("data/*.json")]):
+    for path in sorted([*root.rglob("*.py"), *root.rglob("*.c"), *root.glob("data/*.json")]):
         h.update(str(path.relative_to(root)).encode())
         h.update(b"\0")
         h.update(path.read_bytes())

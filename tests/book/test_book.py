@@ -30,13 +30,14 @@ def _tool(name: str):
 
 check_book = _tool("check_book")
 
-pytestmark = [pytest.mark.book, pytest.mark.slow]
+# one xdist group: with ``pytest -n``, every test of the built book runs on the worker that built it
+pytestmark = [pytest.mark.book, pytest.mark.slow, pytest.mark.xdist_group("built-book")]
 
 
 @pytest.fixture(scope="session")
 def book_cache(tmp_path_factory) -> Path:
     """The compiled-function cache of this session's book build (empty at its start, as on a
-    fresh machine); the downloaded-notebook run reuses what the build compiled."""
+    fresh machine)."""
     return tmp_path_factory.mktemp("eshpc-cache")
 
 
@@ -305,39 +306,18 @@ def test_solutions_are_hidden_until_clicked(built_book):
         browser.close()
 
 
-def _execute_notebook(name: str, nb, workdir: Path, env: dict) -> str | None:
-    """Run a downloaded notebook in a fresh kernel; None if it ran, else the error."""
-    from nbclient import NotebookClient
-    from nbclient.exceptions import CellExecutionError
-
-    try:
-        NotebookClient(nb, timeout=900, kernel_name="python3",
-                       resources={"metadata": {"path": str(workdir)}}).execute(env=env)
-    except CellExecutionError as exc:
-        return f"{name}: {str(exc)[-1500:]}"
-    return None
-
-
-def test_downloaded_notebooks_run_in_a_fresh_kernel(built_book, book_cache, tmp_path):
-    """The .ipynb files the book offers (generated from the MyST sources) run, top to bottom,
-    in a plain kernel outside the book: another directory, no book-build variables."""
-    from concurrent.futures import ThreadPoolExecutor
-
+def test_downloaded_notebooks_are_generated_from_the_sources(built_book):
+    """The .ipynb files the book offers are exactly what ``ipynb_download.notebook_from_myst``
+    makes of each page's MyST source, with no outputs: the notebooks that
+    ``tests/book/test_notebooks.py`` runs in a fresh kernel are the downloads."""
     import nbformat
 
+    ipynb = _tool("ipynb_download")
     pages = [p for p in check_book.toc_files(ROOT / "_toc.yml") if check_book.is_notebook(p)]
     assert len(pages) >= 12
-    env = {k: v for k, v in os.environ.items() if not k.startswith("ESHPC_")}
-    env.update(ESHPC_FAST="1", ESHPC_CACHE=str(book_cache))
-    jobs = []
     for page in pages:
         path = built_book / "_sources" / f"{page}.ipynb"
         assert path.is_file(), path
         nb = nbformat.read(path, as_version=4)
         assert all(not c.get("outputs") for c in nb.cells if c.cell_type == "code")  # clean download
-        work = tmp_path / Path(page).name / "book"  # pages that save under ../ stay inside tmp_path
-        work.mkdir(parents=True)
-        jobs.append((path.name, nb, work))
-    with ThreadPoolExecutor(max_workers=2) as pool:
-        errors = [e for e in pool.map(lambda job: _execute_notebook(*job, env), jobs) if e]
-    assert not errors, "\n\n".join(errors)
+        assert nb == ipynb.notebook_from_myst(ROOT / f"{page}.md"), page

@@ -48,7 +48,28 @@ _PTOL = 1e-9
 # The condensing multiplies many small matrices. A multithreaded BLAS gains nothing on them
 # and, when the other core is busy (a second flight, an estimator, the plant), its threads
 # wait on each other: the median step went from 1.7 ms to over 20 ms. One BLAS thread per solve.
-_BLAS = ThreadpoolController()
+_BLAS_LIBS: list | None = None  # threadpoolctl's controllers of the loaded BLAS libraries, found once
+
+
+class _OneBlasThread:
+    """Run the block with every loaded BLAS library on one thread, then restore each one's
+    count. threadpoolctl's own ``limit()`` inspects all loaded libraries on every entry (tens
+    of microseconds, a few per cent of a step); the libraries are looked up once here, and a
+    step only reads and, where needed, sets their thread counts (about a microsecond each)."""
+
+    def __enter__(self):
+        global _BLAS_LIBS
+        if _BLAS_LIBS is None:
+            _BLAS_LIBS = list(ThreadpoolController().select(user_api="blas").lib_controllers)
+        self._saved = [(lc, n) for lc in _BLAS_LIBS if (n := lc.num_threads) != 1]
+        for lc, _ in self._saved:
+            lc.set_num_threads(1)
+        return self
+
+    def __exit__(self, *exc):
+        for lc, n in self._saved:
+            lc.set_num_threads(n)
+        return False
 
 
 def _compiled_stages(params: SystemParams, cfg: MpcConfig, kind: str, verbose: bool) -> tuple:
@@ -208,7 +229,7 @@ class RtiSolver:
         """The first input of the plan after one RTI step from ``x0`` in mode ``s``; raises :class:`QpFailure`."""
         # a diverging plan overflows the condensing products; that is detected below and
         # raised as QpFailure, so numpy's floating-point warnings would only be noise
-        with np.errstate(all="ignore"), _BLAS.limit(limits=1, user_api="blas"):
+        with np.errstate(all="ignore"), _OneBlasThread():
             return self._solve(x0, s, R, RD, UREF)
 
     def _solve(self, x0, s, R, RD, UREF):

@@ -192,3 +192,21 @@ def test_without_a_compiler_the_numpy_condensing_is_used(params, tmp_path, monke
         RtiSolver(params, MpcConfig(N=3), "baseline", verbose=False, condensing="c")
     with pytest.raises(ValueError, match="condensing must be"):
         RtiSolver(params, MpcConfig(N=3), "baseline", verbose=False, condensing="fortran")
+
+
+def test_a_solve_runs_blas_on_one_thread_and_restores_the_count():
+    """Inside a solve every loaded BLAS library runs one thread (threads of a small-matrix BLAS
+    only wait on each other when the other core is busy); afterwards each has its count back."""
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    from eshpc.control.mpc.rti import _OneBlasThread
+
+    def counts():
+        return [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]
+
+    with threadpool_limits(limits=2, user_api="blas"):
+        before = counts()
+        assert before and max(before) == 2
+        with _OneBlasThread():
+            assert counts() == [1] * len(before)
+        assert counts() == before

@@ -1,0 +1,61 @@
+"""Every notebook page, as the book offers it for download (``.ipynb`` generated from the MyST
+source by ``tools/ipynb_download.py``; ``test_book.py`` checks the built downloads are these),
+runs top to bottom in a plain kernel outside the book: another directory, no book-build
+variables, FAST mode. Independent of the book build, so ``pytest -n`` runs it beside it."""
+
+import importlib.util
+import os
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import pytest
+
+from tests.helpers import ROOT
+
+pytestmark = pytest.mark.slow
+
+
+def _tool(name: str):
+    if name not in sys.modules:
+        spec = importlib.util.spec_from_file_location(name, ROOT / "tools" / f"{name}.py")
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        spec.loader.exec_module(module)
+    return sys.modules[name]
+
+
+def _execute(name: str, nb, workdir: Path, env: dict) -> str | None:
+    """Run a notebook in a fresh kernel; None if it ran, else the error."""
+    from nbclient import NotebookClient
+    from nbclient.exceptions import CellExecutionError
+
+    try:
+        NotebookClient(nb, timeout=900, kernel_name="python3",
+                       resources={"metadata": {"path": str(workdir)}}).execute(env=env)
+    except CellExecutionError as exc:
+        return f"{name}: {str(exc)[-1500:]}"
+    return None
+
+
+def test_downloaded_notebooks_run_in_a_fresh_kernel(tmp_path):
+    check_book = _tool("check_book")
+    ipynb = _tool("ipynb_download")
+    pages = [p for p in check_book.toc_files(ROOT / "_toc.yml") if check_book.is_notebook(p)]
+    assert len(pages) >= 12
+    # no ESHPC_* from the caller (no book build, no study store); the user's compile cache
+    env = {k: v for k, v in os.environ.items() if not k.startswith("ESHPC_")}
+    env.update(ESHPC_FAST="1")
+    if "ESHPC_CACHE" in os.environ:
+        env["ESHPC_CACHE"] = os.environ["ESHPC_CACHE"]
+    jobs = []
+    for page in pages:
+        nb = ipynb.notebook_from_myst(ROOT / f"{page}.md")
+        assert all(not c.get("outputs") for c in nb.cells if c.cell_type == "code")
+        work = tmp_path / Path(page).name / "book"  # pages that save under ../ stay inside tmp_path
+        work.mkdir(parents=True)
+        jobs.append((f"{Path(page).name}.ipynb", nb, work))
+    jobs.sort(key=lambda j: j[0] != "simulation_study.ipynb")  # the longest first
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        errors = [e for e in pool.map(lambda job: _execute(*job, env), jobs) if e]
+    assert not errors, "\n\n".join(errors)
