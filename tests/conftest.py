@@ -25,3 +25,18 @@ def pushes():
     from eshpc.study.experiments import line_with_pushes
 
     return line_with_pushes(state="ideal", controllers=("es-hpc-mpc",))
+
+
+@pytest.fixture(scope="session")
+def fresh_compile_cache(tmp_path_factory):
+    """A compiled-function cache that is empty when the session starts (as on a fresh machine),
+    shared by the book build and the downloaded-notebook run: with ``pytest -n`` they run in
+    different workers, and the cache's file locks let whichever needs a library first compile it
+    while the other waits and loads it."""
+    import os
+
+    base = tmp_path_factory.getbasetemp()
+    root = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base  # all workers' parent
+    d = root / "eshpc-fresh-cache"
+    d.mkdir(mode=0o700, exist_ok=True)
+    return d

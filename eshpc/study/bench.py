@@ -34,12 +34,12 @@ def _stats(ms) -> dict:
             "p99_ms": float(np.percentile(a, 99)), "max_ms": float(a.max()), "steps": int(a.size)}
 
 
-def _flight_timing(controller: str, N: int, duration: float) -> dict:
+def _flight_timing(controller: str, N: int, duration: float, condensing: str = "auto") -> dict:
     from eshpc.study.flights import fly
     from eshpc.control.mpc import MpcConfig
 
     rec, _ = fly(controller, "lissajous", disturbance="force", duration=duration,
-                 controller_options={"cfg": MpcConfig(N=N), "verbose": False})
+                 controller_options={"cfg": MpcConfig(N=N), "verbose": False, "condensing": condensing})
     c = rec.controller
     out = _stats(np.asarray(c["solve_ms"])[1:])
     for part in ("t_linearize_ms", "t_condense_ms", "t_qp_ms"):
@@ -183,6 +183,18 @@ def run_bench(quick: bool = False, progress: bool = True) -> dict:
     for N in (10, 20, 40):
         log(f"bench: es-hpc-mpc at N = {N} ...")
         result["horizon_sweep"][str(N)] = _flight_timing("es-hpc-mpc", N, min(duration, 4.0))
+    if result["condensing"] == "c":
+        # the C kernel against the numpy sweeps on the same flight, interleaved (c, numpy, c,
+        # numpy): this machine's speed drifts within minutes, so back-to-back blocks would not compare
+        result["condensing_ab"] = {}
+        for N in (20, 40):
+            log(f"bench: es-hpc-mpc at N = {N}, C kernel against numpy condensing ...")
+            runs = {"c": [], "numpy": []}
+            for path in ("c", "numpy", "c", "numpy"):
+                runs[path].append(_flight_timing("es-hpc-mpc", N, min(duration, 3.0), path))
+            result["condensing_ab"][str(N)] = {
+                path: {"step_median_ms": [r["median_ms"] for r in rs], "condense_median_ms": [r["condense_median_ms"] for r in rs]}
+                for path, rs in runs.items()}
     return result
 
 
@@ -209,5 +221,13 @@ def format_bench(r: dict) -> str:
                   f"(a process's first flight adds {ef.get('first_flight_extra_s', float('nan')):.2f} s)"]
     lines += ["", "ES-HPC-MPC horizon sweep:"]
     for N, s in r["horizon_sweep"].items():
-        lines.append(f"  N = {N:>3s}: median {s['median_ms']:.2f} ms, p99 {s['p99_ms']:.2f} ms, max {s['max_ms']:.2f} ms")
+        lines.append(f"  N = {N:>3s}: median {s['median_ms']:.2f} ms, p99 {s['p99_ms']:.2f} ms, max {s['max_ms']:.2f} ms"
+                     f" (condensing {s['condense_median_ms']:.2f} ms)")
+    ab = r.get("condensing_ab") or {}
+    if ab:
+        lines += ["", "Condensing, C kernel against numpy, interleaved runs (step median / condensing median, ms):"]
+    for N, s in ab.items():
+        def runs(path):
+            return ", ".join(f"{a:.2f} / {b:.2f}" for a, b in zip(s[path]["step_median_ms"], s[path]["condense_median_ms"]))
+        lines.append(f"  N = {N:>3s}: C kernel {runs('c')}; numpy {runs('numpy')}")
     return "\n".join(lines)

@@ -35,10 +35,10 @@ pytestmark = [pytest.mark.book, pytest.mark.slow, pytest.mark.xdist_group("built
 
 
 @pytest.fixture(scope="session")
-def book_cache(tmp_path_factory) -> Path:
+def book_cache(fresh_compile_cache) -> Path:
     """The compiled-function cache of this session's book build (empty at its start, as on a
-    fresh machine)."""
-    return tmp_path_factory.mktemp("eshpc-cache")
+    fresh machine; shared with the downloaded-notebook run)."""
+    return fresh_compile_cache
 
 
 @pytest.fixture(scope="session")

@@ -38,16 +38,15 @@ def _execute(name: str, nb, workdir: Path, env: dict) -> str | None:
     return None
 
 
-def test_downloaded_notebooks_run_in_a_fresh_kernel(tmp_path):
+def test_downloaded_notebooks_run_in_a_fresh_kernel(tmp_path, fresh_compile_cache):
     check_book = _tool("check_book")
     ipynb = _tool("ipynb_download")
     pages = [p for p in check_book.toc_files(ROOT / "_toc.yml") if check_book.is_notebook(p)]
     assert len(pages) >= 12
-    # no ESHPC_* from the caller (no book build, no study store); the user's compile cache
+    # no ESHPC_* from the caller (no book build, no study store); the session's fresh compile
+    # cache, which the book build (in another worker) fills too
     env = {k: v for k, v in os.environ.items() if not k.startswith("ESHPC_")}
-    env.update(ESHPC_FAST="1")
-    if "ESHPC_CACHE" in os.environ:
-        env["ESHPC_CACHE"] = os.environ["ESHPC_CACHE"]
+    env.update(ESHPC_FAST="1", ESHPC_CACHE=str(fresh_compile_cache))
     jobs = []
     for page in pages:
         nb = ipynb.notebook_from_myst(ROOT / f"{page}.md")
