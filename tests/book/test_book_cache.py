@@ -136,3 +136,18 @@ def test_a_file_one_page_reads_re_executes_that_page_only(book, monkeypatch):
     assert "kept" in msg and "book/reader executes again" in msg
     assert "data says second" in reader_html.read_text()
     assert _runs(root) == 1 and len((root / "book" / "reader.log").read_text().splitlines()) == 2
+
+
+def test_a_failing_cell_fails_the_cached_build_and_is_not_kept(book):
+    """Cache mode keeps the strict build: a raising cell fails it (raise_on_error), and the failed
+    execution is not cached, so the next build runs the page again."""
+    _write(book, "Words.", 1)
+    page = book / "book" / "page.md"
+    page.write_text(page.read_text() + '\n```{code-cell} ipython3\nraise RuntimeError("boom")\n```\n')
+    book_cache.refresh(book / "_build", book)
+    jb = Path(sys.executable).parent / "jupyter-book"
+    for _ in range(2):
+        proc = subprocess.run([str(jb), "build", str(book), "--all", "-W"], capture_output=True, text=True,
+                              timeout=600)
+        assert proc.returncode != 0 and "CellExecutionError" in proc.stdout + proc.stderr
+    assert _runs(book) == 2
