@@ -1,11 +1,23 @@
 """Plain helpers shared by several test modules (fixtures live in the conftest files)."""
 
+import importlib.util
+import sys
 from pathlib import Path
 
 import numpy as np
 
 #: the repository root (tools/, book/, _toc.yml)
 ROOT = Path(__file__).resolve().parent.parent
+
+
+def load_tool(name: str):
+    """Import ``tools/<name>.py`` (a script, not a package) by its path, once per process."""
+    if name not in sys.modules:
+        spec = importlib.util.spec_from_file_location(name, ROOT / "tools" / f"{name}.py")
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        spec.loader.exec_module(module)
+    return sys.modules[name]
 
 
 def random_unit(rng, n=3):

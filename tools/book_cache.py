@@ -34,13 +34,15 @@ import hashlib
 import json
 import os
 import platform
-import re
 import shutil
 import sys
 import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+if str(ROOT / "tools") not in sys.path:  # the sibling script that reads the table of contents
+    sys.path.insert(0, str(ROOT / "tools"))
+from check_book import is_notebook, toc_files  # noqa: E402
 FORMAT = "eshpc-book-cache/1"
 KEY_FILE = "eshpc-key.json"
 #: files a single page reads at execution time (written by tools, not by other pages)
@@ -53,21 +55,12 @@ def _sha(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
-def toc_pages(root: Path) -> list[str]:
-    """The pages of ``_toc.yml`` (``file:`` and ``root:`` entries), in order."""
-    toc = (root / "_toc.yml").read_text(encoding="utf-8")
-    return re.findall(r"^\s*(?:-\s*)?(?:file|root):\s*(\S+)", toc, flags=re.M)
-
-
 def page_code(path: Path) -> str:
     """SHA-256 of a MyST notebook's code cells (source and metadata) and its kernel, read the way
-    MyST-NB reads them; a page without code (no kernelspec) hashes its empty list."""
+    MyST-NB reads them."""
     from myst_nb.core.read import read_myst_markdown_notebook
 
-    text = path.read_text(encoding="utf-8")
-    if "kernelspec:" not in text.split("\n---", 1)[0]:
-        return _sha(b"no code")
-    nb = read_myst_markdown_notebook(text)
+    nb = read_myst_markdown_notebook(path.read_text(encoding="utf-8"))
     cells = [{"source": c.source, "metadata": c.get("metadata", {})} for c in nb.cells if c.cell_type == "code"]
     blob = json.dumps({"kernel": nb.metadata.get("kernelspec", {}), "cells": cells}, sort_keys=True, default=str)
     return _sha(blob.encode())
@@ -89,9 +82,9 @@ def current_key(root: Path = ROOT) -> dict:
             return None
 
     pages = {}
-    for page in toc_pages(root):
-        src = root / (page if page.endswith(".md") else page + ".md")
-        pages[page] = page_code(src) if src.is_file() else "missing"
+    for page in toc_files(root / "_toc.yml"):
+        src = root / f"{page}.md"
+        pages[page] = (page_code(src) if is_notebook(page, root) else "no code") if src.is_file() else "missing"
     inputs = {}
     for f in [root / "_toc.yml", root / "_config.yml"]:
         inputs[str(f.relative_to(root))] = _sha(f.read_bytes()) if f.is_file() else "missing"

@@ -38,9 +38,9 @@ def toc_files(toc: Path) -> list[str]:
 API_SKIP = ("eshpc.__main__", "eshpc", "eshpc.control.mpc")
 
 
-def is_notebook(page: str) -> bool:
+def is_notebook(page: str, root: Path = ROOT) -> bool:
     """A page with a kernel in its front matter is a notebook (executed, downloadable)."""
-    src = ROOT / f"{page}.md"
+    src = root / f"{page}.md"
     return src.is_file() and "kernelspec:" in src.read_text(encoding="utf-8").split("\n---", 1)[0]
 
 

@@ -15,6 +15,7 @@ import atexit
 import ctypes
 import errno
 import fcntl
+import functools
 import hashlib
 import json
 import os
@@ -321,6 +322,7 @@ def _load_named(fname: str, so: Path) -> ca.Function | None:
 KERNEL_CFLAGS = ["-O3", "-march=native", "-fPIC", "-shared"]
 
 
+@functools.lru_cache(maxsize=1)
 def _cpu_identity() -> str:
     """What -march=native compiles for: the CPU's model and feature flags (Linux), else the
     platform's machine and processor names."""
@@ -343,16 +345,18 @@ def compiled_kernel(source: Path, *, verbose: bool = False) -> tuple[ctypes.CDLL
     loaded with ctypes; ``(None, info)`` with ``info['why']`` when it cannot be had (no compiler,
     no private cache), for the caller to fall back to its numpy code. Loaded once per process."""
     source = Path(source)
-    text = source.read_bytes()
     hit = _KERNELS.get(source)
     if hit is not None:
         return hit, {"cached": True, "build_s": 0.0, "path": str(hit._name)}
+    text = source.read_bytes()
     for flags in (KERNEL_CFLAGS, [f for f in KERNEL_CFLAGS if not f.startswith("-march")]):
         key = hashlib.sha256(text + " ".join(flags).encode() + _cpu_identity().encode()).hexdigest()[:16]
         lib, info = _kernel_library(source, text, f"{source.stem}_{key}.so", flags, verbose)
         if lib is not None:
             _KERNELS[source] = lib
             break
+        if not info["why"].startswith(f"compiling {source.name} failed"):
+            break  # no compiler, no usable cache: other flags would not help
     return lib, info
 
 

@@ -1,7 +1,6 @@
 """The book: every page executes (FAST mode), its figures and animations exist, and
 a real browser shows them (headless Chromium)."""
 
-import importlib.util
 import os
 import shutil
 import subprocess
@@ -11,24 +10,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.helpers import ROOT
+from tests.helpers import ROOT, load_tool
 
 BUILD = ROOT / "_build" / "test-book"
 HTML = BUILD / "_build" / "html"
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 
 
-def _tool(name: str):
-    """Import tools/<name>.py (a script, not a package) by its path."""
-    if name not in sys.modules:
-        spec = importlib.util.spec_from_file_location(name, ROOT / "tools" / f"{name}.py")
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[name] = module
-        spec.loader.exec_module(module)
-    return sys.modules[name]
-
-
-check_book = _tool("check_book")
+check_book = load_tool("check_book")
 
 # one xdist group: with ``pytest -n``, every test of the built book runs on the worker that built it
 pytestmark = [pytest.mark.book, pytest.mark.slow, pytest.mark.xdist_group("built-book")]
@@ -212,7 +201,7 @@ def test_every_table_fits_its_column(built_book):
     assert not too_wide, "\n".join(too_wide)
 
 
-page_times = _tool("page_times")
+page_times = load_tool("page_times")
 
 
 def test_page_times_reads_a_build_and_keeps_the_other_mode(tmp_path):
@@ -312,7 +301,7 @@ def test_downloaded_notebooks_are_generated_from_the_sources(built_book):
     ``tests/book/test_notebooks.py`` runs in a fresh kernel are the downloads."""
     import nbformat
 
-    ipynb = _tool("ipynb_download")
+    ipynb = load_tool("ipynb_download")
     pages = [p for p in check_book.toc_files(ROOT / "_toc.yml") if check_book.is_notebook(p)]
     assert len(pages) >= 12
     for page in pages:

@@ -2,7 +2,6 @@
 book built with the real jupyter-book: a prose edit re-executes nothing, a changed package (or
 mode) re-executes, and MyST-NB's cache alone would have shown the stale result."""
 
-import importlib.util
 import subprocess
 import sys
 import textwrap
@@ -10,13 +9,11 @@ from pathlib import Path
 
 import pytest
 
-from tests.helpers import ROOT
+from tests.helpers import load_tool
 
 pytestmark = pytest.mark.slow
 
-spec = importlib.util.spec_from_file_location("book_cache", ROOT / "tools" / "book_cache.py")
-book_cache = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(book_cache)
+book_cache = load_tool("book_cache")
 
 PAGE = """\
 ---

@@ -3,26 +3,15 @@ source by ``tools/ipynb_download.py``; ``test_book.py`` checks the built downloa
 runs top to bottom in a plain kernel outside the book: another directory, no book-build
 variables, FAST mode. Independent of the book build, so ``pytest -n`` runs it beside it."""
 
-import importlib.util
 import os
-import sys
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
 
-from tests.helpers import ROOT
+from tests.helpers import ROOT, load_tool
 
 pytestmark = pytest.mark.slow
-
-
-def _tool(name: str):
-    if name not in sys.modules:
-        spec = importlib.util.spec_from_file_location(name, ROOT / "tools" / f"{name}.py")
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[name] = module
-        spec.loader.exec_module(module)
-    return sys.modules[name]
 
 
 def _execute(name: str, nb, workdir: Path, env: dict) -> str | None:
@@ -39,8 +28,8 @@ def _execute(name: str, nb, workdir: Path, env: dict) -> str | None:
 
 
 def test_downloaded_notebooks_run_in_a_fresh_kernel(tmp_path, fresh_compile_cache):
-    check_book = _tool("check_book")
-    ipynb = _tool("ipynb_download")
+    check_book = load_tool("check_book")
+    ipynb = load_tool("ipynb_download")
     pages = [p for p in check_book.toc_files(ROOT / "_toc.yml") if check_book.is_notebook(p)]
     assert len(pages) >= 12
     # no ESHPC_* from the caller (no book build, no study store); the session's fresh compile

@@ -250,8 +250,8 @@ class RtiSolver:
         # -- condensing: dx_k = Su_k du + m_k ---------------------------------------------
         # Z[k] = [S_k; e_0] with S_k = [m_k | Su_k] (22 x 1+4N) and e_0 the constant row that
         # carries the affine terms. Only the lower block triangle is ever written (columns of
-        # du_j, j < k, at node k), so the rest stays zero without re-zeroing. Forward sweep:
-        # one small matmul per node; backward sweep: 23 x 23 products, linear in N.
+        # du_j, j < k, at node k), so the rest stays zero without re-zeroing (both condensing
+        # paths rely on it: the C kernel and _condense_numpy write the same entries).
         nu, nw = NU * N, self.nw
         self._condense(o, x0)
         Qb = self._Qbuf.reshape(nu, 1 + nu)
