@@ -184,11 +184,11 @@ def run_bench(quick: bool = False, progress: bool = True) -> dict:
         log(f"bench: es-hpc-mpc at N = {N} ...")
         result["horizon_sweep"][str(N)] = _flight_timing("es-hpc-mpc", N, min(duration, 4.0))
     if result["condensing"] == "c":
-        # the C kernel against the numpy sweeps on the same flight, interleaved (c, numpy, c,
+        # the C kernels against the numpy + LAPACK path on the same flight, interleaved (c, numpy, c,
         # numpy): this machine's speed drifts within minutes, so back-to-back blocks would not compare
         result["condensing_ab"] = {}
         for N in (20, 40):
-            log(f"bench: es-hpc-mpc at N = {N}, C kernel against numpy condensing ...")
+            log(f"bench: es-hpc-mpc at N = {N}, C kernels against numpy + LAPACK ...")
             runs = {"c": [], "numpy": []}
             for path in ("c", "numpy", "c", "numpy"):
                 runs[path].append(_flight_timing("es-hpc-mpc", N, min(duration, 3.0), path))
@@ -225,7 +225,7 @@ def format_bench(r: dict) -> str:
                      f" (condensing {s['condense_median_ms']:.2f} ms)")
     ab = r.get("condensing_ab") or {}
     if ab:
-        lines += ["", "Condensing, C kernel against numpy, interleaved runs (step median / condensing median, ms):"]
+        lines += ["", "QP assembly (condensing, rows, factorisation), C kernels against numpy + LAPACK, interleaved runs (step median / assembly median, ms):"]
     for N, s in ab.items():
         def runs(path):
             return ", ".join(f"{a:.2f} / {b:.2f}" for a, b in zip(s[path]["step_median_ms"], s[path]["condense_median_ms"]))

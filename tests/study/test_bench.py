@@ -29,4 +29,4 @@ def test_quick_bench_reports_every_measurement():
     parts = sum(ef[f"{p}_s"] for p in ("controller", "plant", "sensors", "estimator", "runner"))
     assert 0 < parts <= ef["loop_s"] * 1.001 and ef["wall_s"] >= ef["loop_s"]
     text = format_bench(r)
-    assert "horizon sweep" in text and ("C kernel against numpy" in text or r["condensing"] == "numpy")
+    assert "horizon sweep" in text and ("C kernels against numpy + LAPACK" in text or r["condensing"] == "numpy")

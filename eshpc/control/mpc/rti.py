@@ -11,8 +11,11 @@ matrices on the state augmented with a constant 1, from which the condensed Hess
 gradient follow. The sweeps run in one call of a small C kernel (``condense.c``, compiled
 once for this CPU and cached like the CasADi code), or in numpy where no C compiler is
 found (``condensing='numpy'``, the reference the kernel is tested against). The condensed QP is handed to
-DAQP in least-distance form (its Hessian factorised by LAPACK here, DAQP gets H = I), which
-is the same QP with the same constraints; only the solution is mapped back.
+DAQP in least-distance form (its Hessian factorised here, DAQP gets H = I), which is the same
+QP with the same constraints; only the solution is mapped back. With the kernel, the
+constraint rows, that factorisation, the transformed rows and the step back are C calls too
+(``eshpc_ldp``, ``eshpc_apply``); the numpy path does them with LAPACK (``_ldp_numpy``,
+``_apply_numpy``), and the two are tested against each other.
 
 QP variables: w = [du_0 .. du_{N-1} (4N), d_clf_0 .. d_clf_{N-1} (N), d_cbf_1 .. d_cbf_N (N)].
 """
@@ -186,6 +189,9 @@ class RtiSolver:
         self.last = {}
         self._kernel = None if condensing == "numpy" else self._condense_kernel(condensing == "c", verbose)
         self.condensing = "numpy" if self._kernel is None else "c"
+        self._ldp = self._apply = None
+        if self._kernel is not None:
+            self._ldp, self._apply = self._bind_ldp(self._kernel_lib)
 
     def reset(self) -> None:
         """Forget the plan (the next solve needs :meth:`initialize` first)."""
@@ -252,62 +258,14 @@ class RtiSolver:
         # carries the affine terms. Only the lower block triangle is ever written (columns of
         # du_j, j < k, at node k), so the rest stays zero without re-zeroing (both condensing
         # paths rely on it: the C kernel and _condense_numpy write the same entries).
-        nu, nw = NU * N, self.nw
         self._condense(o, x0)
-        Qb = self._Qbuf.reshape(nu, 1 + nu)
-        S = self._Z[:, :NX, :]
-        Q = Qb[:, 1:]  # lower block triangle; the Cholesky factorisation reads only the lower triangle
-        self._Qdiag += self._rd
-        q = Qb[:, 0] + self._rw * (self.U - UREF).ravel()
-        # -- constraint rows of the QP in w = [du, d_clf, d_cbf] -----------------------------
-        nc, nb = self._nc, self._nb
-        Aq, bu, bl = self._Aq, self._bu, self._bl
-        # rotor thrust bounds on u_k + du_k
-        T_now = (self.U @ self.alloc.T).ravel()  # (4N,)
-        bu[nw:nw + nu] = (cfg.limits.thrust_max - T_now) * self._rotor_scale
-        bl[nw:nw + nu] = (cfg.limits.thrust_min - T_now) * self._rotor_scale
-        r0 = nw + nu
-        if nc:  # clf_k + clf_x (Su du + m) + clf_u du_k - d_k <= 0
-            Ac = np.matmul(clf_x[:nc, None, :], S[:nc])[:, 0, :]
-            Ac[self._clf_r, self._clf_c] += clf_u[:nc].ravel()
-            sc = 1.0 / np.sqrt(np.einsum("ij,ij->i", Ac[:, 1:], Ac[:, 1:]) + 1.0)
-            np.multiply(Ac[:, 1:], sc[:, None], out=Aq[nu:nu + nc, :nu])
-            np.negative(sc, out=self._clf_diag)
-            bu[r0:r0 + nc] = -(clf[:nc] + Ac[:, 0]) * sc
-        if nb:  # cbf_k + cbf_x (Su du + m) + d_k >= 0, nodes 1..N
-            Ab = np.matmul(cbf_x[1:nb + 1, None, :], S[1:nb + 1])[:, 0, :]
-            sb = 1.0 / np.sqrt(np.einsum("ij,ij->i", Ab[:, 1:], Ab[:, 1:]) + 1.0)
-            rb = nu + nc
-            np.multiply(Ab[:, 1:], sb[:, None], out=Aq[rb:rb + nb, :nu])
-            self._cbf_diag[:] = sb
-            bl[r0 + nc:r0 + nc + nb] = -(cbf[1:nb + 1] + Ab[:, 0]) * sb
-        fd = self._fd
-        # one reduction: NaN and inf propagate through the sums (an overflowing sum of finite
-        # entries, |.| ~ 1e308, is a diverged plan all the same)
-        if not np.isfinite(Qb.sum() + Aq.sum() + bu[nw:nw + nu + nc].sum() + bl[nw:].sum()):
-            raise QpFailure("non-finite QP data (the linearisation produced NaN or inf)")
-        if self.keep_qp:
-            Hq = np.zeros((nw, nw))
-            Hq[:nu, :nu] = np.tril(Q) + np.tril(Q, -1).T
-            Hq[nu + np.arange(2 * N), nu + np.arange(2 * N)] = self._qd
-            self.last_qp = (Hq, np.concatenate([q, fd]), Aq.copy(), bu.copy(), bl.copy())
-        # -- least-distance form: z = R w with H = R^T R (R = blockdiag(chol(Q)^T, sqrt(qd))).
-        # DAQP factorises a dense H in plain loops (about 1 ms at N = 20); with the factor
-        # computed by LAPACK here, DAQP gets H = I. Same QP, same constraints (simple bounds on
-        # the slacks stay simple bounds), solution mapped back exactly.
-        L, info_c = dpotrf(Q, lower=1, clean=1)
-        if info_c != 0:
-            raise QpFailure(f"condensed Hessian not positive definite (dpotrf info {info_c})")
-        rhs = self._rhs
-        rhs[:, :-1] = Aq[:, :nu].T
-        rhs[:, -1] = q
-        Li, info_t = dtrtrs(L, rhs, lower=1)  # L^-1 [A_u^T | q]
-        if info_t != 0:
-            raise QpFailure(f"singular Cholesky factor (dtrtrs info {info_t})")
-        M = np.empty_like(Aq)
-        M[:, :nu] = Li[:, :-1].T
-        M[:, nu:] = Aq[:, nu:] / self._sqd
-        fz = np.concatenate([Li[:, -1], fd / self._sqd])
+        # -- constraint rows and least-distance form (see _ldp_numpy) ---------------------
+        if self._ldp is not None:
+            M, fz = self._ldp(UREF)
+        else:
+            M, fz = self._ldp_numpy(o, UREF)
+        bu, bl = self._bu, self._bl
+        nu, nw, nc, nb = NU * N, self.nw, self._nc, self._nb
         t2 = time.perf_counter()
         sense = self._warm_sense(len(bu))
         sol, fval, flag, info = daqp.solve(self._eye, fz, M, bu, bl, sense, iter_limit=2000, primal_tol=_PTOL)
@@ -327,13 +285,8 @@ class RtiSolver:
         else:
             self._sense = None
         self._shift_stages = 0.0
-        du = dtrtrs(L, sol[:nu], lower=1, trans=1)[0]
-        sol = np.concatenate([du, sol[nu:] / self._sqd])
+        sol = self._apply(sol) if self._apply is not None else self._apply_numpy(sol)
         self._last_solution = sol
-        self.U = self.U + du.reshape(N, NU)
-        dx = S[:, :, 1:] @ du + S[:, :, 0]
-        self.X = self.X + dx
-        _normalize_quaternions(self.X)
         # activity of the rows the applied input answers to: CLF at node 0, CBF at node 1 (the
         # first the input can move): the row is on its bound (nonzero dual) or its slack is used
         ic, ib = nw + nu, nw + nu + nc
@@ -369,6 +322,7 @@ class RtiSolver:
                 raise RuntimeError(msg.replace("; using numpy", ""))
             warnings.warn(msg, RuntimeWarning, stacklevel=3)
             return None
+        self._kernel_lib = lib
         fn = lib.eshpc_condense
         fn.restype = ctypes.c_int
         fn.argtypes = [ctypes.c_int] * 3 + [ctypes.c_void_p] * 12
@@ -390,6 +344,146 @@ class RtiSolver:
                 raise QpFailure("condensing kernel rejected its dimensions")
 
         return kernel
+
+    def _bind_ldp(self, lib):
+        """``(ldp(UREF), apply(z))``: ``condense.c``'s least-distance QP and step back, bound to
+        this solver's buffers (the compiled forms of :meth:`_ldp_numpy` and :meth:`_apply_numpy`)."""
+        N, nu, nw = self.cfg.N, NU * self.cfg.N, self.nw
+        nc, nb = self._nc, self._nb
+        m = len(self._Aq)
+        ldp, app = lib.eshpc_ldp, lib.eshpc_apply
+        ldp.restype = app.restype = ctypes.c_int
+        ldp.argtypes = [ctypes.c_int] * 5 + [ctypes.c_void_p] * 13 + [ctypes.c_double] * 2 + [ctypes.c_void_p] * 9
+        app.argtypes = [ctypes.c_int] * 4 + [ctypes.c_void_p] * 7
+        self._Ucur = np.zeros((N, NU))  # the plan's inputs, then (after apply) the new ones
+        self._Uref = np.zeros((N, NU))
+        self._M = np.zeros((m, nw))  # DAQP's rows; entries the kernel never writes stay zero
+        self._fz = np.zeros(nw)
+        self._Uf = np.zeros((nu, nu))
+        self._Yw = np.zeros((nu, nc + nb + 1 + 4 * N))
+        self._alloc = np.ascontiguousarray(self.alloc, dtype=float)
+        self._solbuf = np.zeros(nw)
+        self._z = np.zeros(nw)
+        o = self._out
+        bufs = (self._Z, self._Qbuf, self._rd, self._rw, self._Ucur, self._Uref, o[5], o[6], o[7], o[8], o[9],
+                self._alloc, self._rotor_scale, self._sqd, self._fd, self._Aq, self._bu, self._bl, self._M,
+                self._fz, self._Uf, self._Yw, self._in[0], self._solbuf)
+        if not all(a.flags.c_contiguous and a.dtype == np.float64 for a in bufs):
+            raise RuntimeError("RtiSolver: a QP buffer is not a C-contiguous float64 array")
+        p = [a.ctypes.data for a in bufs]
+        lim = self.cfg.limits
+        largs = (N, NX, NU, nc, nb, *p[:13], float(lim.thrust_min), float(lim.thrust_max), *p[13:22])
+        aargs = (N, NX, NU, X.q.start, p[20], self._z.ctypes.data, p[13], p[0], p[23], p[4], p[22])
+        Ucur, Uref, zbuf = self._Ucur, self._Uref, self._z
+
+        def ldp_c(UREF):
+            Ucur[:] = self.U
+            Uref[:] = UREF
+            rc = ldp(*largs)
+            if rc == 1:
+                raise QpFailure("non-finite QP data (the linearisation produced NaN or inf)")
+            if rc >= 2:
+                raise QpFailure(f"condensed Hessian not positive definite (pivot {rc - 2})")
+            if rc != 0:
+                raise QpFailure("least-distance kernel rejected its dimensions")
+            if self.keep_qp:
+                self._keep_qp(self._Qbuf[:, :, 1:].reshape(nu, nu) + np.diag(self._rd),
+                              self._Qbuf[:, :, 0].ravel() + self._rw * (self.U - UREF).ravel())
+            return self._M, self._fz
+
+        def apply_c(z):
+            # the new plan is written over the stage function's input buffers (the plan this
+            # step linearised at); they are refilled at the start of the next step
+            zbuf[:] = z
+            if app(*aargs) != 0:
+                raise QpFailure("step-back kernel rejected its dimensions")
+            self.U = Ucur.copy()
+            self.X = self._in[0].copy()
+            return self._solbuf.copy()
+
+        return ldp_c, apply_c
+
+    def _keep_qp(self, Q, q) -> None:
+        """Keep this step's QP (Hessian from the lower triangle of ``Q``, gradient ``q``) in
+        ``last_qp`` for checking it with another solver."""
+        N, nu, nw = self.cfg.N, NU * self.cfg.N, self.nw
+        Hq = np.zeros((nw, nw))
+        Hq[:nu, :nu] = np.tril(Q) + np.tril(Q, -1).T
+        Hq[nu + np.arange(2 * N), nu + np.arange(2 * N)] = self._qd
+        self.last_qp = (Hq, np.concatenate([q, self._fd]), self._Aq.copy(), self._bu.copy(), self._bl.copy())
+
+    def _ldp_numpy(self, o, UREF):
+        """The QP's constraint rows, then its least-distance form ``(M, fz)`` (the bounds in
+        ``_bu``, ``_bl``): numpy and LAPACK, the reference for ``condense.c``'s ``eshpc_ldp``.
+
+        QP in w = [du, d_clf, d_cbf]: min w^T H w / 2 + f^T w with H = blockdiag(Q, diag(qd)).
+        With H = R^T R (R = blockdiag(chol(Q)^T, sqrt(qd))), z = R w: min |z|^2 / 2 + fz^T z,
+        fz = R^-T f, rows M = A R^-1. DAQP factorises a dense H in plain loops (about 1 ms at
+        N = 20); with the factor computed here, DAQP gets H = I. Same QP, same constraints
+        (simple bounds on the slacks stay simple bounds), solution mapped back exactly."""
+        cfg, N = self.cfg, self.cfg.N
+        n1 = N + 1
+        clf, clf_x, clf_u = o[5], o[6].reshape(n1, NX), o[7].reshape(n1, NU)
+        cbf, cbf_x = o[8], o[9].reshape(n1, NX)
+        nu, nw = NU * N, self.nw
+        Qb = self._Qbuf.reshape(nu, 1 + nu)
+        S = self._Z[:, :NX, :]
+        Q = Qb[:, 1:]  # lower block triangle; the Cholesky factorisation reads only the lower triangle
+        self._Qdiag += self._rd
+        q = Qb[:, 0] + self._rw * (self.U - UREF).ravel()
+        nc, nb = self._nc, self._nb
+        Aq, bu, bl = self._Aq, self._bu, self._bl
+        # rotor thrust bounds on u_k + du_k
+        T_now = (self.U @ self.alloc.T).ravel()  # (4N,)
+        bu[nw:nw + nu] = (cfg.limits.thrust_max - T_now) * self._rotor_scale
+        bl[nw:nw + nu] = (cfg.limits.thrust_min - T_now) * self._rotor_scale
+        r0 = nw + nu
+        if nc:  # clf_k + clf_x (Su du + m) + clf_u du_k - d_k <= 0
+            Ac = np.matmul(clf_x[:nc, None, :], S[:nc])[:, 0, :]
+            Ac[self._clf_r, self._clf_c] += clf_u[:nc].ravel()
+            sc = 1.0 / np.sqrt(np.einsum("ij,ij->i", Ac[:, 1:], Ac[:, 1:]) + 1.0)
+            np.multiply(Ac[:, 1:], sc[:, None], out=Aq[nu:nu + nc, :nu])
+            np.negative(sc, out=self._clf_diag)
+            bu[r0:r0 + nc] = -(clf[:nc] + Ac[:, 0]) * sc
+        if nb:  # cbf_k + cbf_x (Su du + m) + d_k >= 0, nodes 1..N
+            Ab = np.matmul(cbf_x[1:nb + 1, None, :], S[1:nb + 1])[:, 0, :]
+            sb = 1.0 / np.sqrt(np.einsum("ij,ij->i", Ab[:, 1:], Ab[:, 1:]) + 1.0)
+            rb = nu + nc
+            np.multiply(Ab[:, 1:], sb[:, None], out=Aq[rb:rb + nb, :nu])
+            self._cbf_diag[:] = sb
+            bl[r0 + nc:r0 + nc + nb] = -(cbf[1:nb + 1] + Ab[:, 0]) * sb
+        fd = self._fd
+        # one reduction: NaN and inf propagate through the sums (an overflowing sum of finite
+        # entries, |.| ~ 1e308, is a diverged plan all the same)
+        if not np.isfinite(Qb.sum() + Aq.sum() + bu[nw:nw + nu + nc].sum() + bl[nw:].sum()):
+            raise QpFailure("non-finite QP data (the linearisation produced NaN or inf)")
+        if self.keep_qp:
+            self._keep_qp(Q, q)
+        L, info_c = dpotrf(Q, lower=1, clean=1)
+        if info_c != 0:
+            raise QpFailure(f"condensed Hessian not positive definite (dpotrf info {info_c})")
+        rhs = self._rhs
+        rhs[:, :-1] = Aq[:, :nu].T
+        rhs[:, -1] = q
+        Li, info_t = dtrtrs(L, rhs, lower=1)  # L^-1 [A_u^T | q]
+        if info_t != 0:
+            raise QpFailure(f"singular Cholesky factor (dtrtrs info {info_t})")
+        self._L = L
+        M = np.empty_like(Aq)
+        M[:, :nu] = Li[:, :-1].T
+        M[:, nu:] = Aq[:, nu:] / self._sqd
+        return M, np.concatenate([Li[:, -1], fd / self._sqd])
+
+    def _apply_numpy(self, z):
+        """DAQP's ``z`` back to w = R^-1 z, and the plan moved by it (du, and dx = S du + m);
+        the reference for ``condense.c``'s ``eshpc_apply``. Returns w."""
+        N, nu = self.cfg.N, NU * self.cfg.N
+        S = self._Z[:, :NX, :]
+        du = dtrtrs(self._L, z[:nu], lower=1, trans=1)[0]
+        self.U = self.U + du.reshape(N, NU)
+        self.X = self.X + (S[:, :, 1:] @ du + S[:, :, 0])
+        _normalize_quaternions(self.X)
+        return np.concatenate([du, z[nu:] / self._sqd])
 
     def _condense_numpy(self, o, x0) -> None:
         """The condensing sweeps in numpy (the reference for the compiled kernel, and the path

@@ -175,6 +175,87 @@ def test_the_condensing_kernel_equals_the_numpy_sweeps_on_random_stages(params, 
         assert np.allclose(sv._Qbuf, Q, rtol=1e-12, atol=1e-12 * np.abs(Q).max())
 
 
+def _random_condensed_qp(sv, rng):
+    """Random data of the shapes and structure the sweeps leave behind: sensitivities Z with
+    their zero upper block triangle and e_0 row, a random positive definite condensed Hessian in
+    the lower block triangle of Qbuf, random CLF / CBF linearisations, plan and reference."""
+    N, nu = sv.cfg.N, 4 * sv.cfg.N
+    Z = sv._Z
+    Z[:] = 0.0
+    for k in range(N + 1):
+        Z[k, :22, :1 + 4 * k] = rng.normal(size=(22, 1 + 4 * k)) * (rng.random((22, 1 + 4 * k)) > 0.2)
+        Z[k, 22, 0] = 1.0
+    G = rng.normal(size=(nu, nu))
+    Q = G @ G.T / nu + 0.1 * np.eye(nu)
+    Qb = sv._Qbuf.reshape(nu, 1 + nu)
+    Qb[:] = 0.0
+    Qb[:, 0] = rng.normal(size=nu)
+    for i in range(N):  # rows of stage i reach the columns of stages 0..i
+        Qb[4 * i:4 * i + 4, 1:1 + 4 * (i + 1)] = Q[4 * i:4 * i + 4, :4 * (i + 1)]
+    for j in range(5, 10):
+        sv._out[j][:] = rng.normal(size=sv._out[j].shape)
+    sv.U = rng.uniform(0.5, 2.0, size=(N, 4)) * np.array([8.0, 0.05, 0.05, 0.01])
+    sv.X = rng.normal(size=(N + 1, 22))
+    return rng.normal(size=(N, 4)) * 0.1 + sv.U
+
+
+@pytest.mark.parametrize("N, kind, clf_nodes, cbf_nodes",
+                         [(2, "es-hpc-mpc", None, None), (3, "es-hpc-mpc", 1, 2), (5, "baseline", None, None),
+                          (7, "es-hpc-mpc", None, 3), (12, "es-hpc-mpc", 4, None)])
+def test_the_least_distance_kernel_equals_lapack_on_random_qps(params, N, kind, clf_nodes, cbf_nodes):
+    """condense.c's least-distance QP (its own Cholesky factorisation and forward substitution,
+    which skips the zeros of the rotor columns) and its step back equal the numpy path, which
+    factorises and solves with LAPACK (dpotrf, dtrtrs): rows, bounds, M, fz, the mapped
+    solution and the moved plan, for horizons hitting every panel and block width and with the
+    CLF / CBF rows on some nodes or none."""
+    from eshpc.control.mpc.rti import RtiSolver
+
+    cfg = MpcConfig(N=N, clf_nodes=clf_nodes, cbf_nodes=cbf_nodes)
+    sv = RtiSolver(params, cfg, kind, verbose=False, condensing="c")
+    assert sv._ldp is not None
+    rng = np.random.default_rng(100 + N)
+    for _ in range(3):
+        UREF = _random_condensed_qp(sv, rng)
+        Qb0 = sv._Qbuf.copy()
+        X0, U0 = sv.X.copy(), sv.U.copy()
+        M, fz = (a.copy() for a in sv._ldp(UREF))
+        got = (M, fz, sv._Aq.copy(), sv._bu.copy(), sv._bl.copy())
+        sv._Qbuf[:] = Qb0  # the numpy path adds the step damping into Qbuf itself
+        Mn, fzn = sv._ldp_numpy(sv._out, UREF)
+        want = (Mn, fzn, sv._Aq, sv._bu, sv._bl)
+        for g, w in zip(got, want):
+            assert np.allclose(g, w, rtol=1e-9, atol=1e-10 * max(1.0, np.abs(w[np.abs(w) < 1e29]).max()))
+        z = rng.normal(size=sv.nw)
+        sv._in[0][:] = X0  # what a step linearised at
+        w_c = sv._apply(z)
+        Xc, Uc = sv.X.copy(), sv.U.copy()
+        sv.X, sv.U = X0.copy(), U0.copy()
+        w_n = sv._apply_numpy(z)
+        assert np.allclose(w_c, w_n, rtol=1e-9, atol=1e-10 * np.abs(w_n).max())
+        assert np.allclose(Xc, sv.X, rtol=1e-9, atol=1e-10) and np.allclose(Uc, sv.U, rtol=1e-9, atol=1e-12)
+        assert np.allclose(np.linalg.norm(Xc[:, 12:16], axis=1), 1.0)
+
+
+@pytest.mark.parametrize("condensing", ["c", "numpy"])
+def test_a_broken_condensed_qp_is_a_qp_failure_that_says_why(params, condensing):
+    """An indefinite condensed Hessian and a NaN in a linearisation are refused with the reason,
+    by the compiled path and by the numpy path alike (the controller then falls back)."""
+    from eshpc.control.mpc.rti import QpFailure, RtiSolver
+
+    sv = RtiSolver(params, MpcConfig(N=4), "es-hpc-mpc", verbose=False, condensing=condensing)
+    ldp = (lambda U: sv._ldp(U)) if condensing == "c" else (lambda U: sv._ldp_numpy(sv._out, U))
+    rng = np.random.default_rng(7)
+    UREF = _random_condensed_qp(sv, rng)
+    Qb = sv._Qbuf.reshape(16, 17)
+    Qb[9, 1 + 9] = -50.0  # a negative diagonal entry: not positive definite
+    with pytest.raises(QpFailure, match="not positive definite"):
+        ldp(UREF)
+    UREF = _random_condensed_qp(sv, rng)
+    sv._out[6][3] = np.nan  # a CLF gradient entry
+    with pytest.raises(QpFailure, match="non-finite"):
+        ldp(UREF)
+
+
 @pytest.mark.filterwarnings("ignore:eshpc.*interpreted CasADi Function:RuntimeWarning")  # the stages, too
 def test_without_a_compiler_the_numpy_condensing_is_used(params, tmp_path, monkeypatch):
     """No C compiler (and nothing cached): a warning, the numpy sweeps, the same QP; asking
