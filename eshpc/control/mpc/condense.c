@@ -356,3 +356,32 @@ int eshpc_apply(int N, int nx, int nu, int q0, const double *Uf, const double *z
     }
     return 0;
 }
+
+/* The plan moved forward by `fraction` of a stage for the next step's warm start (rti.py's
+ * RtiSolver.shift, the numpy form): node k takes the linear interpolation at k + fraction
+ * between nodes i = min(floor(k + fraction), N) and min(i + 1, N), the inputs likewise over
+ * 0..N-1 (the last node, and the last input, held); each quaternion is scaled to unit norm.
+ * X, Xn: (N+1, nx); U, Un: (N, nu). */
+int eshpc_shift(int N, int nx, int nu, int q0, double fraction, const double *X, const double *U, double *Xn,
+                double *Un)
+{
+    if (N < 1 || nx < 1 || nu < 1 || q0 < 0 || q0 + 4 > nx || !(fraction >= 0.0)) return -1;
+    for (int k = 0; k <= N; ++k) {
+        const double idx = k + fraction, fl = floor(idx);
+        const int i = fl < N ? (int)fl : N, j = i + 1 < N ? i + 1 : N;
+        const double a = idx - i, b = 1.0 - a;
+        const double *xi = X + (long)i * nx, *xj = X + (long)j * nx;
+        double *xn = Xn + (long)k * nx;
+        for (int m = 0; m < nx; ++m) xn[m] = b * xi[m] + a * xj[m];
+        double s = 0.0;
+        for (int m = 0; m < 4; ++m) s += xn[q0 + m] * xn[q0 + m];
+        s = 1.0 / sqrt(s);
+        for (int m = 0; m < 4; ++m) xn[q0 + m] *= s;
+        if (k == N) break;
+        const int iu = i < N - 1 ? i : N - 1, ju = iu + 1 < N - 1 ? iu + 1 : N - 1;
+        const double *ui = U + (long)iu * nu, *uj = U + (long)ju * nu;
+        double *un = Un + (long)k * nu;
+        for (int m = 0; m < nu; ++m) un[m] = b * ui[m] + a * uj[m];
+    }
+    return 0;
+}

@@ -60,6 +60,7 @@ class MpcController:
         self.solver_name = solver
         horizon = reference.trajectory.duration + (cfg.N + 2) * cfg.dt + 1.0
         self._table = reference.table(np.arange(0.0, horizon, 1.0 / self.rate))
+        self._node_offsets = self.n_sub * np.arange(cfg.N + 1)
         self._hover = hover_input(params)
         self._faults: tuple[tuple[str, float, float], ...] = ()
         self.reset()
@@ -102,8 +103,7 @@ class MpcController:
 
     def _nodes(self, t: float):
         j = int(round(t * self.rate))
-        idx = np.minimum(j + self.n_sub * np.arange(self.cfg.N + 1), len(self._table["t"]) - 1)
-        return idx
+        return np.minimum(j + self._node_offsets, len(self._table["t"]) - 1)
 
     def _initial_plan(self, x: np.ndarray, idx: np.ndarray):
         Xp = np.zeros((self.cfg.N + 1, NX))
@@ -115,7 +115,12 @@ class MpcController:
     def __call__(self, t: float, x: np.ndarray, s: int) -> np.ndarray:
         start = time.perf_counter()
         idx = self._nodes(t)
-        R, RD, UREF = self._table["r"][idx], self._table["r_dot"][idx], self._table["u"][idx[:-1]]
+        j, n_sub = int(idx[0]), self.n_sub
+        if idx[-1] == j + n_sub * self.cfg.N:  # inside the table: every node a basic slice, no copies
+            R, RD = self._table["r"][j:idx[-1] + 1:n_sub], self._table["r_dot"][j:idx[-1] + 1:n_sub]
+            UREF = self._table["u"][j:idx[-2] + 1:n_sub]
+        else:  # the last nodes past the table's end hold its last row
+            R, RD, UREF = self._table["r"][idx], self._table["r_dot"][idx], self._table["u"][idx[:-1]]
         if self.solver.X is None or s != self._s_prev:
             # first call, or the cable changed mode: the old plan was predicted with the
             # other model (a slack-mode plan lets the payload fall through the cable length),

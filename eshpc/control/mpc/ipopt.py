@@ -89,6 +89,7 @@ class IpoptSolver:
         self._lam = None
         self._shift_stages = 0.0  # kept by RtiSolver.shift (its warm-start bookkeeping)
         self._shift_key = self._shift_ix = None  # RtiSolver.shift's interpolation cache
+        self._shift_c = None  # RtiSolver.shift's compiled form: the numpy one here (tens of ms a step anyway)
         self.last = {}
 
     def reset(self) -> None:

@@ -23,6 +23,7 @@ QP variables: w = [du_0 .. du_{N-1} (4N), d_clf_0 .. d_clf_{N-1} (N), d_cbf_1 ..
 from __future__ import annotations
 
 import ctypes
+import math
 import time
 import warnings
 from pathlib import Path
@@ -189,9 +190,10 @@ class RtiSolver:
         self.last = {}
         self._kernel = None if condensing == "numpy" else self._condense_kernel(condensing == "c", verbose)
         self.condensing = "numpy" if self._kernel is None else "c"
-        self._ldp = self._apply = None
+        self._ldp = self._apply = self._shift_c = None
         if self._kernel is not None:
             self._ldp, self._apply = self._bind_ldp(self._kernel_lib)
+            self._shift_c = self._bind_shift(self._kernel_lib)
 
     def reset(self) -> None:
         """Forget the plan (the next solve needs :meth:`initialize` first)."""
@@ -214,16 +216,21 @@ class RtiSolver:
         if self.X is None or fraction <= 0:
             return
         self._shift_stages += fraction
-        # a flight shifts by the same fraction (control period / dt) at every call: the
-        # interpolation indices and weights are computed once per fraction
-        if self._shift_key != fraction:
+        if self._shift_c is not None:
+            self.X, self.U = self._shift_c(fraction)
+            return
+        # a flight shifts by the same fraction (control period / dt) at every call, up to the
+        # rounding of (t - t_prev) / dt: the interpolation indices and weights are computed
+        # once per fraction
+        key = round(fraction, 12)
+        if self._shift_key != key:
             N = self.cfg.N
             idx = np.arange(N + 1) + fraction
             i = np.minimum(np.floor(idx).astype(int), N)
             a = (idx - i)[:, None]
             j = np.minimum(i + 1, N)
             iu = np.minimum(i[:N], N - 1)
-            self._shift_key = fraction
+            self._shift_key = key
             self._shift_ix = (i, j, 1.0 - a, a, iu, np.minimum(iu + 1, N - 1), 1.0 - a[:N], a[:N])
         i, j, b, a, iu, ju, bu_, au = self._shift_ix
         self.X = b * self.X[i] + a * self.X[j]
@@ -269,11 +276,12 @@ class RtiSolver:
         t2 = time.perf_counter()
         sense = self._warm_sense(len(bu))
         sol, fval, flag, info = daqp.solve(self._eye, fz, M, bu, bl, sense, iter_limit=2000, primal_tol=_PTOL)
-        if (flag < 1 or not np.all(np.isfinite(sol))) and sense is not None and flag not in (-1,):
+        # (a sum is NaN or inf when any entry is; an overflow of finite entries is a failure too)
+        if (flag < 1 or not math.isfinite(sol.sum())) and sense is not None and flag not in (-1,):
             # a warm start that did not work out (overdetermined, cycling, limit): once cold
             sol, fval, flag, info = daqp.solve(self._eye, fz, M, bu, bl, None, iter_limit=2000, primal_tol=_PTOL)
         t3 = time.perf_counter()
-        if flag < 1 or not np.all(np.isfinite(sol)):
+        if flag < 1 or not math.isfinite(sol.sum()):
             self._sense = None
             raise QpFailure(f"DAQP exit flag {flag}")
         lam = np.asarray(info.get("lam", ()))
@@ -402,6 +410,28 @@ class RtiSolver:
             return self._solbuf.copy()
 
         return ldp_c, apply_c
+
+    def _bind_shift(self, lib):
+        """``shift(fraction) -> (X, U)``: ``condense.c``'s ``eshpc_shift`` (the numpy code of
+        :meth:`shift`), into new arrays."""
+        fn = lib.eshpc_shift
+        fn.restype = ctypes.c_int
+        fn.argtypes = [ctypes.c_int] * 4 + [ctypes.c_double] + [ctypes.c_void_p] * 4
+        N = self.cfg.N
+        q0 = X.q.start
+
+        def shift_c(fraction):
+            Xo = np.ascontiguousarray(self.X, dtype=float)
+            Uo = np.ascontiguousarray(self.U, dtype=float)
+            Xn, Un = np.empty((N + 1, NX)), np.empty((N, NU))
+            if Xo.shape != Xn.shape or Uo.shape != Un.shape:
+                raise ValueError(f"RtiSolver.shift: the plan has shapes {Xo.shape}, {Uo.shape}, "
+                                 f"expected {Xn.shape}, {Un.shape}")
+            if fn(N, NX, NU, q0, float(fraction), Xo.ctypes.data, Uo.ctypes.data, Xn.ctypes.data, Un.ctypes.data):
+                raise ValueError(f"RtiSolver.shift: cannot shift by {fraction!r}")
+            return Xn, Un
+
+        return shift_c
 
     def _keep_qp(self, Q, q) -> None:
         """Keep this step's QP (Hessian from the lower triangle of ``Q``, gradient ``q``) in

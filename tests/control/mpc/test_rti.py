@@ -236,6 +236,32 @@ def test_the_least_distance_kernel_equals_lapack_on_random_qps(params, N, kind, 
         assert np.allclose(np.linalg.norm(Xc[:, 12:16], axis=1), 1.0)
 
 
+@pytest.mark.parametrize("N", [2, 5, 20])
+def test_the_compiled_shift_equals_the_numpy_shift(params, N):
+    """The warm start's shift in C equals the numpy interpolation for fractions below, at and
+    above a whole stage (the last node and input held), quaternions back on the unit sphere."""
+    from eshpc.control.mpc.rti import RtiSolver
+
+    sv = RtiSolver(params, MpcConfig(N=N), "baseline", verbose=False, condensing="c")
+    rng = np.random.default_rng(N)
+    for fraction in (1 / 3, 1.0, 0.999999, 2.7, N + 0.5):
+        X0, U0 = rng.normal(size=(N + 1, 22)), rng.normal(size=(N, 4))
+        sv.initialize(X0, U0)
+        sv.shift(fraction)
+        Xc, Uc = sv.X.copy(), sv.U.copy()
+        shift_c, sv._shift_c = sv._shift_c, None
+        sv.initialize(X0, U0)
+        sv.shift(fraction)
+        sv._shift_c = shift_c
+        assert np.allclose(Xc, sv.X, rtol=1e-13, atol=1e-13) and np.allclose(Uc, sv.U, rtol=1e-13, atol=1e-13)
+        assert np.allclose(np.linalg.norm(Xc[:, 12:16], axis=1), 1.0)
+    # whole stages move the nodes exactly (independent of both codes)
+    sv.initialize(X0, U0)
+    sv.shift(1.0)
+    assert np.allclose(sv.U[:-1], U0[1:]) and np.allclose(sv.U[-1], U0[-1])
+    assert np.allclose(sv.X[:-1, :12], X0[1:, :12]) and np.allclose(sv.X[-1, :12], X0[-1, :12])
+
+
 @pytest.mark.parametrize("condensing", ["c", "numpy"])
 def test_a_broken_condensed_qp_is_a_qp_failure_that_says_why(params, condensing):
     """An indefinite condensed Hessian and a NaN in a linearisation are refused with the reason,
