@@ -161,11 +161,16 @@ def simulate(controller: Controller | Callable[[float, np.ndarray, int], ArrayLi
             extra = dict(getattr(controller, "diagnostics", None) or {})
             if estimator is not None:
                 extra.update({f"est_{k}": v for k, v in (estimator.diagnostics or {}).items()})
+            n_rows = len(diag["t"])
             for k, v in extra.items():
-                diag.setdefault(k, [math.nan] * (len(diag["t"]) - 1)).append(float(v))
-            for k in diag:
-                if len(diag[k]) < len(diag["t"]):
-                    diag[k].append(math.nan)
+                col = diag.get(k)
+                if col is None:  # a diagnostic seen for the first time: NaN for the steps before
+                    col = diag[k] = [math.nan] * (n_rows - 1)
+                col.append(float(v))
+            if len(diag) != len(extra) + 2 or "t" in extra or "step_ms" in extra:
+                for col in diag.values():  # a diagnostic missing at this step: NaN
+                    if len(col) < n_rows:
+                        col.append(math.nan)
         nxt = min((tick // plant_every + 1) * plant_every, (tick // ctrl_every + 1) * ctrl_every, n_ticks)
         if tick % plant_every == 0:
             if prepare is not None and tick < n_ticks:

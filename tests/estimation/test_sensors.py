@@ -58,7 +58,10 @@ def test_imu_is_the_rotation_formula_bit_for_bit():
         assert s.rng.bit_generator.state == after  # twelve normals drawn, no more
         b[0:3] += 0.0 + c.bias_walk * n[0:3]
         b[3:6] += 0.0 + c.bias_walk * n[3:6]
-        f = quat_to_rot_np(x[X.q]).T @ (xd[X.vQ] + np.array([0.0, 0.0, p.g]))
+        # R^T a as three products summed left to right in elementwise numpy: the formula's own
+        # order of operations (a BLAS matrix-vector product may fuse or reorder them, by CPU)
+        Rt, a = quat_to_rot_np(x[X.q]).T, xd[X.vQ] + np.array([0.0, 0.0, p.g])
+        f = Rt[:, 0] * a[0] + Rt[:, 1] * a[1] + Rt[:, 2] * a[2]
         assert np.array_equal(imu.gyro, x[X.omega] + b[0:3] + (0.0 + c.gyro_noise * n[6:9]))
         assert np.array_equal(imu.accel, f + b[3:6] + (0.0 + c.accel_noise * n[9:12]))
         assert np.array_equal(np.concatenate([s.b_g, s.b_a]), b)

@@ -76,3 +76,26 @@ def test_simulate_records_where_the_time_goes(params):
     parts = ("controller_s", "plant_s", "sensors_s", "estimator_s", "runner_s")
     assert all(tm[k] >= 0 for k in parts) and tm["sensors_s"] > 0 and tm["plant_s"] > 0
     assert sum(tm[k] for k in parts) == pytest.approx(tm["total_s"], rel=1e-9)
+
+
+def test_diagnostics_that_come_and_go_are_aligned_with_nan(params):
+    """A controller's diagnostics become columns of ``record.controller``, one entry per control
+    step: a key first seen later is NaN before, a key missing at a step is NaN there."""
+
+    class Moody(Recorder):
+        def __call__(self, t, x, s):
+            k = len(self.calls)
+            self.diagnostics = {"always": float(k)}
+            if k % 3 == 0:
+                self.diagnostics["every_third"] = 1.0
+            if k >= 5:
+                self.diagnostics["late"] = 2.0
+            return super().__call__(t, x, s)
+
+    rec = simulate(Moody(params), make_state(params), 0.1)
+    c = rec.controller
+    n = len(c["t"])
+    assert n == 15 and all(len(c[k]) == n for k in ("step_ms", "always", "every_third", "late"))
+    np.testing.assert_array_equal(c["always"], np.arange(n))
+    np.testing.assert_array_equal(np.isnan(c["every_third"]), np.arange(n) % 3 != 0)
+    np.testing.assert_array_equal(np.isnan(c["late"]), np.arange(n) < 5)

@@ -241,9 +241,13 @@ class RtiSolver:
     def solve(self, x0: np.ndarray, s: int, R: np.ndarray, RD: np.ndarray, UREF: np.ndarray) -> np.ndarray:
         """The first input of the plan after one RTI step from ``x0`` in mode ``s``; raises :class:`QpFailure`."""
         # a diverging plan overflows the condensing products; that is detected below and
-        # raised as QpFailure, so numpy's floating-point warnings would only be noise
-        with np.errstate(all="ignore"), _OneBlasThread():
-            return self._solve(x0, s, R, RD, UREF)
+        # raised as QpFailure, so numpy's floating-point warnings would only be noise. The
+        # compiled path calls no BLAS; the numpy path's small products run on one BLAS thread.
+        with np.errstate(all="ignore"):
+            if self._ldp is not None:
+                return self._solve(x0, s, R, RD, UREF)
+            with _OneBlasThread():
+                return self._solve(x0, s, R, RD, UREF)
 
     def _solve(self, x0, s, R, RD, UREF):
         cfg, N = self.cfg, self.cfg.N

@@ -302,8 +302,9 @@ def test_without_a_compiler_the_numpy_condensing_is_used(params, tmp_path, monke
 
 
 def test_a_solve_runs_blas_on_one_thread_and_restores_the_count():
-    """Inside a solve every loaded BLAS library runs one thread (threads of a small-matrix BLAS
-    only wait on each other when the other core is busy); afterwards each has its count back."""
+    """Inside a numpy-path solve every loaded BLAS library runs one thread (threads of a
+    small-matrix BLAS only wait on each other when the other core is busy; the compiled path
+    calls no BLAS); afterwards each has its count back."""
     from threadpoolctl import threadpool_info, threadpool_limits
 
     from eshpc.control.mpc.rti import _OneBlasThread
