@@ -307,8 +307,10 @@ class Plant:
         Returns the tension at the step's start and any events (mode switches, impacts)."""
         if self._x is None:
             raise RuntimeError("call Plant.reset(x0) before Plant.step")
-        if type(u) is not np.ndarray or self._prepared(u) is None:  # prepare() checked a prepared u
+        pre = self._prepared(u) if type(u) is np.ndarray else None
+        if pre is None:  # prepare() checked a prepared u
             u = check_input(u, "u")
+            pre = self._prepared(u)
         dt = self.dt if dt is None else float(dt)
         if not (dt > 0 and math.isfinite(dt)):
             raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
@@ -323,7 +325,8 @@ class Plant:
             info.events.append({"kind": "release", "t": t})
         w = self.w(t)
         x, s = self._x, self._s
-        pre = None if held else self._prepared(u)
+        if held:
+            pre = None
         if pre is not None and pre[3] != dt:
             pre = None
         remaining = dt
@@ -365,7 +368,7 @@ class Plant:
         self._fc_cache = None
         self._pre = None
         self._x = self._finish(x, s, self._held(self._t) or held)
-        if not np.all(np.isfinite(self._x)):
+        if not math.isfinite(self._x.sum()):  # NaN or inf anywhere (or an overflowing sum: diverged too)
             raise SimulationDiverged(f"plant state became non-finite at t = {self._t:.4f} s")
         return info
 
