@@ -1,6 +1,6 @@
-/* Condensing of the RTI's multiple-shooting QP onto the inputs, and its least-distance form,
- * in three C calls per step (eshpc_condense, eshpc_ldp, eshpc_apply; the last two at the end
- * of this file).
+/* Condensing of the RTI's multiple-shooting QP onto the inputs, its least-distance form and
+ * the step back, in C calls per step: eshpc_condense, eshpc_ldp, eshpc_apply, and
+ * eshpc_shift for the next step's warm start (the last three at the end of this file).
  *
  * eshpc_condense runs the same three sweeps as the numpy form in rti.py
  * (RtiSolver._condense_numpy), written as plain loops so that none of the ~100 small-matrix

@@ -250,9 +250,8 @@ class RtiSolver:
                 return self._solve(x0, s, R, RD, UREF)
 
     def _solve(self, x0, s, R, RD, UREF):
-        cfg, N = self.cfg, self.cfg.N
+        N = self.cfg.N
         t0 = time.perf_counter()
-        n1 = N + 1
         self._in[0][:] = self.X
         self._in[1][:N] = self.U
         self._in[1][N] = self.U[-1]
@@ -261,8 +260,7 @@ class RtiSolver:
         self._in[4][:] = float(s)
         self._trigger()
         o = self._out
-        clf, clf_x, clf_u = o[5], o[6].reshape(n1, NX), o[7].reshape(n1, NU)
-        cbf, cbf_x, V, h = o[8], o[9].reshape(n1, NX), o[10], o[11]
+        clf, cbf, V, h = o[5], o[8], o[10], o[11]  # CLF / CBF residuals and values per node
         t1 = time.perf_counter()
         # -- condensing: dx_k = Su_k du + m_k ---------------------------------------------
         # Z[k] = [S_k; e_0] with S_k = [m_k | Su_k] (22 x 1+4N) and e_0 the constant row that
