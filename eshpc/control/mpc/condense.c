@@ -322,6 +322,15 @@ int eshpc_ldp(int N, int nx, int nu, int nc, int nb, const double *Z, const doub
     return 0;
 }
 
+/* q (4 entries) scaled to unit norm, as rti.py's _normalize_quaternions does each node's */
+static void unit_quaternion(double *q)
+{
+    double s = 0.0;
+    for (int j = 0; j < 4; ++j) s += q[j] * q[j];
+    s = 1.0 / sqrt(s);
+    for (int j = 0; j < 4; ++j) q[j] *= s;
+}
+
 /* The step back from DAQP's z: w = [U^-1 z_u, z_s / sqrt(qd)] into sol (nw), then the plan
  * moves: U += du, X_k += S_k du + m_k (Z's rows), and each node's quaternion (state entries
  * q0 .. q0+3) is scaled back to unit norm. */
@@ -349,10 +358,7 @@ int eshpc_apply(int N, int nx, int nu, int q0, const double *Uf, const double *z
             for (int c = 1; c < len; ++c) v += zm[c] * sol[c - 1];
             x[mm] += v;
         }
-        double s = 0.0;
-        for (int j = 0; j < 4; ++j) s += x[q0 + j] * x[q0 + j];
-        s = 1.0 / sqrt(s);
-        for (int j = 0; j < 4; ++j) x[q0 + j] *= s;
+        unit_quaternion(x + q0);
     }
     return 0;
 }
@@ -373,10 +379,7 @@ int eshpc_shift(int N, int nx, int nu, int q0, double fraction, const double *X,
         const double *xi = X + (long)i * nx, *xj = X + (long)j * nx;
         double *xn = Xn + (long)k * nx;
         for (int m = 0; m < nx; ++m) xn[m] = b * xi[m] + a * xj[m];
-        double s = 0.0;
-        for (int m = 0; m < 4; ++m) s += xn[q0 + m] * xn[q0 + m];
-        s = 1.0 / sqrt(s);
-        for (int m = 0; m < 4; ++m) xn[q0 + m] *= s;
+        unit_quaternion(xn + q0);
         if (k == N) break;
         const int iu = i < N - 1 ? i : N - 1, ju = iu + 1 < N - 1 ? iu + 1 : N - 1;
         const double *ui = U + (long)iu * nu, *uj = U + (long)ju * nu;
