@@ -32,7 +32,7 @@ if TYPE_CHECKING:
 
     from numpy.typing import ArrayLike
 
-__all__ = ["PAPER_TABLE1", "SCENARIOS", "TABLE1_PUSH_START_S", "Trial", "LADDER", "tuned_config", "tuned_config_path", "trials", "push_magnitude", "scenario_fly_kwargs", "reduction_interval", "mean_interval", "wilson_interval", "run_trial", "compile_trial_controllers", "run_table1", "aggregate", "table1_markdown", "write_results",
+__all__ = ["PAPER_TABLE1", "SCENARIOS", "TABLE1_PUSH_START_S", "Trial", "LADDER", "tuned_config", "tuned_config_path", "trials", "flown_trial", "push_magnitude", "scenario_fly_kwargs", "reduction_interval", "mean_interval", "wilson_interval", "run_trial", "compile_trial_controllers", "run_table1", "aggregate", "table1_markdown", "write_results",
            "load_results", "load_rows"]
 
 #: when Table I's pushes start [s]: the paper does not say; after the 12 s flight's ramp-in
@@ -252,6 +252,32 @@ def run_trial(trial: Trial) -> dict:
     return out
 
 
+#: variants that change only the force scenario's push: in the other scenarios they fly the default
+DISTURBANCE_VARIANTS = ("force-0.5N", "force-0.7N", "force-on-quadrotor", "push-up-slack")
+
+
+def flown_trial(trial: Trial) -> Trial:
+    """The flight that ``trial`` actually is: a variant that changes nothing for this controller
+    and scenario (an ES-HPC-MPC-only setting on the baseline, a push variant without a push) is
+    the default flight, and *true-state* is the default flight on the true state. Flying that
+    one instead of a copy under another name saves the duplicates (about 90 of the study's
+    variant flights); :func:`run_table1` gives the result back under the trial's own name."""
+    from dataclasses import replace
+
+    if trial.variant == "default":
+        return trial
+    if trial.variant in DISTURBANCE_VARIANTS:
+        return trial if trial.scenario == "force" else replace(trial, variant="default")
+    fly_kw, opts = variant_options(trial.variant, trial.controller)
+    if "cfg" in opts:
+        return trial
+    if not fly_kw:
+        return replace(trial, variant="default")
+    if set(fly_kw) == {"state"}:
+        return replace(trial, variant="default", state=fly_kw["state"])
+    return trial
+
+
 def compile_trial_controllers(trial_list: Iterable[Trial] = ()) -> None:
     """Compile the MPC functions of every (controller, variant) of ``trial_list`` (and the two
     MPCs' defaults) once, before the workers start."""
@@ -285,9 +311,14 @@ def run_table1(trial_list: Sequence[Trial], jobs: int = 1, progress: bool = True
     jobs = check_jobs(jobs)
     if store is not None and not isinstance(store, TrialStore):
         store = TrialStore(store, "table1")
-    compile_trial_controllers(trial_list)
-    return map_flights(run_trial, trial_list, jobs=jobs, progress=progress, desc="Table I", store=store,
+    trial_list = list(trial_list)
+    flown = [flown_trial(t) for t in trial_list]
+    unique = list(dict.fromkeys(flown))  # each distinct flight once, in first-seen order
+    compile_trial_controllers(unique)
+    done = map_flights(run_trial, unique, jobs=jobs, progress=progress, desc="Table I", store=store,
                        executor=executor, on_error=failed_trial)
+    by_flight = dict(zip(unique, done))
+    return [{**by_flight[f], **asdict(t)} for t, f in zip(trial_list, flown)]
 
 
 def aggregate(results: list[dict]) -> list[dict]:

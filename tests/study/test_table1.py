@@ -127,3 +127,66 @@ def test_mean_interval_covers_the_true_mean_about_95_percent_of_the_time():
     assert 0.89 <= hits / 300 <= 0.98
     assert mean_interval([1.0, 1.0, 1.0]) == [1.0, 1.0]
     assert all(math.isnan(v) for v in mean_interval([1.0, float("nan")]))
+
+
+def _fly_call(trial, monkeypatch):
+    """The arguments run_trial passes to fly for ``trial`` (the flight itself is not flown)."""
+    import eshpc.study.flights as flights
+
+    seen = {}
+
+    def fake_fly(*args, **kw):
+        seen["call"] = (args, kw)
+        raise RuntimeError("not flown")
+
+    monkeypatch.setattr(flights, "fly", fake_fly)
+    run_trial(trial)
+    args, kw = seen["call"]
+    dist = kw.get("disturbance")
+    if isinstance(dist, list):  # StepForce objects: compare what they do
+        kw = {**kw, "disturbance": [(d.magnitude, tuple(d.direction), d.start, d.duration, d.target) for d in dist]}
+    return args, kw
+
+
+def test_a_variant_flown_as_the_default_flight_is_the_same_flight(monkeypatch):
+    """run_table1 flies each distinct flight once: a variant that changes nothing for a controller
+    and scenario is flown as the default trial. That is only right if run_trial would call fly
+    with exactly the same arguments for both; checked for every variant, controller and scenario,
+    and the ones that do change something must not be merged."""
+    from eshpc.study.table1 import SCENARIOS, flown_trial
+
+    merged = kept = 0
+    for v in VARIANTS:
+        for c in ("es-hpc-mpc", "baseline"):
+            for sc in SCENARIOS:
+                t = Trial(sc, c, 2.5, 1, 101, 12.0, "estimated", 6.0, v)
+                f = flown_trial(t)
+                if f == t:
+                    kept += 1
+                    if v != "default":  # a kept variant really changes the flight
+                        assert _fly_call(t, monkeypatch) != _fly_call(Trial(sc, c, 2.5, 1, 101, 12.0, "estimated", 6.0),
+                                                                     monkeypatch), (v, c, sc)
+                    continue
+                merged += 1
+                assert f.variant == "default"
+                assert _fly_call(f, monkeypatch) == _fly_call(t, monkeypatch), (v, c, sc)
+    assert merged > 60 and kept > 40
+
+
+def test_run_table1_gives_each_trial_its_own_name_and_flies_duplicates_once(monkeypatch):
+    import eshpc.study.table1 as t1
+
+    flown = []
+
+    def fake_run(trial):
+        flown.append(trial)
+        return {"payload_rmse_m": 0.01 * trial.index, "error": None, **t1.asdict(trial)}
+
+    monkeypatch.setattr(t1, "run_trial", fake_run)
+    monkeypatch.setattr(t1, "compile_trial_controllers", lambda trial_list=(): None)
+    grid = (trials(2, controllers=("baseline",), scenarios=("ideal",), variant="no-cbf")
+            + trials(2, controllers=("baseline",), scenarios=("ideal",)))
+    out = t1.run_table1(grid, jobs=1, progress=False)
+    assert len(flown) == 2 and {f.variant for f in flown} == {"default"}
+    assert [r["variant"] for r in out] == ["no-cbf", "no-cbf", "default", "default"]
+    assert [r["payload_rmse_m"] for r in out] == [0.0, 0.01, 0.0, 0.01]
