@@ -217,7 +217,8 @@ def _cmd_table1(args) -> int:
     from eshpc.study.table1 import aggregate, run_table1, table1_markdown, trials, write_results
 
     _out_dir(args.out)
-    tl = trials(args.trials, duration=args.duration, state=args.state, seed=args.seed, seeds=args.seeds)
+    tl = trials(args.trials, controllers=tuple(args.controllers), duration=args.duration, state=args.state,
+                seed=args.seed, seeds=args.seeds, variant=args.variant)
     store = TrialStore(Path(args.out) / "trials", "table1")
     start = time.perf_counter()
     try:
@@ -229,7 +230,8 @@ def _cmd_table1(args) -> int:
         return 130
     rows = aggregate(results)
     failures = [r for r in results if r.get("error")]
-    config = {"trials": args.trials, "seeds_per_speed": args.seeds, "jobs": None if args.scheduler else args.jobs, "scheduler": args.scheduler,
+    config = {"trials": args.trials, "seeds_per_speed": args.seeds, "variant": args.variant,
+              "controllers": list(args.controllers), "jobs": None if args.scheduler else args.jobs, "scheduler": args.scheduler,
               "duration_s": args.duration, "state": args.state, "seed": args.seed, "wall_s": time.perf_counter() - start, "reused_trials": store.reused,
               "failed_trials": len(failures)}
     paths = write_results(results, rows, args.out, config)
@@ -335,14 +337,14 @@ def _cmd_figures(args) -> int:
             print(f"eshpc figures: error: {exc}", file=sys.stderr)
             return 2
     elif not args.skip_table1:
-        from eshpc.study.table1 import aggregate, run_table1, trials, write_results
+        from eshpc.study.table1 import aggregate, protocol_trials, run_table1, write_results
 
-        tl = trials(args.trials, seed=0)
+        tl = protocol_trials(args.trials, seeds=args.seeds)
         with _cluster(args.scheduler) as executor:
             results = run_table1(tl, jobs=args.jobs, progress=True, store=args.records + "/table1/trials",
                                  executor=executor)
         rows = aggregate(results)
-        write_results(results, rows, args.records + "/table1", {"trials": args.trials,
+        write_results(results, rows, args.records + "/table1", {"trials": args.trials, "seeds_per_speed": args.seeds,
                                                                 "jobs": None if args.scheduler else args.jobs,
                                                                 "scheduler": args.scheduler, "command": "figures"})
     names = args.only or None
@@ -432,12 +434,24 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", help="save the record (.npz; an existing file is replaced atomically)")
     s.add_argument("--json", action="store_true", help="print the summary as JSON")
     s.set_defaults(func=_cmd_fly)
-    s = sub.add_parser("table1", help="the simulation study of Table I (parallel, seeded, saved with provenance)")
+    from eshpc.study.table1 import PROTOCOL_CONTROLLERS, PROTOCOL_SEEDS, PROTOCOL_VARIANT, VARIANTS
+    s = sub.add_parser("table1", help="the simulation study of Table I (parallel, seeded, saved with provenance)",
+                       description="Table I's protocol: peak speeds x seeds x the four scenarios, both MPCs in their "
+                                   "committed tuned configurations, paired by speed and seed.")
     s.add_argument("--trials", type=_count, default=20,
                    help="Lissajous peak speeds over 1.5-3.5 m/s (default 20, at most 100)")
-    s.add_argument("--seeds", type=_count, default=1,
-                   help="seeds per speed (default 1): sensor noise and push size; trials are paired by speed and seed "
-                        "across controllers")
+    s.add_argument("--seeds", type=_count, default=PROTOCOL_SEEDS,
+                   help=f"seeds per speed (default {PROTOCOL_SEEDS}, the study's protocol): sensor noise and push size; "
+                        "trials are paired by speed and seed across controllers")
+    s.add_argument("--variant", choices=list(VARIANTS), default=PROTOCOL_VARIANT, metavar="VARIANT",
+                   help=f"the controllers' settings (default {PROTOCOL_VARIANT!r}: each MPC flies the configuration "
+                        "its committed equal-budget tuning chose; 'default': the hand-set settings of record; "
+                        "the others, eshpc.study.table1.VARIANTS: " + ", ".join(v for v in VARIANTS
+                                                                              if v not in ("tuned", "default")) + ")")
+    s.add_argument("--controllers", nargs="+", choices=("es-hpc-mpc", "baseline", "geometric"),
+                   default=list(PROTOCOL_CONTROLLERS),
+                   help="controllers to fly (default: ES-HPC-MPC and the baseline; 'geometric' adds the "
+                        "non-predictive payload controller)")
     _sweep_options(s)
     s.add_argument("--duration", type=_positive, default=12.0, help="seconds per flight (default 12)")
     s.add_argument("--state", choices=("estimated", "ideal"), default="estimated",
@@ -465,14 +479,16 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=_cmd_experiment)
     s = sub.add_parser("figures", help="rerun the experiments and write every figure of record (PNG and SVG)",
                        description="Writes figures/experiment_<name>.png/.svg and figures/table1.png/.svg. "
-                                   "Table I is rerun (--trials, --jobs) unless --table1 gives saved results "
-                                   "or --skip-table1 is set.")
+                                   "Table I is rerun (the study's protocol: --trials, --seeds, --jobs) unless "
+                                   "--table1 gives saved results or --skip-table1 is set.")
     s.add_argument("--out", default="figures", help="output folder (default figures/; figures are replaced atomically)")
     s.add_argument("--only", nargs="+", choices=list(EXPERIMENTS), help="only these experiments")
     s.add_argument("--state", choices=("estimated", "ideal"), default="estimated")
     s.add_argument("--table1", help="plot Table I from a saved table1.json instead of rerunning it")
     s.add_argument("--skip-table1", action="store_true", help="no Table I figure")
-    s.add_argument("--trials", type=_count, default=20, help="Table I trials when rerun (default 20)")
+    s.add_argument("--trials", type=_count, default=20, help="Table I peak speeds when rerun (default 20)")
+    s.add_argument("--seeds", type=_count, default=PROTOCOL_SEEDS,
+                   help=f"Table I seeds per speed when rerun (default {PROTOCOL_SEEDS})")
     _sweep_options(s)
     s.add_argument("--records", default="results/figures",
                    help="where the flights behind the figures are saved (Table I's finished trials in "

@@ -164,16 +164,18 @@ def test_json_output_is_strict_json(tmp_path):
 @pytest.mark.slow
 def test_an_interrupted_table1_resumes_and_a_failed_one_exits_nonzero(tmp_path):
     out = tmp_path / "t1"
-    args = ("table1", "--trials", "1", "--duration", "1.0", "--jobs", "1", "--out", str(out), "--json")
+    args = ("table1", "--trials", "1", "--seeds", "1", "--duration", "1.0", "--jobs", "1", "--out", str(out), "--json")
     first = run(*args)
     assert first.returncode == 0, first.stderr
     done = sorted((out / "trials").glob("*.json"))
-    assert len(done) == 12  # 4 scenarios x 3 controllers, each saved as it finished
+    assert len(done) == 8  # 4 scenarios x the two tuned MPCs, each saved as it finished
     done[0].unlink()        # as if the run had been interrupted before the last trial
     again = run(*args)
     assert again.returncode == 0, again.stderr
     a, b = json.loads(first.stdout), json.loads(again.stdout)
-    assert b["reused_trials"] == 11 and b["failed_trials"] == 0 and a["rows"] == b["rows"]
+    assert b["reused_trials"] == 7 and b["failed_trials"] == 0 and a["rows"] == b["rows"]
+    saved = json.loads((out / "table1.json").read_text())
+    assert saved["config"]["variant"] == "tuned" and saved["config"]["seeds_per_speed"] == 1
 
 
 def test_a_table1_in_which_every_trial_failed_exits_nonzero(tmp_path, monkeypatch, capsys):
@@ -191,8 +193,8 @@ def test_a_table1_in_which_every_trial_failed_exits_nonzero(tmp_path, monkeypatc
     out, err = capsys.readouterr()
     summary = json.loads(out)
     assert code == 1 and "every trial failed" in err
-    assert summary["failed_trials"] == summary["trials"] == 12
-    assert summary["failure_reasons"] == {"RuntimeError: the solver is broken": 12}
+    assert summary["failed_trials"] == summary["trials"] == 40  # 4 scenarios x 5 seeds x the two MPCs
+    assert summary["failure_reasons"] == {"RuntimeError: the solver is broken": 40}
 
 
 def test_tune_usage_errors_and_a_tuning_run(tmp_path, monkeypatch, capsys):

@@ -32,8 +32,14 @@ if TYPE_CHECKING:
 
     from numpy.typing import ArrayLike
 
-__all__ = ["PAPER_TABLE1", "SCENARIOS", "TABLE1_PUSH_START_S", "Trial", "LADDER", "tuned_config", "tuned_config_path", "trials", "flown_trial", "push_magnitude", "scenario_fly_kwargs", "reduction_interval", "mean_interval", "wilson_interval", "run_trial", "compile_trial_controllers", "run_table1", "aggregate", "table1_markdown", "write_results",
+__all__ = ["PAPER_TABLE1", "SCENARIOS", "PROTOCOL_SEEDS", "PROTOCOL_CONTROLLERS", "PROTOCOL_VARIANT", "protocol_trials", "TABLE1_PUSH_START_S", "Trial", "LADDER", "tuned_config", "tuned_config_path", "trials", "flown_trial", "push_magnitude", "scenario_fly_kwargs", "reduction_interval", "mean_interval", "wilson_interval", "run_trial", "compile_trial_controllers", "run_table1", "aggregate", "table1_markdown", "write_results",
            "load_results", "load_rows"]
+
+#: the Table I protocol (the fair study of the chapter *Simulation study*): seeds per speed, the
+#: controllers compared, and the configurations they fly (the committed equal-budget tuning)
+PROTOCOL_SEEDS = 5
+PROTOCOL_CONTROLLERS = ("es-hpc-mpc", "baseline")
+PROTOCOL_VARIANT = "tuned"
 
 #: when Table I's pushes start [s]: the paper does not say; after the 12 s flight's ramp-in
 TABLE1_PUSH_START_S = 6.0
@@ -190,6 +196,15 @@ def trials(n_trials: int = 20, controllers: Sequence[str] = ("es-hpc-mpc", "base
         raise ValueError(f"speeds must be {n_trials} positive peak speeds [m/s], got {list(speeds)!r}")
     return [Trial(s, c, float(v), i, seed * 1000 + 100 * j + i, duration, state, disturbance_start, variant)
             for s in scenarios for c in controllers for j in range(seeds) for i, v in enumerate(speeds)]
+
+
+def protocol_trials(n_trials: int = 20, seeds: int = PROTOCOL_SEEDS, **kw) -> list[Trial]:
+    """Table I as the study flies it: ``n_trials`` speeds x ``seeds`` seeds per speed x the four
+    scenarios, ES-HPC-MPC and the baseline each in the configuration its equal-budget tuning
+    chose (:data:`PROTOCOL_VARIANT`), paired by (speed, seed). Other :func:`trials` arguments pass through."""
+    kw.setdefault("controllers", PROTOCOL_CONTROLLERS)
+    kw.setdefault("variant", PROTOCOL_VARIANT)
+    return trials(n_trials, seeds=seeds, **kw)
 
 
 def push_magnitude(trial: Trial) -> float:
