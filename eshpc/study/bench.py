@@ -155,7 +155,7 @@ def _startup(cache: str) -> float:
 
 def run_bench(quick: bool = False, progress: bool = True) -> dict:
     """Run every measurement; returns a JSON-serialisable dict."""
-    duration = 3.0 if quick else 10.0
+    duration = 1.0 if quick else 10.0  # quick: every measurement taken once, on 150 steps each
     log = (lambda m: print(m, file=sys.stderr, flush=True)) if progress else (lambda m: None)
     result = {"budget_ms": BUDGET_MS, "machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
                                                   "processor": platform.processor() or platform.machine()},
@@ -176,7 +176,7 @@ def run_bench(quick: bool = False, progress: bool = True) -> dict:
         log(f"bench: {name} at N = 20 ...")
         result["controllers"][name] = _flight_timing(name, 20, duration)
     log("bench: converged IPOPT solve of the same OCP ...")
-    result["converged_ipopt"] = _converged_timing(1.0 if quick else 2.0)
+    result["converged_ipopt"] = _converged_timing(0.2 if quick else 2.0)  # ~0.2 s a step
     log("bench: QP solvers on the same condensed QPs ...")
     result["qp_solvers"] = _qp_solvers(60 if quick else 200)
     result["horizon_sweep"] = {}
