@@ -27,6 +27,7 @@ $(STAMP): pyproject.toml
 
 book: $(STAMP)
 	ESHPC_BOOK_BUILD=1 $(PY) tools/book_cache.py _build
+	ESHPC_BOOK_BUILD=1 $(PY) tools/pre_execute.py _build
 	ESHPC_BOOK_BUILD=1 $(VENV)/bin/jupyter-book build . --all -W --keep-going
 	$(PY) tools/check_book.py _build/html
 
