@@ -40,3 +40,19 @@ def fresh_compile_cache(tmp_path_factory):
     d = root / "eshpc-fresh-cache"
     d.mkdir(mode=0o700, exist_ok=True)
     return d
+
+
+@pytest.fixture(scope="session")
+def fresh_study_store(tmp_path_factory):
+    """A store of finished study flights (``ESHPC_STUDY_STORE``) that is empty when the session
+    starts, shared by the FAST book build and the downloaded-notebook run like the compiled-function
+    cache: a study flight (Table I, variants, ladder, limit map, long flights) is flown by whichever
+    run needs it first and read back by the other, as a reader's second run reads it, so the
+    suite does not fly the same FAST studies twice. Both runs still execute every cell."""
+    import os
+
+    base = tmp_path_factory.getbasetemp()
+    root = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
+    d = root / "eshpc-fresh-study-store"
+    d.mkdir(mode=0o700, exist_ok=True)
+    return d

@@ -31,10 +31,12 @@ def book_cache(fresh_compile_cache) -> Path:
 
 
 @pytest.fixture(scope="session")
-def built_book(book_cache):
+def built_book(book_cache, fresh_study_store):
     """Build the whole book once per session, in FAST mode, strictly (-W), with an empty
-    compiled-function cache, as on a fresh machine."""
-    env = dict(os.environ, ESHPC_FAST="1", ESHPC_BOOK_BUILD="1", ESHPC_CACHE=str(book_cache))
+    compiled-function cache and study store, as on a fresh machine (both shared with the
+    downloaded-notebook run, conftest)."""
+    env = dict(os.environ, ESHPC_FAST="1", ESHPC_BOOK_BUILD="1", ESHPC_CACHE=str(book_cache),
+               ESHPC_STUDY_STORE=str(fresh_study_store))
     if BUILD.exists():
         shutil.rmtree(BUILD)
     jb = Path(sys.executable).parent / "jupyter-book"

@@ -1,7 +1,7 @@
 """Every notebook page, as the book offers it for download (``.ipynb`` generated from the MyST
 source by ``tools/ipynb_download.py``; ``test_book.py`` checks the built downloads are these),
 runs top to bottom in a plain kernel outside the book: another directory, no book-build
-variables, FAST mode. Independent of the book build, so ``pytest -n`` runs it beside it."""
+variables, FAST mode, the session's study store (shared with the book build). Independent of the book build, so ``pytest -n`` runs it beside it."""
 
 import os
 from concurrent.futures import ThreadPoolExecutor
@@ -27,15 +27,17 @@ def _execute(name: str, nb, workdir: Path, env: dict) -> str | None:
     return None
 
 
-def test_downloaded_notebooks_run_in_a_fresh_kernel(tmp_path, fresh_compile_cache):
+def test_downloaded_notebooks_run_in_a_fresh_kernel(tmp_path, fresh_compile_cache, fresh_study_store):
     check_book = load_tool("check_book")
     ipynb = load_tool("ipynb_download")
     pages = [p for p in check_book.toc_files(ROOT / "_toc.yml") if check_book.is_notebook(p)]
     assert len(pages) >= 12
-    # no ESHPC_* from the caller (no book build, no study store); the session's fresh compile
-    # cache, which the book build (in another worker) fills too
+    # no ESHPC_* from the caller (no book build); the session's fresh compile cache and study
+    # store, which the book build (in another worker) fills too: a study flight either run has
+    # finished is read back by the other instead of flown again (the store's keys hold the code's
+    # hash, so it is the same flight), every cell still runs here
     env = {k: v for k, v in os.environ.items() if not k.startswith("ESHPC_")}
-    env.update(ESHPC_FAST="1", ESHPC_CACHE=str(fresh_compile_cache))
+    env.update(ESHPC_FAST="1", ESHPC_CACHE=str(fresh_compile_cache), ESHPC_STUDY_STORE=str(fresh_study_store))
     jobs = []
     for page in pages:
         nb = ipynb.notebook_from_myst(ROOT / f"{page}.md")
