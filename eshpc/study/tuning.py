@@ -83,7 +83,8 @@ if TYPE_CHECKING:
 __all__ = ["FORMAT", "CONTROLLERS", "TUNING_SPEEDS", "TUNING_SEEDS", "RMSE_PENALTY_M", "H_PENALTY_M2",
            "OBJECTIVES", "SELECTION_RULE", "Param", "SEARCH_SPACES", "TuningSet", "TuningFlight", "run_flight",
            "config_from_params", "default_params", "tune", "finished_trials", "pareto_front", "choose",
-           "tuning_document", "load_tuning", "load_tuned_config", "pareto_points", "same_conditions"]
+           "tuning_document", "load_tuning", "load_tuned_config", "pareto_points", "scenario_pareto_points", "front_relation",
+           "same_conditions"]
 
 #: the format tag of a saved tuning result
 FORMAT = "eshpc-tuning/1"
@@ -542,6 +543,23 @@ def _trial_entry(t) -> dict:
             "failed_flights": t.user_attrs.get("failed_flights"), "violations": t.user_attrs.get("violations")}
 
 
+def _scenario_values(t) -> dict:
+    """Per scenario of the tuning set, the two objectives of trial ``t`` over that scenario's
+    flights, computed as :func:`_score` computes them over all of them (mean payload RMSE,
+    largest -min h; a failed flight counts with the penalties)."""
+    per: dict[str, tuple[list, list]] = {}
+    for f in t.user_attrs.get("flights") or ():
+        rm, nh = per.setdefault(str(f.get("scenario")), ([], []))
+        if f.get("error"):
+            rm.append(RMSE_PENALTY_M)
+            nh.append(H_PENALTY_M2)
+        else:
+            rm.append(math.nan if f.get("payload_rmse_m") is None else float(f["payload_rmse_m"]))
+            nh.append(math.nan if f.get("min_h") is None else -float(f["min_h"]))
+    return {sc: {"payload_rmse_m": float(np.mean(rm)), "neg_min_h_m2": float(np.max(nh))}
+            for sc, (rm, nh) in per.items()}
+
+
 def tuning_document(study, controller: str, budget: int, seed: int, tuning_set: TuningSet,
                     study_path: Path | str) -> dict:
     """The result of a study, as saved: settings, search space, the chosen configuration and
@@ -566,6 +584,8 @@ def tuning_document(study, controller: str, budget: int, seed: int, tuning_set: 
         "chosen": {**_trial_entry(best), "mpc_config": config_from_params(controller, best.params).to_dict()},
         "default": _trial_entry(default_trial) if default_trial is not None else None,
         "pareto_front": [_trial_entry(t) for t in front],
+        "trials": [{"trial": t.number, "values": {name: float(v) for (name, _, _), v in zip(OBJECTIVES, t.values)},
+                    "per_scenario": _scenario_values(t)} for t in trials],
         "failed_flights": sum(t.user_attrs.get("failed_flights", 0) for t in trials),
         "trials_with_failed_flights": sum(1 for t in trials if t.user_attrs.get("failed_flights")),
         "wall_s": float(sum(t.user_attrs.get("wall_s", 0.0) for t in trials)),
@@ -626,6 +646,36 @@ def pareto_points(doc: Mapping) -> list[tuple[float, float]]:
     """(payload RMSE [m], -min h [m^2]) of each Pareto-optimal trial of a saved result, for
     :func:`eshpc.viz.figures.pareto_fronts`."""
     return [(float(e["values"]["payload_rmse_m"]), float(e["values"]["neg_min_h_m2"])) for e in doc["pareto_front"]]
+
+
+def scenario_pareto_points(doc: Mapping, scenario: str) -> tuple[list[tuple[float, float]], tuple[float, float]]:
+    """The Pareto front of a saved result's trials on one scenario of the tuning set alone
+    ((payload RMSE [m], -min h [m^2]) of the trials no other trial beats on both), and the
+    chosen configuration's point there; from the per-scenario values the document keeps
+    (``trials``). Raises ValueError for a document without them (written before they were kept)."""
+    rows = doc.get("trials")
+    if not rows or not all(scenario in r.get("per_scenario", {}) for r in rows):
+        raise ValueError(f"the tuning result of {doc.get('controller')} has no per-scenario values for "
+                         f"{scenario!r}; rerun its 'python -m eshpc tune' command (with the same --budget it "
+                         f"flies nothing and rewrites the result from the study)")
+    pts = {r["trial"]: (float(r["per_scenario"][scenario]["payload_rmse_m"]),
+                        float(r["per_scenario"][scenario]["neg_min_h_m2"])) for r in rows}
+    front = [p for k, p in pts.items()
+             if not any(q[0] <= p[0] and q[1] <= p[1] and q != p for j, q in pts.items() if j != k)]
+    return sorted(set(front)), pts[doc["chosen"]["trial"]]
+
+
+def front_relation(a: Sequence[tuple[float, float]], b: Sequence[tuple[float, float]]) -> str:
+    """How Pareto front ``a`` stands to front ``b`` (both objectives minimised): 'dominates'
+    when every point of b is matched or beaten on both objectives by some point of a (and not
+    the other way round), 'dominated' in the mirror case, 'equal', or 'neither' (the fronts cross)."""
+    def covers(p, q):  # every point of q weakly dominated by a point of p
+        return all(any(x[0] <= y[0] and x[1] <= y[1] for x in p) for y in q)
+
+    if not a or not b:
+        raise ValueError("front_relation needs two non-empty fronts")
+    ab, ba = covers(a, b), covers(b, a)
+    return "equal" if ab and ba else "dominates" if ab else "dominated" if ba else "neither"
 
 
 def same_conditions(*docs: Mapping) -> None:

@@ -199,3 +199,47 @@ def test_the_committed_configurations_were_tuned_equally_and_load():
         pick = (min(ok, key=lambda e: e["values"]["payload_rmse_m"]) if ok
                 else min(front, key=lambda e: e["values"]["neg_min_h_m2"]))
         assert pick["params"] == doc["chosen"]["params"]
+
+
+def test_per_scenario_objectives_add_up_to_the_trials_and_give_each_scenarios_front():
+    """The per-scenario values the result keeps: on scenarios of equal size their mean RMSE is
+    the trial's RMSE objective and their largest -min h its violation objective (as _score
+    computes them over all flights, failures penalised); the per-scenario front is the set of
+    points no other trial beats on both, worked out by hand for four made-up trials."""
+    from types import SimpleNamespace
+
+    from eshpc.study.tuning import H_PENALTY_M2, RMSE_PENALTY_M, _scenario_values, _score, scenario_pareto_points
+
+    rng = np.random.default_rng(3)
+    flights = [{"scenario": sc, "payload_rmse_m": float(rng.uniform(0.01, 0.1)), "min_h": float(rng.uniform(-0.05, 0.1)),
+                "violation": False, "error": None} for sc in ("ideal", "mass", "force", "moment") for _ in range(4)]
+    flights[5] = {"scenario": "mass", "payload_rmse_m": None, "min_h": None, "violation": None, "error": "boom"}
+    values, attrs = _score(flights)
+    per = _scenario_values(SimpleNamespace(user_attrs=attrs))
+    assert set(per) == {"ideal", "mass", "force", "moment"}
+    assert np.mean([v["payload_rmse_m"] for v in per.values()]) == pytest.approx(values[0], rel=1e-12)
+    assert max(v["neg_min_h_m2"] for v in per.values()) == pytest.approx(values[1], rel=1e-12)
+    assert per["mass"]["neg_min_h_m2"] == H_PENALTY_M2
+    ok = [f["payload_rmse_m"] for f in flights if f["scenario"] == "mass" and not f["error"]]
+    assert per["mass"]["payload_rmse_m"] == pytest.approx((sum(ok) + RMSE_PENALTY_M) / 4)
+
+    pts = {0: (0.05, 0.02), 1: (0.04, 0.03), 2: (0.06, 0.01), 3: (0.05, 0.04)}  # 3 is beaten by 0 (and 1)
+    doc = {"controller": "baseline", "chosen": {"trial": 1},
+           "trials": [{"trial": k, "per_scenario": {"force": {"payload_rmse_m": a, "neg_min_h_m2": b}}}
+                      for k, (a, b) in pts.items()]}
+    front, chosen = scenario_pareto_points(doc, "force")
+    assert front == sorted([pts[0], pts[1], pts[2]]) and chosen == pts[1]
+    with pytest.raises(ValueError, match="per-scenario"):
+        scenario_pareto_points(doc, "moment")
+
+
+def test_front_relation_on_hand_made_fronts():
+    from eshpc.study.tuning import front_relation
+
+    a = [(1.0, 3.0), (2.0, 1.0)]
+    assert front_relation(a, [(1.5, 3.0), (2.0, 2.0)]) == "dominates"
+    assert front_relation([(1.5, 3.0), (2.0, 2.0)], a) == "dominated"
+    assert front_relation(a, [(0.5, 4.0)]) == "neither"   # b wins on RMSE at one end
+    assert front_relation(a, list(a)) == "equal"
+    with pytest.raises(ValueError):
+        front_relation([], a)
