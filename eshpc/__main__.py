@@ -182,10 +182,10 @@ def _cmd_bench(args) -> int:
     return 0
 
 
-def _cluster(address: str | None):
+def _cluster(address: str | None, timeout: float = 10.0):
     """A context manager giving the executor of the Dask scheduler at ``address`` (None: no
     executor, local processes); a missing dask or an unreachable scheduler is a usage error
-    (one line on stderr, exit 2; the connection gives up after 10 s)."""
+    (one line on stderr, exit 2; the connection gives up after ``timeout`` seconds)."""
     import contextlib
 
     if address is None:
@@ -195,7 +195,7 @@ def _cluster(address: str | None):
     except ImportError:
         raise _UsageError("--scheduler needs dask.distributed: pip install 'eshpc[cluster]'") from None
     try:
-        client = Client(address, timeout=10)
+        client = Client(address, timeout=timeout)
     except Exception as exc:  # noqa: BLE001 - OSError, TimeoutError, ValueError (a bad address), ...
         reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise _UsageError(f"cannot reach the Dask scheduler at {address}: {reason}") from None
@@ -222,7 +222,7 @@ def _cmd_table1(args) -> int:
     store = TrialStore(Path(args.out) / "trials", "table1")
     start = time.perf_counter()
     try:
-        with _cluster(args.scheduler) as executor:
+        with _cluster(args.scheduler, args.connect_timeout) as executor:
             results = run_table1(tl, jobs=args.jobs, progress=not args.json, store=store, executor=executor)
     except KeyboardInterrupt:
         print(f"eshpc table1: interrupted; {store.saved + store.reused} of {len(tl)} trials are kept in "
@@ -340,7 +340,7 @@ def _cmd_figures(args) -> int:
         from eshpc.study.table1 import aggregate, protocol_trials, run_table1, write_results
 
         tl = protocol_trials(args.trials, seeds=args.seeds)
-        with _cluster(args.scheduler) as executor:
+        with _cluster(args.scheduler, args.connect_timeout) as executor:
             results = run_table1(tl, jobs=args.jobs, progress=True, store=args.records + "/table1/trials",
                                  executor=executor)
         rows = aggregate(results)
@@ -396,6 +396,8 @@ def _sweep_options(s: argparse.ArgumentParser) -> None:
     s.add_argument("--scheduler", metavar="ADDRESS",
                    help="run Table I on the Dask cluster of this scheduler (e.g. tcp://127.0.0.1:8786; needs "
                         "pip install 'eshpc[cluster]' here and eshpc on the workers); --jobs is then ignored")
+    s.add_argument("--connect-timeout", type=_positive, default=10.0, metavar="SECONDS",
+                   help="with --scheduler: give up reaching the scheduler after this long (default 10 s)")
 
 
 def build_parser() -> argparse.ArgumentParser:

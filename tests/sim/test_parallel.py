@@ -188,8 +188,8 @@ def test_an_unreachable_scheduler_is_a_one_line_usage_error(tmp_path, capsys):
     pytest.importorskip("distributed")
     from eshpc.__main__ import main
 
-    code = main(["figures", "--trials", "1", "--scheduler", "tcp://127.0.0.1:9", "--out", str(tmp_path / "f"),
-                 "--records", str(tmp_path / "r")])
+    code = main(["figures", "--trials", "1", "--scheduler", "tcp://127.0.0.1:9", "--connect-timeout", "1",
+                 "--out", str(tmp_path / "f"), "--records", str(tmp_path / "r")])
     err = capsys.readouterr().err
     assert code == 2 and err.startswith("eshpc figures: error: cannot reach the Dask scheduler at tcp://127.0.0.1:9")
     assert err.count("\n") == 1
