@@ -199,6 +199,14 @@ def test_the_committed_configurations_were_tuned_equally_and_load():
         pick = (min(ok, key=lambda e: e["values"]["payload_rmse_m"]) if ok
                 else min(front, key=lambda e: e["values"]["neg_min_h_m2"]))
         assert pick["params"] == doc["chosen"]["params"]
+        # every trial's per-scenario objectives are kept (the book's per-scenario fronts), and they
+        # add up to the trial's objectives (four scenarios of four flights each)
+        assert len(doc["trials"]) == doc["trials_used"] == doc["budget"]
+        for t in doc["trials"]:
+            per = t["per_scenario"]
+            assert set(per) == set(doc["tuning_set"]["scenarios"])
+            assert np.mean([v["payload_rmse_m"] for v in per.values()]) == pytest.approx(t["values"]["payload_rmse_m"])
+            assert max(v["neg_min_h_m2"] for v in per.values()) == pytest.approx(t["values"]["neg_min_h_m2"])
 
 
 def test_per_scenario_objectives_add_up_to_the_trials_and_give_each_scenarios_front():
