@@ -11,7 +11,7 @@ execute:
   # `make book` first) empties this cache whenever anything else the outputs depend on changed:
   # the eshpc package, dependencies, FAST/full mode, any page's code, the files pages read.
   execute_notebooks: cache
-  timeout: 1800            # the full-size pages run long sweeps; FAST pages take seconds
+  timeout: 3600            # per cell: Table I flies 800 flights (about 30 min in a slow hour, pages sharing the cores)
   raise_on_error: true     # a failing cell fails the build
   allow_errors: false
   stderr_output: remove-warn
