@@ -35,10 +35,11 @@ if TYPE_CHECKING:
 __all__ = ["PAPER_TABLE1", "SCENARIOS", "PROTOCOL_SEEDS", "PROTOCOL_CONTROLLERS", "PROTOCOL_VARIANT", "protocol_trials", "TABLE1_PUSH_START_S", "Trial", "LADDER", "tuned_config", "tuned_config_path", "trials", "flown_trial", "push_magnitude", "scenario_fly_kwargs", "reduction_interval", "mean_interval", "wilson_interval", "run_trial", "compile_trial_controllers", "run_table1", "aggregate", "table1_markdown", "write_results",
            "load_results", "load_rows"]
 
-#: the Table I protocol (the fair study of the chapter *Simulation study*): seeds per speed, the
-#: controllers compared, and the configurations they fly (the committed equal-budget tuning)
+#: the Table I protocol (the fair study of the chapter *Simulation study*): seeds per speed
 PROTOCOL_SEEDS = 5
+#: the Table I protocol's controllers, compared pair by pair
 PROTOCOL_CONTROLLERS = ("es-hpc-mpc", "baseline")
+#: the configurations the protocol flies: the committed equal-budget tuning (``VARIANTS``)
 PROTOCOL_VARIANT = "tuned"
 
 #: when Table I's pushes start [s]: the paper does not say; after the 12 s flight's ramp-in
