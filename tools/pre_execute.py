@@ -63,7 +63,11 @@ def read_page(src: Path):
 
 def expected_seconds(root: Path = ROOT) -> dict[str, float]:
     """The last measured execution time of each page in the current mode (0 when unknown)."""
-    mode = "FAST" if os.environ.get("ESHPC_FAST") == "1" else "full"
+    if str(root) not in sys.path:  # run as a script: the repository's eshpc
+        sys.path.insert(0, str(root))
+    from eshpc.runmode import fast_mode
+
+    mode = "FAST" if fast_mode() else "full"
     try:
         doc = json.loads((root / "book" / "_static" / "page_times.json").read_text(encoding="utf-8"))
         return {k: float(v) for k, v in doc.get(mode, {}).get("pages", {}).items()}
