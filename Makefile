@@ -42,7 +42,7 @@ pdf: $(STAMP)
 	@test -s _build/latex/eshpc.pdf && echo "PDF: _build/latex/eshpc.pdf"
 
 test: $(STAMP)
-	$(PY) -m pytest -n auto --dist loadgroup
+	$(PY) -m pytest -n auto --dist loadgroup --durations=25
 
 clean:
 	rm -rf _build book/_static/anim

@@ -17,6 +17,15 @@ into ``DIR/_build``)::
 
     python tools/page_times.py _build              # writes book/_static/page_times.json
 
+Pages executed several at a time. ``make book`` executes the pages two at a time before the
+build renders them (``tools/pre_execute.py``); a page's time is then its wall time while
+sharing the machine, and the sum of the pages' times is more than the execution took. That run
+logs itself in ``<build>/pre_execute.json``; when the log covers exactly the pages measured
+here, with the same times, the entry records ``jobs`` (pages at once) and ``wall`` (the
+execution's wall time, seconds), and the first page says so beside the table. Otherwise
+``jobs`` is None: the times come from builds that executed the pages one after another or
+from more than one run.
+
 The JSON keeps one entry per mode (``"full"``, ``"FAST"``); a build updates the entry of the
 mode its pages ran in and leaves the other, so running it after a full and after a FAST build
 fills both columns of the table on the book's first page (``page_time_rows``). Nothing is
@@ -73,6 +82,30 @@ def _commit(repo: Path = ROOT) -> str | None:
         return None
 
 
+def run_log(build: Path) -> dict | None:
+    """``tools/pre_execute.py``'s log of the run that executed the pages, or None."""
+    try:
+        doc = json.loads((build / "pre_execute.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    return doc if isinstance(doc, dict) and doc.get("format") == "eshpc-pre-execute/1" else None
+
+
+def _parallel_run(log: dict | None, pages: dict[str, float]) -> tuple[int | None, float | None]:
+    """(pages at once, wall seconds) of the one pre-executed run that produced exactly these
+    page times; (None, None) when there is none (executed one at a time, or by several runs)."""
+    if not log or not isinstance(log.get("pages"), dict):
+        return None, None
+    ran = log["pages"]
+    if set(ran) != set(pages):
+        return None, None
+    try:
+        same = all(abs(float(ran[p]["seconds"]) - t) <= 0.15 for p, t in pages.items())
+        return (int(log["jobs"]), round(float(log["wall_s"]), 1)) if same else (None, None)
+    except (KeyError, TypeError, ValueError):
+        return None, None
+
+
 def measure(build: Path) -> dict[str, dict]:
     """mode -> {"pages": {docname: seconds}, "measured": ISO date of the latest run, ...} for the
     pages of this build that executed successfully and show a mode banner."""
@@ -92,9 +125,11 @@ def measure(build: Path) -> dict[str, dict]:
         entry["pages"][doc] = round(float(data["runtime"]), 1)
         entry["mtime"] = max(entry["mtime"], float(data.get("mtime") or 0.0))
     commit, cpus = _commit(build.resolve().parent), os.cpu_count()
+    log = run_log(build)
     for entry in out.values():
         entry["measured"] = _dt.datetime.fromtimestamp(entry.pop("mtime")).strftime("%Y-%m-%d %H:%M")
-        entry.update(commit=commit, cpus=cpus, total=round(sum(entry["pages"].values()), 1))
+        jobs, wall = _parallel_run(log, entry["pages"])
+        entry.update(commit=commit, cpus=cpus, total=round(sum(entry["pages"].values()), 1), jobs=jobs, wall=wall)
     return out
 
 
@@ -148,7 +183,8 @@ def main(argv: list[str]) -> int:
     for mode in MODES:
         if mode in data:
             e = data[mode]
-            print(f"{mode}: {len(e['pages'])} pages, {e['total']:.0f} s in all, measured {e['measured']} ({e['commit']})")
+            how = (f", {e['jobs']} at a time: {e['wall']:.0f} s of wall time" if e.get("jobs") else "")
+            print(f"{mode}: {len(e['pages'])} pages, {e['total']:.0f} s in all{how}, measured {e['measured']} ({e['commit']})")
     print(f"wrote {args.out}")
     return 0
 

@@ -21,7 +21,10 @@ Usage, after ``tools/book_cache.py`` (``make book`` runs both)::
     python tools/pre_execute.py _build [--jobs N]
 
 Each page's recorded time is its wall time while sharing the machine with the others, so a
-page's time can be longer than when it runs alone; the build's wall time is shorter.
+page's time can be longer than when it runs alone; the build's wall time is shorter. So that
+nobody reads the sum of such times as the build's duration, the run is logged in
+``<build>/pre_execute.json`` (``RUN_LOG``: pages at once, each page's start and end, the wall
+time of the whole run), which ``tools/page_times.py`` records beside the page times.
 """
 
 from __future__ import annotations
@@ -41,6 +44,9 @@ from check_book import is_notebook, toc_files  # noqa: E402
 
 #: page -> pages whose output it reads while it executes (it starts after they finished)
 DEPENDS = {"book/using_eshpc": ("book/simulation_study",)}
+#: the run's log in the build directory (read by tools/page_times.py)
+RUN_LOG = "pre_execute.json"
+RUN_LOG_FORMAT = "eshpc-pre-execute/1"
 #: how MyST-NB names the reader of a MyST Markdown notebook in its cache records
 READ_DATA = {"type": "plugin", "name": "myst_nb_md"}
 
@@ -114,6 +120,8 @@ def run(build: Path, jobs: int, root: Path = ROOT, log=print) -> list[str]:
     log(f"pre-execute: {len(todo)} pages, {jobs} at a time: {', '.join(Path(p).name for p in todo)}")
     done, failed, running = set(), [], {}
     start = time.perf_counter()
+    started = {}  # page -> seconds after start
+    timeline = {}  # page -> {"start_s", "end_s", "seconds"} of the pages that ran and were cached
     with ThreadPoolExecutor(max_workers=jobs) as pool:
         while todo or running:
             for page in list(todo):
@@ -126,6 +134,7 @@ def run(build: Path, jobs: int, root: Path = ROOT, log=print) -> list[str]:
                     log(f"pre-execute: {page} not run: a page it reads failed")
                 elif not any(d in todo or d in running.values() for d in deps):
                     todo.remove(page)
+                    started[page] = time.perf_counter() - start
                     running[pool.submit(_execute, page, root, settings)] = page
             if not running:
                 if todo:  # cannot happen with an acyclic DEPENDS
@@ -144,8 +153,25 @@ def run(build: Path, jobs: int, root: Path = ROOT, log=print) -> list[str]:
                 cache.cache_notebook_bundle(CacheBundleIn(nb, stage.uri, data={"execution_seconds": result.time}),
                                             check_validity=False, overwrite=True)
                 done.add(page)
-                log(f"pre-execute: {page} {result.time:.0f} s ({time.perf_counter() - start:.0f} s elapsed)")
+                elapsed = time.perf_counter() - start
+                timeline[page] = {"start_s": round(started[page], 1), "end_s": round(elapsed, 1),
+                                  "seconds": round(float(result.time), 1)}
+                log(f"pre-execute: {page} {result.time:.0f} s ({elapsed:.0f} s elapsed)")
+    write_run_log(Path(build), jobs, timeline, time.perf_counter() - start, failed, root)
     return failed
+
+
+def write_run_log(build: Path, jobs: int, pages: dict, wall_s: float, failed: list, root: Path = ROOT) -> Path:
+    """``<build>/pre_execute.json`` (atomically): how many pages ran at once, each cached page's
+    start, end and execution time [s], the run's wall time and the pages that failed."""
+    if str(root) not in sys.path:
+        sys.path.insert(0, str(root))
+    from eshpc.atomic import write_text
+
+    doc = {"format": RUN_LOG_FORMAT, "jobs": int(jobs), "wall_s": round(float(wall_s), 1),
+           "finished": time.strftime("%Y-%m-%d %H:%M"), "pages": pages, "failed": list(failed)}
+    build.mkdir(parents=True, exist_ok=True)
+    return write_text(build / RUN_LOG, json.dumps(doc, indent=1, sort_keys=True) + "\n")
 
 
 def main(argv: list[str] | None = None) -> int:

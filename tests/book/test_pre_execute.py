@@ -2,6 +2,7 @@
 real jupyter-book build that follows executes none of them and renders their outputs; a page
 that reads another's output starts after it; a failing page is reported and not cached."""
 
+import json
 import subprocess
 import sys
 import textwrap
@@ -14,6 +15,7 @@ from tests.helpers import load_tool
 pytestmark = pytest.mark.slow
 
 pre_execute = load_tool("pre_execute")
+page_times = load_tool("page_times")
 
 HEAD = """\
 ---
@@ -63,6 +65,8 @@ def book(tmp_path, monkeypatch):
                                    "  - file: book/writer\n")
     for name, code in (("writer", WRITER), ("reader", READER), ("other", OTHER)):
         (root / "book" / f"{name}.md").write_text(HEAD.format(title=name, code=code))
+    with (root / "book" / "other.md").open("a") as fh:  # a mode banner, as the book's pages show
+        fh.write("\n```{admonition} FAST mode\nshort runs\n```\n")
     monkeypatch.setattr(pre_execute, "DEPENDS", {"book/reader": ("book/writer",)})
     return root
 
@@ -85,6 +89,16 @@ def test_pages_run_together_into_the_cache_and_the_build_executes_none(book):
     assert "other value 42" in (html / "other.html").read_text()
     assert pre_execute.pending(__import__("jupyter_cache").get_cache(str(book / "_build" / ".jupyter_cache")),
                                book) == []
+    # the run's log: two at a time, the reader started after the writer ended, and the page
+    # times read from the build carry that (their sum is not the build's duration)
+    log = json.loads((book / "_build" / pre_execute.RUN_LOG).read_text())
+    assert log["jobs"] == 2 and log["failed"] == [] and set(log["pages"]) == {"book/reader", "book/writer", "book/other"}
+    assert log["pages"]["book/reader"]["start_s"] >= log["pages"]["book/writer"]["end_s"] - 0.15
+    assert log["wall_s"] >= max(p["end_s"] for p in log["pages"].values())
+    measured = page_times.measure(book / "_build")["FAST"]
+    assert set(measured["pages"]) == set(log["pages"])
+    assert measured["jobs"] == 2 and measured["wall"] == log["wall_s"]
+    assert measured["total"] > 0
 
 
 def test_a_failing_page_is_reported_not_cached_and_its_readers_not_run(book, monkeypatch):
@@ -93,8 +107,24 @@ def test_a_failing_page_is_reported_not_cached_and_its_readers_not_run(book, mon
     failed = pre_execute.run(book / "_build", 2, book, log=logs.append)
     assert sorted(failed) == ["book/reader", "book/writer"]
     assert any("broken page" in m for m in logs)
+    log = json.loads((book / "_build" / pre_execute.RUN_LOG).read_text())
+    assert sorted(log["failed"]) == ["book/reader", "book/writer"] and list(log["pages"]) == ["book/other"]
     assert _runs(book) == ["other"]
     from jupyter_cache import get_cache
     assert pre_execute.pending(get_cache(str(book / "_build" / ".jupyter_cache")), book) == ["book/reader", "book/writer"]
     monkeypatch.setattr(pre_execute, "ROOT", book)  # the command line runs the book it lives in
     assert pre_execute.main([str(book / "_build"), "--jobs", "2"]) == 1
+
+
+def test_page_times_say_one_at_a_time_unless_one_logged_run_made_exactly_these_times():
+    """The pages' times are marked as run N at a time only when the log covers the same pages
+    with the same times: a rebuild that re-executed some pages, or a log of another run, is not
+    taken for the run that produced the recorded times."""
+    pages = {"book/a": 10.0, "book/b": 5.0}
+    log = {"jobs": 2, "wall_s": 11.0, "pages": {"book/a": {"seconds": 10.0}, "book/b": {"seconds": 5.0}}}
+    assert page_times._parallel_run(log, pages) == (2, 11.0)
+    assert page_times._parallel_run(None, pages) == (None, None)
+    assert page_times._parallel_run({**log, "pages": {"book/a": {"seconds": 10.0}}}, pages) == (None, None)
+    assert page_times._parallel_run({**log, "pages": {"book/a": {"seconds": 10.0}, "book/b": {"seconds": 7.0}}},
+                                    pages) == (None, None)
+    assert page_times._parallel_run({"jobs": "x", "wall_s": 1, "pages": log["pages"]}, pages) == (None, None)
