@@ -143,23 +143,6 @@ def test_hybrid_dynamics_page_renders_in_chromium(built_book, tmp_path):
     assert np.abs(im1 - im2).mean() > 0.05  # the animation plays
 
 
-def test_every_page_renders_its_figures_and_math(built_book):
-    sync_playwright = _browser()
-    pages = check_book.toc_files(ROOT / "_toc.yml")
-    with sync_playwright() as p:
-        browser = _launch(p)
-        page = browser.new_page()
-        for name in pages:
-            page.goto((built_book / f"{name}.html").as_uri())
-            page.wait_for_load_state("load")
-            sizes = page.eval_on_selector_all("img", "els => els.map(e => [e.complete, e.naturalWidth])")
-            assert all(ok and w > 50 for ok, w in sizes), (name, sizes)
-            assert page.locator("div.cell_output .traceback, .output.traceback").count() == 0, name
-            if name not in ("book/references",):
-                assert page.locator("main").inner_text().strip(), name
-        browser.close()
-
-
 #: tables that may scroll sideways in the text column: {(page, text of the first header row): reason}.
 #: None today; a table that must scroll is listed here with the reason, any other that does fails.
 TABLES_THAT_MAY_SCROLL: dict[tuple[str, str], str] = {}
@@ -179,26 +162,53 @@ _IMAGE_WIDTHS_JS = """() => { const a = document.querySelector('article').getBou
     const r = i.getBoundingClientRect(); return {src: i.getAttribute('src'), right: r.right, article: a.right}; }); }"""
 
 
-def test_every_table_fits_its_column(built_book):
-    """Pages a reader can see whole: at a laptop's 1280 px, no table scrolls sideways (its
-    scroll wrapper's content is no wider than the wrapper) unless listed above with its reason,
-    and no figure reaches past the text column (book/_static/eshpc.css)."""
+@pytest.fixture(scope="module")
+def rendered_pages(built_book):
+    """Every page of the table of contents opened once in headless Chromium at a laptop's
+    1280 x 900 px, after its load event: {page: what the checks below read} (the images' load
+    state and natural widths, error tracebacks shown, the main text, the tables' and images'
+    widths against their column). One visit per page serves both checks (each visit loads
+    MathJax and the page's figures: the slow part)."""
     sync_playwright = _browser()
-    pages = check_book.toc_files(ROOT / "_toc.yml")
-    too_wide, seen = [], 0
+    out = {}
     with sync_playwright() as p:
         browser = _launch(p)
         page = browser.new_page(viewport={"width": 1280, "height": 900})
-        for name in pages:
+        for name in check_book.toc_files(ROOT / "_toc.yml"):
             page.goto((built_book / f"{name}.html").as_uri())
             page.wait_for_load_state("load")
-            for t in page.evaluate(_TABLE_WIDTHS_JS):
-                seen += 1
-                if t["scroll"] > t["client"] + 1 and (name, t["head"]) not in TABLES_THAT_MAY_SCROLL:
-                    too_wide.append(f"{name}: table '{t['head']}' is {t['scroll']} px in a {t['client']} px column")
-            too_wide += [f"{name}: image {i['src']} ends at {i['right']:.0f} px, past the column's {i['article']:.0f} px"
-                         for i in page.evaluate(_IMAGE_WIDTHS_JS) if i["right"] > i["article"] + 1]
+            out[name] = {
+                "images": page.eval_on_selector_all("img", "els => els.map(e => [e.complete, e.naturalWidth])"),
+                "tracebacks": page.locator("div.cell_output .traceback, .output.traceback").count(),
+                "text": page.locator("main").inner_text().strip(),
+                "tables": page.evaluate(_TABLE_WIDTHS_JS),
+                "image_widths": page.evaluate(_IMAGE_WIDTHS_JS),
+            }
         browser.close()
+    return out
+
+
+def test_every_page_renders_its_figures_and_math(rendered_pages):
+    assert len(rendered_pages) >= 15
+    for name, seen in rendered_pages.items():
+        assert all(ok and w > 50 for ok, w in seen["images"]), (name, seen["images"])
+        assert seen["tracebacks"] == 0, name
+        if name not in ("book/references",):
+            assert seen["text"], name
+
+
+def test_every_table_fits_its_column(rendered_pages):
+    """Pages a reader can see whole: at a laptop's 1280 px, no table scrolls sideways (its
+    scroll wrapper's content is no wider than the wrapper) unless listed above with its reason,
+    and no figure reaches past the text column (book/_static/eshpc.css)."""
+    too_wide, seen = [], 0
+    for name, page in rendered_pages.items():
+        for t in page["tables"]:
+            seen += 1
+            if t["scroll"] > t["client"] + 1 and (name, t["head"]) not in TABLES_THAT_MAY_SCROLL:
+                too_wide.append(f"{name}: table '{t['head']}' is {t['scroll']} px in a {t['client']} px column")
+        too_wide += [f"{name}: image {i['src']} ends at {i['right']:.0f} px, past the column's {i['article']:.0f} px"
+                     for i in page["image_widths"] if i["right"] > i["article"] + 1]
     assert seen > 20  # the pages' tables were found
     assert not too_wide, "\n".join(too_wide)
 
