@@ -47,6 +47,9 @@ ROOT = Path(__file__).resolve().parent.parent
 OUT = ROOT / "book" / "_static" / "page_times.json"
 FORMAT = "eshpc-page-times/1"
 MODES = ("full", "FAST")
+#: tools/pre_execute.py's log of the run that executed the pages, in the build directory
+RUN_LOG = "pre_execute.json"
+RUN_LOG_FORMAT = "eshpc-pre-execute/1"
 #: the banner's title: an admonition title in the book, bold text in a plain notebook
 BANNER = re.compile(r">\s*(FAST mode|Full run)\.?\s*</")
 
@@ -85,10 +88,10 @@ def _commit(repo: Path = ROOT) -> str | None:
 def run_log(build: Path) -> dict | None:
     """``tools/pre_execute.py``'s log of the run that executed the pages, or None."""
     try:
-        doc = json.loads((build / "pre_execute.json").read_text(encoding="utf-8"))
+        doc = json.loads((build / RUN_LOG).read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return None
-    return doc if isinstance(doc, dict) and doc.get("format") == "eshpc-pre-execute/1" else None
+    return doc if isinstance(doc, dict) and doc.get("format") == RUN_LOG_FORMAT else None
 
 
 def _parallel_run(log: dict | None, pages: dict[str, float]) -> tuple[int | None, float | None]:

@@ -38,15 +38,14 @@ from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-if str(ROOT / "tools") not in sys.path:
-    sys.path.insert(0, str(ROOT / "tools"))
+for _p in (ROOT / "tools", ROOT):  # the sibling tools, and the repository's eshpc when run as a script
+    if str(_p) not in sys.path:
+        sys.path.insert(0, str(_p))
 from check_book import is_notebook, toc_files  # noqa: E402
+from page_times import RUN_LOG, RUN_LOG_FORMAT  # noqa: E402  (the log's reader owns its name and format)
 
 #: page -> pages whose output it reads while it executes (it starts after they finished)
 DEPENDS = {"book/using_eshpc": ("book/simulation_study",)}
-#: the run's log in the build directory (read by tools/page_times.py)
-RUN_LOG = "pre_execute.json"
-RUN_LOG_FORMAT = "eshpc-pre-execute/1"
 #: how MyST-NB names the reader of a MyST Markdown notebook in its cache records
 READ_DATA = {"type": "plugin", "name": "myst_nb_md"}
 
@@ -69,8 +68,6 @@ def read_page(src: Path):
 
 def expected_seconds(root: Path = ROOT) -> dict[str, float]:
     """The last measured execution time of each page in the current mode (0 when unknown)."""
-    if str(root) not in sys.path:  # run as a script: the repository's eshpc
-        sys.path.insert(0, str(root))
     from eshpc.runmode import fast_mode
 
     mode = "FAST" if fast_mode() else "full"
@@ -118,7 +115,7 @@ def run(build: Path, jobs: int, root: Path = ROOT, log=print) -> list[str]:
     todo.sort(key=lambda p: -cost.get(p, 0.0))
     settings = execution_settings(root)
     log(f"pre-execute: {len(todo)} pages, {jobs} at a time: {', '.join(Path(p).name for p in todo)}")
-    done, failed, running = set(), [], {}
+    failed, running = [], {}
     start = time.perf_counter()
     started = {}  # page -> seconds after start
     timeline = {}  # page -> {"start_s", "end_s", "seconds"} of the pages that ran and were cached
@@ -152,20 +149,17 @@ def run(build: Path, jobs: int, root: Path = ROOT, log=print) -> list[str]:
                 stage = cache.add_nb_to_project(str(src), read_data=READ_DATA)
                 cache.cache_notebook_bundle(CacheBundleIn(nb, stage.uri, data={"execution_seconds": result.time}),
                                             check_validity=False, overwrite=True)
-                done.add(page)
                 elapsed = time.perf_counter() - start
                 timeline[page] = {"start_s": round(started[page], 1), "end_s": round(elapsed, 1),
                                   "seconds": round(float(result.time), 1)}
                 log(f"pre-execute: {page} {result.time:.0f} s ({elapsed:.0f} s elapsed)")
-    write_run_log(Path(build), jobs, timeline, time.perf_counter() - start, failed, root)
+    write_run_log(Path(build), jobs, timeline, time.perf_counter() - start, failed)
     return failed
 
 
-def write_run_log(build: Path, jobs: int, pages: dict, wall_s: float, failed: list, root: Path = ROOT) -> Path:
+def write_run_log(build: Path, jobs: int, pages: dict, wall_s: float, failed: list) -> Path:
     """``<build>/pre_execute.json`` (atomically): how many pages ran at once, each cached page's
     start, end and execution time [s], the run's wall time and the pages that failed."""
-    if str(root) not in sys.path:
-        sys.path.insert(0, str(root))
     from eshpc.atomic import write_text
 
     doc = {"format": RUN_LOG_FORMAT, "jobs": int(jobs), "wall_s": round(float(wall_s), 1),

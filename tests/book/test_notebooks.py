@@ -3,7 +3,6 @@ source by ``tools/ipynb_download.py``; ``test_book.py`` checks the built downloa
 runs top to bottom in a plain kernel outside the book: another directory, no book-build
 variables, FAST mode, the session's study store (shared with the book build). Independent of the book build, so ``pytest -n`` runs it beside it."""
 
-import json
 import os
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -49,7 +48,7 @@ def test_downloaded_notebooks_run_in_a_fresh_kernel(tmp_path, fresh_compile_cach
     # shortest first, the two sweep pages last: the book build (another worker, same session)
     # executes the longest pages first, so by the time they come here their flights are in the
     # shared store and are read back, not flown a second time at the same moment
-    fast = json.loads((ROOT / "book" / "_static" / "page_times.json").read_text()).get("FAST", {}).get("pages", {})
+    fast = load_tool("page_times").load().get("FAST", {}).get("pages", {})
     sweeps = ("robustness.ipynb", "simulation_study.ipynb")
     jobs.sort(key=lambda j: (j[0] in sweeps, fast.get(f"book/{j[0].removesuffix('.ipynb')}", 0.0)))
     assert {j[0] for j in jobs[-2:]} == set(sweeps), [j[0] for j in jobs]
