@@ -3,7 +3,8 @@
 An ordinary ``f(x, u)`` call converts every argument to a DM and every result back, which
 costs several times the evaluation of a 22-state model. ``Function.buffer()`` binds numpy
 memory to the inputs and outputs once; a call then copies the arguments in and triggers
-the evaluation. The plant makes four such calls per 2 ms step.
+the evaluation. The plant makes one such call per control period (its fused steps), the
+estimator a few per step.
 """
 
 from __future__ import annotations

@@ -14,6 +14,10 @@ velocities are projected back onto ``|x_L - x_Q| = l`` and xi . (v_L - v_Q) = 0 
 the mass metric (which keeps the centre of mass and the linear momentum), so
 neither constraint drifts on long runs. The x_L^C entries of the state are
 re-derived from positions and attitude (eq. loadpos_in_cam_fram) for the same reason.
+
+Speed: a control period's steps (three or four at 500 Hz under a 150 Hz controller) run in one
+compiled call (:meth:`Plant.advance`, :func:`fused_period`) whenever no step in it switches
+mode; the period is taken step by step otherwise. Both give the same bits (tested).
 """
 
 from __future__ import annotations
@@ -88,6 +92,74 @@ def fused_step(params: SystemParams) -> ca.Function:
                        ["x", "u", "s", "w", "dt"], ["f_c", "xdot", "x_next"])
 
 
+def _finish_expr(params: SystemParams, x: ca.SX, taut: bool) -> ca.SX:
+    """:meth:`Plant._finish_free` as an expression: the quaternion renormalised, in taut mode
+    positions and velocities projected onto the cable constraint with the mass metric, x_L^C
+    re-derived. The same operations in the same order as that scalar code (sums left to right,
+    the same constants), so compiled code gives the same numbers."""
+    v = [x[i] for i in range(NX)]
+    qw, qx, qy, qz = v[12:16]
+    n = ca.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+    v[12:16] = qw / n, qx / n, qy / n, qz / n
+    if taut:
+        M = params.total_mass
+        kL, kQ, wL, wQ = params.m_Q / M * params.l, params.m_L / M * params.l, params.m_Q / M, params.m_L / M
+        mL, mQ = params.m_L, params.m_Q
+        d0, d1, d2 = v[0] - v[6], v[1] - v[7], v[2] - v[8]
+        nd = ca.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        x0, x1, x2 = d0 / nd, d1 / nd, d2 / nd
+        r0, r1, r2 = v[3] - v[9], v[4] - v[10], v[5] - v[11]
+        a = x0 * r0 + x1 * r1 + x2 * r2
+        t0, t1, t2 = r0 - a * x0, r1 - a * x1, r2 - a * x2
+        c = [(mL * v[i] + mQ * v[i + 6]) / M for i in range(6)]
+        v[0:12] = (c[0] + kL * x0, c[1] + kL * x1, c[2] + kL * x2,
+                   c[3] + wL * t0, c[4] + wL * t1, c[5] + wL * t2,
+                   c[0] - kQ * x0, c[1] - kQ * x1, c[2] - kQ * x2,
+                   c[3] - wQ * t0, c[4] - wQ * t1, c[5] - wQ * t2)
+    y = ca.vertcat(*v)
+    return ca.vertcat(y[:19], payload_in_camera(params)(y))
+
+
+def fused_period(params: SystemParams, K: int, taut: bool) -> ca.Function:
+    """``(x, u, s, W[9 x K], dts[K]) -> (X[22 x K], f_c[K], xdot[22 x K], dist[K])``: K plant steps
+    of one control period in one Function, the mode held (``taut``; ``s`` its value for the
+    model): for each step k from the state x_k (x_0 = x), under the disturbance W[:, k] and the
+    input u held, the taut-mode tension f_c[k] and the state derivative at x_k (what the
+    tension check and the IMU read), the RK4 step over dts[k], and ``|x_L - x_Q|`` of that raw step
+    (the slack-mode impact check); X[:, k] is x_{k+1} after :func:`_finish_expr`. Each step is
+    the expression of :func:`fused_step` and :meth:`Plant._finish_free`, so a period without
+    mode changes gives the numbers of K single steps; the plant uses it only for such periods
+    (:meth:`Plant.advance`)."""
+    x = ca.SX.sym("x", NX)
+    u = ca.SX.sym("u", NU)
+    s = ca.SX.sym("s")
+    W = ca.SX.sym("W", NW, K)
+    dts = ca.SX.sym("dts", K)
+    xdot = plant_dynamics(params)
+    rk4 = rk4_step(xdot, "plant_rk4")
+    tension = cable_tension_with_disturbance(params)
+    xs, fcs, xds, ds = [], [], [], []
+    xk = x
+    for k in range(K):
+        w = W[:, k]
+        fcs.append(tension(xk, u, w))
+        xds.append(xdot(xk, u, s, w))
+        x1 = rk4(xk, u, s, w, w, w, dts[k])
+        e = x1[0:3] - x1[6:9]
+        ds.append(ca.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2]))
+        xk = _finish_expr(params, x1, taut)
+        xs.append(xk)
+    return ca.Function(f"plant_period{K}_{'taut' if taut else 'slack'}", [x, u, s, W, dts],
+                       [ca.horzcat(*xs), ca.vertcat(*fcs), ca.horzcat(*xds), ca.vertcat(*ds)],
+                       ["x", "u", "s", "W", "dts"], ["X", "f_c", "xdot", "dist"])
+
+
+@functools.lru_cache(maxsize=64)
+def _compiled_period(params: SystemParams, K: int, taut: bool) -> ca.Function:
+    """:func:`fused_period` compiled to C (cached on disk), loaded once per process."""
+    return compiled(fused_period(params, K, taut), verbose=False)[0]
+
+
 @functools.lru_cache(maxsize=16)
 def _compiled_plant_functions(params: SystemParams) -> dict[str, ca.Function]:
     """The plant's per-step Functions compiled to C (cached on disk by
@@ -154,6 +226,9 @@ class Plant:
 
     #: relative tolerance on ``|x_L - x_Q| = l`` when a state is declared taut
     TAUT_TOL = 1e-6
+    #: a taut cable whose tension is below this [N] at a step start has its period taken step by
+    #: step by :meth:`advance` (where :meth:`step` decides, at zero, whether it goes slack)
+    SWITCH_MARGIN_N = 1e-6
 
     def __init__(self, params: SystemParams = SystemParams(), *, rate_hz: float = 500.0,
                  disturbances: Iterable[StepForce | StepMoment] = (), payload_motion: PayloadMotion | None = None):
@@ -177,6 +252,7 @@ class Plant:
         self._held_tension = NumpyFunction(held_payload_tension(params))
         self._cam = NumpyFunction(fns["cam"])
         self._fused = NumpyFunction(fns["fused"])
+        self._period: dict = {}  # (steps, mode) -> NumpyFunction of _compiled_period, made at first use
         self._pre = None  # (t, s, u bytes, dt, f_c, xdot, x_next) from prepare()
         self._w_cache = None  # (t, w)
         M = params.total_mass  # the taut projection's coefficients, as _finish used to form them
@@ -371,6 +447,46 @@ class Plant:
         if not math.isfinite(self._x.sum()):  # NaN or inf anywhere (or an overflowing sum: diverged too)
             raise SimulationDiverged(f"plant state became non-finite at t = {self._t:.4f} s")
         return info
+
+    def advance(self, u: np.ndarray, dts: tuple[float, ...]):
+        """Several plant steps under the input ``u`` (4 floats, checked by the caller) in one
+        compiled call (:func:`fused_period`), when that is exactly what :meth:`step` would do:
+        no gripper, the mode unchanged throughout (a taut cable's tension positive at every
+        step, a slack cable short of its length after every step, both with a margin) and every
+        number finite. Then the plant is moved on and ``(X, f_c, xdot, w)`` is returned: the
+        states at the steps' starts (K + 1 rows, the last the new state), the taut-mode tension,
+        the state derivative and the disturbance at each start (the runner records them and
+        feeds the IMU). Otherwise nothing changes and None is returned: the caller takes the
+        steps one by one (:meth:`step` then handles the switch, the impact or the divergence)."""
+        if self._x is None or self.payload_motion is not None:
+            return None
+        K = len(dts)
+        t = self._t
+        ts, W = [], np.empty((K, NW))
+        for k, dt in enumerate(dts):
+            ts.append(t)
+            W[k] = self.w(t)
+            t = t + dt
+        s = self._s
+        fn = self._period.get((K, s))
+        if fn is None:
+            fn = self._period[(K, s)] = NumpyFunction(_compiled_period(self.params, K, s == 1))
+        Xn, fc, xd, dist = fn(self._x, u, float(s), W.ravel(), np.asarray(dts, dtype=float))
+        if s == 1:
+            if fc.min() < self.SWITCH_MARGIN_N:
+                return None
+        elif dist.max() >= self.params.l * (1.0 - self.TAUT_TOL):
+            return None
+        if not math.isfinite(Xn.sum() + xd.sum()):
+            return None
+        X_ = np.empty((K + 1, NX))
+        X_[0] = self._x
+        X_[1:] = Xn.reshape(K, NX)
+        self._x = X_[K].copy()
+        self._t = t
+        self._fc_cache = None
+        self._pre = None
+        return X_, fc, xd.reshape(K, NX), W
 
     # -- helpers ---------------------------------------------------------------
     def _tension_now(self, x, u, w, t, held) -> float:

@@ -122,6 +122,7 @@ def simulate(controller: Controller | Callable[[float, np.ndarray, int], ArrayLi
         rows["w"].append(plant.w(tick / base))
 
     prepare = getattr(plant, "prepare", None)
+    advance = getattr(plant, "advance", None)
     has_plant_hook = estimator is not None and hasattr(estimator, "on_plant_step")
     clock = time.perf_counter
     # wall-clock accumulators [s]: controller calls, plant (stepping and its tension / xdot
@@ -171,6 +172,35 @@ def simulate(controller: Controller | Callable[[float, np.ndarray, int], ArrayLi
                 for col in diag.values():  # a diagnostic missing at this step: NaN
                     if len(col) < n_rows:
                         col.append(math.nan)
+        if advance is not None and tick % ctrl_every == 0 and tick < n_ticks:
+            # the whole control period in one compiled call when no mode change, impact or
+            # divergence happens in it (Plant.advance decides; else the steps below, one by one)
+            end = min(tick + ctrl_every, n_ticks)
+            starts = [tick, *range((tick // plant_every + 1) * plant_every, end, plant_every)]
+            c0 = clock()
+            res = advance(u, tuple((b - a) / base for a, b in zip(starts, [*starts[1:], end])))
+            t_plant += clock() - c0
+            if res is not None:
+                Xs, fcs, xds, _ = res
+                s_now = plant.s
+                at = [k for k, a in enumerate(starts) if a % plant_every == 0]  # the plant ticks
+                for k in at:
+                    ta = starts[k] / base  # what record() and the IMU hook would see at this tick
+                    rows["t"].append(ta)
+                    rows["x"].append(Xs[k])
+                    rows["u"].append(u.copy())
+                    rows["s"].append(s_now)
+                    rows["tension"].append(max(float(fcs[k]), 0.0) if s_now == 1 else 0.0)
+                    rows["w"].append(plant.w(ta))
+                if has_plant_hook:
+                    c1 = clock()
+                    for k in at:
+                        estimator.on_plant_step(starts[k] / base, Xs[k], xds[k])
+                    t_est += clock() - c1
+                if bar is not None:
+                    bar.update(end - tick)
+                tick = end
+                continue
         nxt = min((tick // plant_every + 1) * plant_every, (tick // ctrl_every + 1) * ctrl_every, n_ticks)
         if tick % plant_every == 0:
             if prepare is not None and tick < n_ticks:

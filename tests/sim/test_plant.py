@@ -254,3 +254,73 @@ def test_prepare_for_another_input_or_step_is_ignored(params):
     a.step(u)
     b.step(u)
     assert np.array_equal(a.x, b.x)
+
+
+def test_advance_gives_the_bits_of_single_steps(params):
+    """Plant.advance (a control period's steps in one compiled call) is only an optimisation:
+    through taut -> slack -> impact -> taut under a push, with the uneven steps of a 150 Hz
+    period on a 500 Hz plant, its states, tensions and derivatives at every step start are bit
+    for bit those of prepare + step one at a time; it declines (None, plant unchanged) exactly
+    where a step switches mode, and takes the other periods."""
+    from eshpc.sim.disturbances import StepForce
+
+    x0 = make_state(params, q=quat_from_axis_angle([1, 0, 0], np.pi))
+    push = [StepForce(0.6, start=0.01, duration=0.03)]
+    a, b = Plant(params, disturbances=push), Plant(params, disturbances=push)
+    a.reset(x0)
+    b.reset(x0)
+    u_of = _flip_flop_input(params)
+    patterns = [(3, 3, 3, 1), (2, 3, 3, 2), (1, 3, 3, 3)]  # ticks of 1/1500 s in each period
+    used = declined = 0
+    for k in range(120):
+        u = u_of(k // 3)
+        dts = tuple(n / 1500 for n in patterns[k % 3])
+        before = (b.x, b.s, b.t)
+        res = b.advance(u, dts)
+        starts, fcs, xds, events = [], [], [], []
+        for dt in dts:
+            a.prepare(u, dt)
+            starts.append(a.x)
+            fcs.append(a.tension(u))
+            xds.append(a.xdot(u))
+            events += a.step(u, dt).events
+        if res is None:
+            declined += 1
+            assert np.array_equal(b.x, before[0]) and (b.s, b.t) == before[1:]
+            for dt in dts:
+                b.step(u, dt)
+        else:
+            used += 1
+            assert not events  # taken only where no step switches mode
+            Xs, fc, xd, _ = res
+            assert np.array_equal(Xs[:-1], np.array(starts)) and np.array_equal(xd, np.array(xds))
+            assert [max(f, 0.0) if b.s == 1 else 0.0 for f in fc] == fcs
+        assert np.array_equal(a.x, b.x) and a.s == b.s and a.t == b.t
+        if events:
+            assert res is None
+    assert used > 80 and declined >= 2  # the taut -> slack period and the impact period
+
+
+def test_runner_gives_the_same_flight_with_and_without_advance(params):
+    """A flight on the estimator (IMU sampled at the plant rate) through slack and taut phases
+    records the same numbers whether the runner takes whole periods (Plant.advance) or steps."""
+    from eshpc.estimation import StateEstimator
+    from eshpc.sim.disturbances import StepForce
+
+    class StepByStep(Plant):
+        def advance(self, u, dts):
+            return None
+
+    x0 = make_state(params, q=quat_from_axis_angle([1, 0, 0], np.pi))
+    u_of = _flip_flop_input(params)
+
+    def fly(cls):
+        plant = cls(params, disturbances=[StepForce(0.6, start=0.05, duration=0.1)])
+        return simulate(lambda t, x, s: u_of(int(t * 150)), x0, 1.0, plant=plant,
+                        estimator=StateEstimator(params))
+
+    r1, r2 = fly(Plant), fly(StepByStep)
+    for name in ("t", "x", "u", "s", "tension", "F_L"):
+        assert np.array_equal(getattr(r1, name), getattr(r2, name)), name
+    assert np.array_equal(r1.controller["x_hat"], r2.controller["x_hat"])
+    assert r1.events == r2.events and {"slack", "taut"} <= {e["kind"] for e in r1.events}
