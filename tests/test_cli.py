@@ -187,7 +187,7 @@ def test_a_table1_in_which_every_trial_failed_exits_nonzero(tmp_path, monkeypatc
         return {"payload_rmse_m": float("nan"), "min_h": float("nan"), "violation": None,
                 "error": "RuntimeError: the solver is broken", **table1.asdict(trial)}
 
-    monkeypatch.setattr(table1, "run_trial", broken)
+    monkeypatch.setattr(table1, "run_trials", lambda group: [broken(t) for t in group])
     monkeypatch.setattr(table1, "compile_trial_controllers", lambda trial_list=(): None)
     code = main(["table1", "--trials", "1", "--jobs", "1", "--out", str(tmp_path / "bad"), "--json"])
     out, err = capsys.readouterr()

@@ -41,6 +41,12 @@ class NumpyFunction:
         for i, a in enumerate(self._out):
             self._buf.set_res(i, memoryview(a))
 
+    def __deepcopy__(self, memo):
+        # a copy of an object that holds this (a branched flight's plant or estimator) shares
+        # it: the buffers are scratch, refilled by every call, and the copies run one after
+        # the other in a process, never at the same time
+        return self
+
     def __call__(self, *args: ArrayLike) -> np.ndarray | tuple[np.ndarray, ...]:
         if len(args) != len(self._in):
             raise TypeError(f"{self.f.name()} takes {len(self._in)} arguments, got {len(args)}")

@@ -55,7 +55,7 @@ def _submit(executor: cf.Executor, fn, item) -> cf.Future:
 def map_flights(fn: Callable[[T], R], items: Iterable[T], *, jobs: int = 1, progress: bool = False,
                 desc: str | None = None, store: TrialStore | None = None,
                 config: Callable[[T], Any] | None = None, executor: cf.Executor | None = None,
-                on_error: Callable[[T, BaseException], R] | None = None) -> list[R]:
+                on_error: Callable[[T, BaseException], R] | None = None, unit: str = "flight") -> list[R]:
     """``[fn(item) for item in items]``: serially, in parallel over ``jobs`` forked processes, or,
     with ``executor`` (any :class:`concurrent.futures.Executor`; ``jobs`` is then ignored), one
     ``executor.submit(fn, item)`` per item. Results arrive as they finish (for the progress bar
@@ -71,7 +71,7 @@ def map_flights(fn: Callable[[T], R], items: Iterable[T], *, jobs: int = 1, prog
     the others are computed and each is saved the moment it arrives, so an interrupted sweep
     (Ctrl-C raises ``KeyboardInterrupt`` here, after the pool is stopped or the executor's pending
     futures are cancelled) keeps its finished trials and the same call continues where it
-    stopped. Results must then be JSON dicts."""
+    stopped. Results must then be JSON dicts. ``unit`` names an item on the progress bar."""
     if executor is None:
         jobs = check_jobs(jobs)
     elif not isinstance(executor, cf.Executor):
@@ -90,7 +90,7 @@ def map_flights(fn: Callable[[T], R], items: Iterable[T], *, jobs: int = 1, prog
     if progress:  # imported only when shown: tqdm.auto warns on stderr in a kernel without ipywidgets
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=len(items), initial=len(items) - len(todo), desc=desc, unit="flight")
+        bar = tqdm(total=len(items), initial=len(items) - len(todo), desc=desc, unit=unit)
 
     def finished(i: int, r: R) -> None:
         out[i] = r

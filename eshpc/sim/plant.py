@@ -448,6 +448,17 @@ class Plant:
             raise SimulationDiverged(f"plant state became non-finite at t = {self._t:.4f} s")
         return info
 
+    def add_disturbances(self, disturbances: Iterable[StepForce | StepMoment]) -> None:
+        """Add disturbances to the plant from now on (a branched flight, :meth:`eshpc.sim.runner.Flight.branch`)."""
+        new = tuple(disturbances)
+        for d in new:
+            if not isinstance(d, (StepForce, StepMoment)):
+                raise ValueError(f"disturbances must be StepForce or StepMoment, got {type(d).__name__}")
+        self.disturbances = self.disturbances + new
+        self._w_cache = None
+        self._pre = None
+        self._fc_cache = None
+
     def advance(self, u: np.ndarray, dts: tuple[float, ...]):
         """Several plant steps under the input ``u`` (4 floats, checked by the caller) in one
         compiled call (:func:`fused_period`), when that is exactly what :meth:`step` would do:

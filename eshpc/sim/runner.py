@@ -27,7 +27,7 @@ if TYPE_CHECKING:
 
     from numpy.typing import ArrayLike
 
-__all__ = ["Controller", "Estimator", "simulate"]
+__all__ = ["Controller", "Estimator", "Flight", "simulate"]
 
 
 @runtime_checkable
@@ -85,181 +85,258 @@ def simulate(controller: Controller | Callable[[float, np.ndarray, int], ArrayLi
     logged as an event. A plant that diverges ends the flight early, flagged in
     ``metadata['diverged']``.
     """
-    if not callable(controller):
-        raise ValueError(f"controller must be callable as controller(t, x, s), got {type(controller).__name__}")
-    duration = finite_number("duration [s]", duration, positive=True)
-    plant = Plant(params) if plant is None else plant
-    plant_rate = _rate("plant rate_hz", plant.rate_hz)
-    ctrl_rate = _rate("control_rate_hz", control_rate_hz)
-    base = math.lcm(plant_rate, ctrl_rate)
-    plant_every, ctrl_every = base // plant_rate, base // ctrl_rate
-    n_ticks = int(round(duration * base))
-    plant.reset(x0, 0.0, s0)
-    if hasattr(controller, "reset"):
-        controller.reset()
-    if estimator is not None:
-        estimator.reset(plant.x, plant.s)
-    x_hat_rows: list = []
+    return Flight(controller, x0, duration, plant=plant, params=params, control_rate_hz=control_rate_hz, s0=s0,
+                  seed=seed, progress=progress, metadata=metadata, estimator=estimator).run().record()
 
-    rows: dict[str, list] = {k: [] for k in ("t", "x", "u", "s", "tension", "w")}
-    diag: dict[str, list] = {"t": [], "step_ms": []}
-    events: list[dict] = []
-    failures = 0
-    diverged = False
-    u = hover_input(plant.params)
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-        bar = tqdm(total=n_ticks, desc=f"flight ({getattr(controller, 'name', type(controller).__name__)})",
-                   unit_scale=1.0 / base, unit="s", bar_format="{l_bar}{bar}| {n:.2f}/{total:.2f} s")
 
-    def record(tick: int) -> None:
-        rows["t"].append(tick / base)
-        rows["x"].append(plant.x)
-        rows["u"].append(u.copy())
-        rows["s"].append(plant.s)
-        rows["tension"].append(plant.tension(u))
-        rows["w"].append(plant.w(tick / base))
+class Flight:
+    """A flight in progress, the state of :func:`simulate` between ticks (same arguments):
+    ``Flight(...).run().record()`` is ``simulate(...)``.
 
-    prepare = getattr(plant, "prepare", None)
-    advance = getattr(plant, "advance", None)
-    has_plant_hook = estimator is not None and hasattr(estimator, "on_plant_step")
-    clock = time.perf_counter
-    # wall-clock accumulators [s]: controller calls, plant (stepping and its tension / xdot
-    # evaluations), estimator (filters; minus the sensors when the estimator times them), the
-    # rest is the runner's own bookkeeping
-    t_ctrl = t_plant = t_est = 0.0
-    sensors_before = float(getattr(estimator, "sensor_time_s", 0.0) or 0.0) if estimator is not None else 0.0
-    loop_start = clock()
-    tick = 0
-    while True:
-        t = tick / base
-        if tick % ctrl_every == 0 and tick < n_ticks:
-            if estimator is not None:
-                c0 = clock()
-                xd = plant.xdot(u)
-                c1 = clock()
-                x_in, s_in = estimator.step(t, plant.x, xd, u, plant.s)
-                t_est += clock() - c1
-                t_plant += c1 - c0
-                x_hat_rows.append(x_in)
-            else:
-                x_in, s_in = plant.x, plant.s
-            start = time.perf_counter()
-            try:
-                cmd = np.asarray(controller(t, x_in, s_in), dtype=float).reshape(-1)
-                if cmd.shape != (NU,) or not np.all(np.isfinite(cmd)):
-                    raise FloatingPointError(f"controller returned {cmd!r}, not 4 finite numbers")
-                u = cmd
-            except Exception as exc:  # a failing controller must not end the flight
-                failures += 1
-                if failures <= 20:
-                    events.append({"kind": "controller_failure", "t": t, "error": f"{type(exc).__name__}: {exc}"})
-            stop = time.perf_counter()
-            t_ctrl += stop - start
-            diag["step_ms"].append(1e3 * (stop - start))
-            diag["t"].append(t)
-            extra = dict(getattr(controller, "diagnostics", None) or {})
-            if estimator is not None:
-                extra.update({f"est_{k}": v for k, v in (estimator.diagnostics or {}).items()})
-            n_rows = len(diag["t"])
-            for k, v in extra.items():
-                col = diag.get(k)
-                if col is None:  # a diagnostic seen for the first time: NaN for the steps before
-                    col = diag[k] = [math.nan] * (n_rows - 1)
-                col.append(float(v))
-            if len(diag) != len(extra) + 2 or "t" in extra or "step_ms" in extra:
-                for col in diag.values():  # a diagnostic missing at this step: NaN
-                    if len(col) < n_rows:
-                        col.append(math.nan)
-        if advance is not None and tick % ctrl_every == 0 and tick < n_ticks:
-            # the whole control period in one compiled call when no mode change, impact or
-            # divergence happens in it (Plant.advance decides; else the steps below, one by one)
-            end = min(tick + ctrl_every, n_ticks)
-            starts = [tick, *range((tick // plant_every + 1) * plant_every, end, plant_every)]
-            c0 = clock()
-            res = advance(u, tuple((b - a) / base for a, b in zip(starts, [*starts[1:], end])))
-            t_plant += clock() - c0
-            if res is not None:
-                Xs, fcs, xds, _ = res
-                s_now = plant.s
-                at = [k for k, a in enumerate(starts) if a % plant_every == 0]  # the plant ticks
-                for k in at:
-                    ta = starts[k] / base  # what record() and the IMU hook would see at this tick
-                    rows["t"].append(ta)
-                    rows["x"].append(Xs[k])
-                    rows["u"].append(u.copy())
-                    rows["s"].append(s_now)
-                    rows["tension"].append(max(float(fcs[k]), 0.0) if s_now == 1 else 0.0)
-                    rows["w"].append(plant.w(ta))
-                if has_plant_hook:
+    ``run(until)`` flies up to the last control instant at or before ``until`` seconds (to the
+    end without it); :meth:`branch` then copies the whole flight (plant, controller, estimator
+    with its random generator, everything recorded so far) and adds disturbances to the copy's
+    plant, so that flights which share their first seconds (Table I's scenarios before the
+    push) fly them once. A branch continued to the end is the flight that starts with those
+    disturbances, bit for bit, if none of them acts before the branching instant (checked)."""
+
+    def __init__(self, controller, x0, duration, *, plant: Plant | None = None, params: SystemParams = SystemParams(),
+                 control_rate_hz: int = 150, s0: int | None = None, seed: int | None = None, progress: bool = False,
+                 metadata: dict | None = None, estimator: Estimator | None = None):
+        if not callable(controller):
+            raise ValueError(f"controller must be callable as controller(t, x, s), got {type(controller).__name__}")
+        self.duration = finite_number("duration [s]", duration, positive=True)
+        plant = Plant(params) if plant is None else plant
+        self.plant_rate = _rate("plant rate_hz", plant.rate_hz)
+        self.ctrl_rate = _rate("control_rate_hz", control_rate_hz)
+        self.base = math.lcm(self.plant_rate, self.ctrl_rate)
+        self.plant_every, self.ctrl_every = self.base // self.plant_rate, self.base // self.ctrl_rate
+        self.n_ticks = int(round(self.duration * self.base))
+        self.controller, self.plant, self.estimator = controller, plant, estimator
+        self.seed, self.metadata = seed, metadata
+        plant.reset(x0, 0.0, s0)
+        if hasattr(controller, "reset"):
+            controller.reset()
+        if estimator is not None:
+            estimator.reset(plant.x, plant.s)
+        self.x_hat_rows: list = []
+        self.rows: dict[str, list] = {k: [] for k in ("t", "x", "u", "s", "tension", "w")}
+        self.diag: dict[str, list] = {"t": [], "step_ms": []}
+        self.events: list[dict] = []
+        self.failures = 0
+        self.diverged = False
+        self.finished = False
+        self.u = hover_input(plant.params)
+        self.tick = 0
+        # wall-clock accumulators [s]: controller calls, plant (stepping and its tension / xdot
+        # evaluations), estimator (filters; minus the sensors when the estimator times them), the
+        # rest is the runner's own bookkeeping; a branch carries its trunk's
+        self.t_ctrl = self.t_plant = self.t_est = self.loop_s = 0.0
+        self.sensors_before = float(getattr(estimator, "sensor_time_s", 0.0) or 0.0) if estimator is not None else 0.0
+        self.bar = None
+        if progress:
+            from tqdm.auto import tqdm
+            self.bar = tqdm(total=self.n_ticks, desc=f"flight ({getattr(controller, 'name', type(controller).__name__)})",
+                            unit_scale=1.0 / self.base, unit="s", bar_format="{l_bar}{bar}| {n:.2f}/{total:.2f} s")
+
+    def split_tick(self, until: float) -> int:
+        """The last control tick at or before ``until`` seconds (where :meth:`run` stops)."""
+        k = math.floor(finite_number("until [s]", until) * self.base / self.ctrl_every + 1e-9) * self.ctrl_every
+        return min(max(k, 0), self.n_ticks)
+
+    def branch(self, disturbances=()) -> "Flight":
+        """A copy of this flight, to be continued on its own, with ``disturbances`` added to the
+        copy's plant. They must not act before the current instant: from here on the copy is the
+        flight that had them from the start."""
+        import copy
+
+        new = tuple(disturbances)
+        t_now = self.tick / self.base
+        for d in new:
+            start = getattr(d, "start", None)
+            if start is None or start < t_now:
+                raise ValueError(f"a branch at t = {t_now:.4f} s cannot add {d!r}: it must start at or after "
+                                 "the branching instant")
+        other = copy.copy(self)
+        memo: dict = {}
+        other.plant = copy.deepcopy(self.plant, memo)
+        other.controller = copy.deepcopy(self.controller, memo)
+        other.estimator = copy.deepcopy(self.estimator, memo)
+        other.rows = {k: list(v) for k, v in self.rows.items()}  # the rows' arrays are never changed
+        other.diag = {k: list(v) for k, v in self.diag.items()}
+        other.events = [dict(e) for e in self.events]
+        other.x_hat_rows = list(self.x_hat_rows)
+        other.bar = None
+        if new:
+            other.plant.add_disturbances(new)
+        return other
+
+    def run(self, until: float | None = None) -> "Flight":
+        """Fly on to the end, or to the last control instant at or before ``until`` seconds."""
+        stop_tick = self.n_ticks if until is None else self.split_tick(until)
+        if self.finished:
+            return self
+        controller, plant, estimator = self.controller, self.plant, self.estimator
+        base, plant_every, ctrl_every, n_ticks = self.base, self.plant_every, self.ctrl_every, self.n_ticks
+        rows, diag, events, x_hat_rows, bar = self.rows, self.diag, self.events, self.x_hat_rows, self.bar
+        u, tick, failures = self.u, self.tick, self.failures
+        t_ctrl, t_plant, t_est = self.t_ctrl, self.t_plant, self.t_est
+
+        def record(tick: int) -> None:
+            rows["t"].append(tick / base)
+            rows["x"].append(plant.x)
+            rows["u"].append(u.copy())
+            rows["s"].append(plant.s)
+            rows["tension"].append(plant.tension(u))
+            rows["w"].append(plant.w(tick / base))
+
+        prepare = getattr(plant, "prepare", None)
+        advance = getattr(plant, "advance", None)
+        has_plant_hook = estimator is not None and hasattr(estimator, "on_plant_step")
+        clock = time.perf_counter
+        loop_start = clock()
+        while True:
+            if tick == stop_tick and stop_tick < n_ticks:
+                break
+            t = tick / base
+            if tick % ctrl_every == 0 and tick < n_ticks:
+                if estimator is not None:
+                    c0 = clock()
+                    xd = plant.xdot(u)
                     c1 = clock()
-                    for k in at:
-                        estimator.on_plant_step(starts[k] / base, Xs[k], xds[k])
+                    x_in, s_in = estimator.step(t, plant.x, xd, u, plant.s)
                     t_est += clock() - c1
-                if bar is not None:
-                    bar.update(end - tick)
-                tick = end
-                continue
-        nxt = min((tick // plant_every + 1) * plant_every, (tick // ctrl_every + 1) * ctrl_every, n_ticks)
-        if tick % plant_every == 0:
-            if prepare is not None and tick < n_ticks:
+                    t_plant += c1 - c0
+                    x_hat_rows.append(x_in)
+                else:
+                    x_in, s_in = plant.x, plant.s
+                start = time.perf_counter()
+                try:
+                    cmd = np.asarray(controller(t, x_in, s_in), dtype=float).reshape(-1)
+                    if cmd.shape != (NU,) or not np.all(np.isfinite(cmd)):
+                        raise FloatingPointError(f"controller returned {cmd!r}, not 4 finite numbers")
+                    u = cmd
+                except Exception as exc:  # a failing controller must not end the flight
+                    failures += 1
+                    if failures <= 20:
+                        events.append({"kind": "controller_failure", "t": t, "error": f"{type(exc).__name__}: {exc}"})
+                stop = time.perf_counter()
+                t_ctrl += stop - start
+                diag["step_ms"].append(1e3 * (stop - start))
+                diag["t"].append(t)
+                extra = dict(getattr(controller, "diagnostics", None) or {})
+                if estimator is not None:
+                    extra.update({f"est_{k}": v for k, v in (estimator.diagnostics or {}).items()})
+                n_rows = len(diag["t"])
+                for k, v in extra.items():
+                    col = diag.get(k)
+                    if col is None:  # a diagnostic seen for the first time: NaN for the steps before
+                        col = diag[k] = [math.nan] * (n_rows - 1)
+                    col.append(float(v))
+                if len(diag) != len(extra) + 2 or "t" in extra or "step_ms" in extra:
+                    for col in diag.values():  # a diagnostic missing at this step: NaN
+                        if len(col) < n_rows:
+                            col.append(math.nan)
+            if advance is not None and tick % ctrl_every == 0 and tick < n_ticks:
+                # the whole control period in one compiled call when no mode change, impact or
+                # divergence happens in it (Plant.advance decides; else the steps below, one by one)
+                end = min(tick + ctrl_every, n_ticks)
+                starts = [tick, *range((tick // plant_every + 1) * plant_every, end, plant_every)]
                 c0 = clock()
-                prepare(u, (nxt - tick) / base)  # tension, xdot and the step in one evaluation
+                res = advance(u, tuple((b - a) / base for a, b in zip(starts, [*starts[1:], end])))
                 t_plant += clock() - c0
-            record(tick)
-            if has_plant_hook and tick < n_ticks:
+                if res is not None:
+                    Xs, fcs, xds, _ = res
+                    s_now = plant.s
+                    at = [k for k, a in enumerate(starts) if a % plant_every == 0]  # the plant ticks
+                    for k in at:
+                        ta = starts[k] / base  # what record() and the IMU hook would see at this tick
+                        rows["t"].append(ta)
+                        rows["x"].append(Xs[k])
+                        rows["u"].append(u.copy())
+                        rows["s"].append(s_now)
+                        rows["tension"].append(max(float(fcs[k]), 0.0) if s_now == 1 else 0.0)
+                        rows["w"].append(plant.w(ta))
+                    if has_plant_hook:
+                        c1 = clock()
+                        for k in at:
+                            estimator.on_plant_step(starts[k] / base, Xs[k], xds[k])
+                        t_est += clock() - c1
+                    if bar is not None:
+                        bar.update(end - tick)
+                    tick = end
+                    continue
+            nxt = min((tick // plant_every + 1) * plant_every, (tick // ctrl_every + 1) * ctrl_every, n_ticks)
+            if tick % plant_every == 0:
+                if prepare is not None and tick < n_ticks:
+                    c0 = clock()
+                    prepare(u, (nxt - tick) / base)  # tension, xdot and the step in one evaluation
+                    t_plant += clock() - c0
+                record(tick)
+                if has_plant_hook and tick < n_ticks:
+                    c0 = clock()
+                    xd = plant.xdot(u)
+                    c1 = clock()
+                    estimator.on_plant_step(t, plant.x, xd)
+                    t_est += clock() - c1
+                    t_plant += c1 - c0
+            if tick >= n_ticks:
+                break
+            try:
                 c0 = clock()
-                xd = plant.xdot(u)
-                c1 = clock()
-                estimator.on_plant_step(t, plant.x, xd)
-                t_est += clock() - c1
-                t_plant += c1 - c0
-        if tick >= n_ticks:
-            break
-        try:
-            c0 = clock()
-            info = plant.step(u, (nxt - tick) / base)
-            t_plant += clock() - c0
-        except SimulationDiverged as exc:
-            diverged = True
-            events.append({"kind": "diverged", "t": t, "error": str(exc)})
-            break
-        for ev in info.events:
-            events.append(ev)
-        if bar is not None:
-            bar.update(nxt - tick)
-        tick = nxt
-    if bar is not None:
-        bar.close()
-    loop_s = clock() - loop_start
-    t_sens = (float(getattr(estimator, "sensor_time_s", 0.0) or 0.0) - sensors_before) if estimator is not None else 0.0
-    timing = {"total_s": loop_s, "controller_s": t_ctrl, "plant_s": t_plant, "sensors_s": t_sens,
-              "estimator_s": t_est - t_sens, "runner_s": loop_s - t_ctrl - t_plant - t_est}
+                info = plant.step(u, (nxt - tick) / base)
+                t_plant += clock() - c0
+            except SimulationDiverged as exc:
+                self.diverged = True
+                events.append({"kind": "diverged", "t": t, "error": str(exc)})
+                break
+            for ev in info.events:
+                events.append(ev)
+            if bar is not None:
+                bar.update(nxt - tick)
+            tick = nxt
+        self.loop_s += clock() - loop_start
+        self.u, self.tick, self.failures = u, tick, failures
+        self.t_ctrl, self.t_plant, self.t_est = t_ctrl, t_plant, t_est
+        if tick >= n_ticks or self.diverged:
+            self.finished = True
+            if bar is not None:
+                bar.close()
+        return self
 
-    w = np.asarray(rows["w"]).reshape(-1, 9)
-    meta = {
-        "plant_params": plant.params.to_dict(),
-        "plant_rate_hz": plant_rate,
-        "control_rate_hz": ctrl_rate,
-        "duration_s": duration,
-        "seed": seed,
-        "controller": getattr(controller, "name", type(controller).__name__),
-        "controller_config": getattr(controller, "config", lambda: {})() if callable(getattr(controller, "config", None)) else {},
-        "disturbances": [d.to_dict() for d in plant.disturbances],
-        "payload_motion": plant.payload_motion.to_dict() if plant.payload_motion else None,
-        "controller_failures": failures,
-        "estimator": None if estimator is None else {"ideal": bool(getattr(estimator, "ideal", False)),
-                                                     "sensors": getattr(getattr(estimator, "sensors", None), "config", None)
-                                                     and estimator.sensors.config.to_dict()},
-        "diverged": diverged,
-        "environment": environment_info(),
-        "timing_s": timing,
-    }
-    meta.update(metadata or {})
-    return Record(t=np.asarray(rows["t"]), x=np.asarray(rows["x"]), u=np.asarray(rows["u"]),
-                  s=np.asarray(rows["s"]), tension=np.asarray(rows["tension"]),
-                  F_L=w[:, 0:3], F_Q=w[:, 3:6], tau_ext=w[:, 6:9],
-                  controller={**{k: np.asarray(v) for k, v in diag.items()},
-                              **({"x_hat": np.asarray(x_hat_rows)} if estimator is not None else {})},
-                  events=events, metadata=meta)
+    def record(self) -> Record:
+        """The flight's :class:`~eshpc.sim.record.Record` (after :meth:`run` to the end)."""
+        if not self.finished:
+            raise RuntimeError("Flight.record() before the flight has run to its end (call run())")
+        plant, controller, estimator, rows, diag = self.plant, self.controller, self.estimator, self.rows, self.diag
+        loop_s, t_ctrl, t_plant, t_est = self.loop_s, self.t_ctrl, self.t_plant, self.t_est
+        t_sens = (float(getattr(estimator, "sensor_time_s", 0.0) or 0.0) - self.sensors_before) if estimator is not None else 0.0
+        timing = {"total_s": loop_s, "controller_s": t_ctrl, "plant_s": t_plant, "sensors_s": t_sens,
+                  "estimator_s": t_est - t_sens, "runner_s": loop_s - t_ctrl - t_plant - t_est}
+
+        w = np.asarray(rows["w"]).reshape(-1, 9)
+        meta = {
+            "plant_params": plant.params.to_dict(),
+            "plant_rate_hz": self.plant_rate,
+            "control_rate_hz": self.ctrl_rate,
+            "duration_s": self.duration,
+            "seed": self.seed,
+            "controller": getattr(controller, "name", type(controller).__name__),
+            "controller_config": getattr(controller, "config", lambda: {})() if callable(getattr(controller, "config", None)) else {},
+            "disturbances": [d.to_dict() for d in plant.disturbances],
+            "payload_motion": plant.payload_motion.to_dict() if plant.payload_motion else None,
+            "controller_failures": self.failures,
+            "estimator": None if estimator is None else {"ideal": bool(getattr(estimator, "ideal", False)),
+                                                         "sensors": getattr(getattr(estimator, "sensors", None), "config", None)
+                                                         and estimator.sensors.config.to_dict()},
+            "diverged": self.diverged,
+            "environment": environment_info(),
+            "timing_s": timing,
+        }
+        meta.update(self.metadata or {})
+        return Record(t=np.asarray(rows["t"]), x=np.asarray(rows["x"]), u=np.asarray(rows["u"]),
+                      s=np.asarray(rows["s"]), tension=np.asarray(rows["tension"]),
+                      F_L=w[:, 0:3], F_Q=w[:, 3:6], tau_ext=w[:, 6:9],
+                      controller={**{k: np.asarray(v) for k, v in diag.items()},
+                                  **({"x_hat": np.asarray(self.x_hat_rows)} if estimator is not None else {})},
+                      events=self.events, metadata=meta)

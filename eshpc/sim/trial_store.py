@@ -23,7 +23,7 @@ from eshpc.sim.provenance import package_versions
 if TYPE_CHECKING:
     from typing import Any
 
-__all__ = ["TrialStore", "code_hash", "trial_key", "DEPENDENCIES"]
+__all__ = ["TrialStore", "GroupedStore", "code_hash", "trial_key", "DEPENDENCIES"]
 
 #: packages whose versions enter every trial's key (they change the numbers)
 DEPENDENCIES = ("casadi", "numpy", "scipy", "filterpy", "daqp")
@@ -142,3 +142,24 @@ def _decode(obj: Any) -> Any:
     if isinstance(obj, list):
         return [_decode(v) for v in obj]
     return obj
+
+
+class GroupedStore:
+    """A :class:`TrialStore` seen through groups of trials (what :func:`eshpc.sim.parallel.map_flights`
+    gets when a sweep flies several trials per task, e.g. flights that share their start): a
+    group is reused when every one of its trials is stored, and its results are stored trial by
+    trial, the same entries as trials flown alone."""
+
+    def __init__(self, store: TrialStore):
+        self.store = store
+
+    def get(self, group) -> list | None:
+        hits = [self.store.get(t) for t in group]
+        if any(h is None for h in hits):
+            self.store.reused -= sum(h is not None for h in hits)  # flown again with the others
+            return None
+        return hits
+
+    def put(self, group, results) -> None:
+        for t, r in zip(group, results):
+            self.store.put(t, r)

@@ -17,13 +17,13 @@ from eshpc.reference.flatness import flat_reference
 from eshpc.control.payload_geometric import GeometricPayloadController
 from eshpc.params import SystemParams
 from eshpc.sim.plant import Plant
-from eshpc.sim.runner import simulate
+from eshpc.sim.runner import Flight
 from eshpc.reference.trajectories import Hover, Lissajous, PointToPoint, StraightLine, Trajectory
 from eshpc.validate import finite_number, state_kind
 from eshpc.validate import seed as check_seed
 
 if TYPE_CHECKING:
-    from collections.abc import Callable, Iterable
+    from collections.abc import Callable, Iterable, Sequence
     from typing import Any
 
     from eshpc.reference.flatness import FlatReference
@@ -31,7 +31,7 @@ if TYPE_CHECKING:
     from eshpc.sim.record import Record
     from eshpc.estimation.sensors import SensorConfig
 
-__all__ = ["CONTROLLERS", "TRAJECTORY_NAMES", "DISTURBANCES", "make_trajectory", "make_controller", "compile_controllers", "fly"]
+__all__ = ["CONTROLLERS", "TRAJECTORY_NAMES", "DISTURBANCES", "make_trajectory", "make_controller", "compile_controllers", "fly", "fly_branches", "DISTURBANCE_ARGS"]
 
 #: controller names :func:`fly` knows
 CONTROLLERS = ("es-hpc-mpc", "baseline", "geometric")
@@ -93,6 +93,25 @@ def disturbances_for(name: str, magnitude: float | None = None, duration: float 
     return []
 
 
+#: the arguments of :func:`fly` that only say which disturbance acts (what :func:`fly_branches` varies)
+DISTURBANCE_ARGS = ("disturbance", "magnitude", "disturbance_duration", "disturbance_start")
+
+
+def _disturbance(disturbance, magnitude, disturbance_duration, disturbance_start) -> tuple[list, str]:
+    if isinstance(disturbance, str):
+        return disturbances_for(disturbance, magnitude, disturbance_duration, disturbance_start), disturbance
+    return list(disturbance), "custom"
+
+
+def _flight_meta(controller, traj_name, traj, speed, dist_name, magnitude, disturbance_duration, disturbance_start,
+                 mass_factor, params, state) -> dict:
+    return {"flight": {"controller": controller, "trajectory": traj_name, "trajectory_config": traj.config(),
+                       "speed": speed, "disturbance": dist_name,
+                       "magnitude": magnitude, "disturbance_duration": disturbance_duration,
+                       "disturbance_start": disturbance_start, "mass_factor": mass_factor, "state": state},
+            "controller_params": params.to_dict()}
+
+
 def fly(controller: str = "es-hpc-mpc", trajectory: str | Trajectory = "lissajous", *, speed: float | None = None,
         disturbance: str | Iterable[StepForce | StepMoment] = "none", magnitude: float | None = None,
         disturbance_duration: float = PAPER_PUSH_DURATION_S, disturbance_start: float = DEFAULT_PUSH_START_S,
@@ -117,6 +136,19 @@ def fly(controller: str = "es-hpc-mpc", trajectory: str | Trajectory = "lissajou
 
     * controller_hook : called with the controller before the flight (e.g. to inject solver
       faults, :mod:`eshpc.study.robustness`)."""
+    flight, ref = _flight(controller, trajectory, speed=speed, disturbance=disturbance, magnitude=magnitude,
+                          disturbance_duration=disturbance_duration, disturbance_start=disturbance_start,
+                          mass_factor=mass_factor, duration=duration, seed=seed, params=params, progress=progress,
+                          controller_options=controller_options, state=state, payload_motion=payload_motion,
+                          sensor_config=sensor_config, estimator_options=estimator_options,
+                          controller_hook=controller_hook)
+    return flight.run().record(), ref
+
+
+def _flight(controller, trajectory, *, speed, disturbance, magnitude, disturbance_duration, disturbance_start,
+            mass_factor, duration, seed, params, progress, controller_options, state, payload_motion, sensor_config,
+            estimator_options, controller_hook) -> tuple[Flight, FlatReference]:
+    """:func:`fly`'s flight, set up and not yet flown (:class:`~eshpc.sim.runner.Flight`), and its reference."""
     state_kind(state)
     seed = check_seed(seed)
     mass_factor = finite_number("mass_factor", mass_factor, positive=True)
@@ -124,27 +156,67 @@ def fly(controller: str = "es-hpc-mpc", trajectory: str | Trajectory = "lissajou
         traj, traj_name = trajectory, type(trajectory).__name__
     else:
         traj, traj_name = make_trajectory(trajectory, speed, duration), trajectory
-    if isinstance(disturbance, str):
-        dists, dist_name = disturbances_for(disturbance, magnitude, disturbance_duration, disturbance_start), disturbance
-    else:
-        dists, dist_name = list(disturbance), "custom"
+    dists, dist_name = _disturbance(disturbance, magnitude, disturbance_duration, disturbance_start)
     ref = flat_reference(params, traj)
     ctrl = make_controller(controller, params, ref, **(controller_options or {}))
     if controller_hook is not None:
         controller_hook(ctrl)
     plant = Plant(params.replace(m_L=params.m_L * mass_factor), disturbances=dists, payload_motion=payload_motion)
-    meta = {"flight": {"controller": controller, "trajectory": traj_name, "trajectory_config": traj.config(),
-                       "speed": speed, "disturbance": dist_name,
-                       "magnitude": magnitude, "disturbance_duration": disturbance_duration,
-                       "disturbance_start": disturbance_start, "mass_factor": mass_factor},
-            "controller_params": params.to_dict()}
+    meta = _flight_meta(controller, traj_name, traj, speed, dist_name, magnitude, disturbance_duration,
+                        disturbance_start, mass_factor, params, state)
     estimator = None
     if state == "estimated":
         from eshpc.estimation.filters import StateEstimator
         from eshpc.estimation.sensors import Sensors
         sensors = Sensors(params, seed=seed) if sensor_config is None else Sensors(params, sensor_config, seed=seed)
         estimator = StateEstimator(params, sensors, **(estimator_options or {}))
-    meta["flight"]["state"] = state
-    rec = simulate(ctrl, ref.state(0.0), traj.duration, plant=plant, seed=seed, progress=progress, metadata=meta,
-                   estimator=estimator)
-    return rec, ref
+    flight = Flight(ctrl, ref.state(0.0), traj.duration, plant=plant, seed=seed, progress=progress, metadata=meta,
+                    estimator=estimator)
+    return flight, ref
+
+
+def fly_branches(controller: str = "es-hpc-mpc", trajectory: str | Trajectory = "lissajous", *,
+                 branches: Sequence[dict], **common: Any) -> list[tuple[Record, FlatReference]]:
+    """``[fly(controller, trajectory, **common, **b) for b in branches]``, the same records bit for
+    bit, with the seconds the flights share flown once: each branch may set only the disturbance
+    (``DISTURBANCE_ARGS``); until the first push of any branch begins they are the same flight,
+    which is flown to the last control instant before it and then copied for each branch
+    (:meth:`eshpc.sim.runner.Flight.branch`). Table I's ideal, force and moment scenarios of a
+    trial share their first 6 s of 12 this way. A ``controller_hook`` cannot be combined with
+    branches (what it does to the controller would not be copied)."""
+    branches = [dict(b) for b in branches]
+    for b in branches:
+        bad = set(b) - set(DISTURBANCE_ARGS)
+        if bad:
+            raise ValueError(f"fly_branches: a branch may set only {', '.join(DISTURBANCE_ARGS)}; got {sorted(bad)}")
+    bad = set(common) & set(DISTURBANCE_ARGS)
+    if bad:
+        raise ValueError(f"fly_branches: {sorted(bad)} belong in the branches, not in the common arguments")
+    if common.get("controller_hook") is not None:
+        raise ValueError("fly_branches: a controller_hook cannot be combined with branches; use fly() per flight")
+    if not branches:
+        return []
+    defaults = {"disturbance": "none", "magnitude": None, "disturbance_duration": PAPER_PUSH_DURATION_S,
+                "disturbance_start": DEFAULT_PUSH_START_S}
+    args = {"speed": None, "mass_factor": 1.0, "duration": None, "seed": 0, "params": SystemParams(), "progress": False,
+            "controller_options": None, "state": "ideal", "payload_motion": None, "sensor_config": None,
+            "estimator_options": None, "controller_hook": None}
+    unknown = set(common) - set(args)
+    if unknown:
+        raise TypeError(f"fly_branches got unexpected arguments {sorted(unknown)}")
+    args.update(common)
+    specs = [{**defaults, **b} for b in branches]
+    dists = [_disturbance(sp["disturbance"], sp["magnitude"], sp["disturbance_duration"], sp["disturbance_start"])
+             for sp in specs]
+    starts = [d.start for ds, _ in dists for d in ds]
+    trunk, ref = _flight(controller, trajectory, **defaults, **args)
+    trunk.run(min(starts) if starts else None)
+    out = []
+    for sp, (ds, name) in zip(specs, dists):
+        f = trunk.branch(ds)
+        f.metadata = {**trunk.metadata, **_flight_meta(controller, trunk.metadata["flight"]["trajectory"],
+                                                       ref.trajectory, args["speed"], name, sp["magnitude"],
+                                                       sp["disturbance_duration"], sp["disturbance_start"],
+                                                       args["mass_factor"], args["params"], args["state"])}
+        out.append((f.run().record(), ref))
+    return out

@@ -57,24 +57,26 @@ FAULTS = {
 }
 
 
-def _flight(spec: dict) -> dict:
-    """One flight of a sweep from a picklable spec; never raises."""
-    from eshpc.study.flights import fly
+def _spec_args(spec: dict) -> dict:
+    """The arguments of :func:`eshpc.study.flights.fly` (after the controller) of a sweep spec."""
+    fault = spec.get("solver_fault")
+    return {"trajectory": Lissajous(peak_speed=spec.get("speed", 2.0), duration=spec["duration"]),
+            "disturbance": spec.get("disturbances", ()), "mass_factor": spec.get("mass_factor", 1.0),
+            "seed": spec.get("seed", 0), "state": spec.get("state", "estimated"),
+            "sensor_config": spec.get("sensor_config"), "estimator_options": spec.get("estimator_options"),
+            "controller_options": {"verbose": False},
+            "controller_hook": (lambda c: c.inject_solver_faults([fault])) if fault else None}
 
-    start = time.perf_counter()
+
+def _spec_result(spec: dict, flown, wall_s: float) -> dict:
+    """A spec's result from its flight ``flown`` ((record, reference), or the exception it raised)."""
     out = {k: v for k, v in spec.items()
            if k not in ("disturbances", "sensor_config", "estimator_options", "keep_record")}
     try:
-        p = SystemParams()
-        state = spec.get("state", "estimated")
-        fault = spec.get("solver_fault")
-        rec, ref = fly(spec["controller"], Lissajous(peak_speed=spec.get("speed", 2.0), duration=spec["duration"]),
-                       disturbance=spec.get("disturbances", ()), mass_factor=spec.get("mass_factor", 1.0),
-                       seed=spec.get("seed", 0), state=state, sensor_config=spec.get("sensor_config"),
-                       estimator_options=spec.get("estimator_options"),
-                       controller_options={"verbose": False},
-                       controller_hook=(lambda c: c.inject_solver_faults([fault])) if fault else None)
-        out.update(flight_summary(rec, ref, p))
+        if isinstance(flown, BaseException):
+            raise flown
+        rec, ref = flown
+        out.update(flight_summary(rec, ref, SystemParams()))
         out["error"] = None
         if spec.get("keep_record"):
             out["record"] = rec
@@ -82,8 +84,68 @@ def _flight(spec: dict) -> dict:
     except Exception as exc:  # noqa: BLE001 - a flight that cannot even run is reported
         out.update({"payload_rmse_m": math.nan, "error": f"{type(exc).__name__}: {exc}", "diverged": True})
     out["outcome"] = classify(out)
-    out["wall_s"] = time.perf_counter() - start
+    out["wall_s"] = wall_s
     return out
+
+
+def _flight(spec: dict) -> dict:
+    """One flight of a sweep from a picklable spec; never raises."""
+    from eshpc.study.flights import fly
+
+    start = time.perf_counter()
+    try:
+        kw = _spec_args(spec)
+        flown = fly(spec["controller"], kw.pop("trajectory"), **kw)
+    except Exception as exc:  # noqa: BLE001 - reported by _spec_result
+        flown = exc
+    return _spec_result(spec, flown, time.perf_counter() - start)
+
+
+#: spec entries that only describe or make the disturbance (specs equal in all else share their start)
+_DISTURBANCE_KEYS = ("disturbances", "kind", "magnitude", "direction")
+
+
+def _flights(group: Sequence[dict]) -> list[dict]:
+    """``[_flight(s) for s in group]``, the same results, specs that differ only in their
+    disturbance (:func:`_spec_groups`) flown as branches of one flight
+    (:func:`eshpc.study.flights.fly_branches`); each result's ``wall_s`` is its own branch plus
+    an equal share of the trunk."""
+    from eshpc.study.flights import fly_branches
+
+    group = list(group)
+    if len(group) == 1:
+        return [_flight(group[0])]
+    start = time.perf_counter()
+    try:
+        kw = _spec_args(group[0])
+        kw.pop("disturbance")
+        kw.pop("controller_hook")
+        flown = fly_branches(group[0]["controller"], kw.pop("trajectory"),
+                             branches=[{"disturbance": s.get("disturbances", ())} for s in group], **kw)
+    except Exception:  # noqa: BLE001 - the shared part failed: each flown (and reported) alone
+        return [_flight(s) for s in group]
+    share = (time.perf_counter() - start) / len(group)
+    return [_spec_result(s, f, share) for s, f in zip(group, flown)]
+
+
+def _spec_groups(specs: Sequence[dict]) -> list[tuple[dict, ...]]:
+    """``specs`` in groups for :func:`_flights`: specs equal in everything but the disturbance,
+    without a solver fault, whose disturbances all are steps that start later than 0 s, form
+    one group; in first-seen order."""
+    from eshpc.sim.trial_store import trial_key
+
+    groups: dict = {}
+    for i, s in enumerate(specs):
+        dists = list(s.get("disturbances", ()))
+        if s.get("solver_fault") or not dists or any(getattr(d, "start", 0.0) <= 0.0 for d in dists):
+            key = ("alone", i)
+        else:
+            try:
+                key = ("branch", trial_key({k: v for k, v in s.items() if k not in _DISTURBANCE_KEYS}))
+            except TypeError:  # a setting that has no stable form: flown alone
+                key = ("alone", i)
+        groups.setdefault(key, []).append(s)
+    return [tuple(g) for g in groups.values()]
 
 
 #: the outcome classes of a limit-map flight, in order of severity (rules in :func:`classify`)
@@ -121,6 +183,7 @@ def run_specs(specs: Iterable[dict], jobs: int = 1, progress: bool = False,
     their record are never stored: a record is not JSON). With ``executor`` (any
     :class:`concurrent.futures.Executor`) the flights run there and ``jobs`` is ignored."""
     from eshpc.sim.parallel import map_flights
+    from eshpc.sim.trial_store import GroupedStore
     from eshpc.study.flights import compile_controllers
 
     jobs = check_jobs(jobs)
@@ -128,8 +191,15 @@ def run_specs(specs: Iterable[dict], jobs: int = 1, progress: bool = False,
     if store is not None and any(s.get("keep_record") for s in specs):
         raise ValueError("specs with keep_record=True cannot be stored (a record is not JSON); pass store=None")
     compile_controllers()
-    return map_flights(_flight, specs, jobs=jobs, progress=progress, store=store, executor=executor,
-                       on_error=_failed_flight)
+    # flights already in the store are reused one by one; the others are grouped (flights that
+    # differ only in a later push share their start) and each stored as it finishes
+    by_id = {id(s): h for s in specs if store is not None and (h := store.get(s)) is not None}
+    groups = _spec_groups([s for s in specs if id(s) not in by_id])
+    done = map_flights(_flights, groups, jobs=jobs, progress=progress, unit="flight group",
+                       store=None if store is None else GroupedStore(store), executor=executor,
+                       on_error=lambda group, exc: [_failed_flight(s, exc) for s in group])
+    by_id.update({id(s): r for g, rs in zip(groups, done) for s, r in zip(g, rs)})
+    return [by_id[id(s)] for s in specs]
 
 
 def fault_flights(*, faults: Iterable[str] = tuple(FAULTS), controller: str = "es-hpc-mpc",
@@ -246,6 +316,7 @@ def long_flights(controllers: Iterable[str] = ("geometric", "baseline", "es-hpc-
     prose edit does not fly half an hour again. The keys hold the controller, the minutes
     (resolved: FAST and full differ), state and speed."""
     from eshpc.sim.parallel import map_flights
+    from eshpc.sim.trial_store import GroupedStore
     from eshpc.study.flights import compile_controllers
 
     minutes = fast_or_full(1.0, 10.0) if minutes is None else minutes

@@ -32,7 +32,7 @@ if TYPE_CHECKING:
 
     from numpy.typing import ArrayLike
 
-__all__ = ["PAPER_TABLE1", "SCENARIOS", "PROTOCOL_SEEDS", "PROTOCOL_CONTROLLERS", "PROTOCOL_VARIANT", "protocol_trials", "TABLE1_PUSH_START_S", "Trial", "LADDER", "tuned_config", "tuned_config_path", "trials", "flown_trial", "push_magnitude", "scenario_fly_kwargs", "reduction_interval", "mean_interval", "wilson_interval", "run_trial", "compile_trial_controllers", "run_table1", "aggregate", "table1_markdown", "write_results",
+__all__ = ["PAPER_TABLE1", "SCENARIOS", "PROTOCOL_SEEDS", "PROTOCOL_CONTROLLERS", "PROTOCOL_VARIANT", "protocol_trials", "TABLE1_PUSH_START_S", "Trial", "LADDER", "tuned_config", "tuned_config_path", "trials", "flown_trial", "push_magnitude", "run_trials", "branch_groups", "BRANCHING_SCENARIOS", "scenario_fly_kwargs", "reduction_interval", "mean_interval", "wilson_interval", "run_trial", "compile_trial_controllers", "run_table1", "aggregate", "table1_markdown", "write_results",
            "load_results", "load_rows"]
 
 #: the Table I protocol (the fair study of the chapter *Simulation study*): seeds per speed
@@ -229,11 +229,9 @@ def scenario_fly_kwargs(trial: Trial) -> dict:
     return kw
 
 
-def run_trial(trial: Trial) -> dict:
-    """One flight; never raises for a flight that goes wrong (it is reported)."""
+def _trial_flight_args(trial: Trial) -> dict:
+    """The arguments of :func:`eshpc.study.flights.fly` (after the controller and trajectory) of a trial."""
     from eshpc.sim.disturbances import PAPER_PUSH_DURATION_S, StepForce
-    from eshpc.study.flights import fly
-    from eshpc.study.metrics import flight_summary
 
     fly_kw, opts = variant_options(trial.variant, trial.controller)
     kw = scenario_fly_kwargs(trial)
@@ -247,11 +245,19 @@ def run_trial(trial: Trial) -> dict:
         kw["disturbance"] = [StepForce(SLACK_PUSH_N, (0.0, 0.0, 1.0), start=trial.disturbance_start,
                                        duration=SLACK_PUSH_S, target="payload")]
     kw.update(fly_kw)
-    opts = {"controller_options": opts} if opts else {}
-    start = time.perf_counter()
+    if opts:
+        kw["controller_options"] = opts
+    return {"speed": trial.speed, "duration": trial.duration, "seed": trial.seed, **kw}
+
+
+def _trial_result(trial: Trial, flown, kw: dict, wall_s: float) -> dict:
+    """A trial's result from its flight ``flown`` ((record, reference), or the exception it raised)."""
+    from eshpc.study.metrics import flight_summary
+
     try:
-        rec, ref = fly(trial.controller, "lissajous", speed=trial.speed, duration=trial.duration, seed=trial.seed,
-                       **kw, **opts)
+        if isinstance(flown, BaseException):
+            raise flown
+        rec, ref = flown
         out = flight_summary(rec, ref)
         after = rec.t >= ref.trajectory.ramp if hasattr(ref.trajectory, "ramp") else np.ones(len(rec), bool)
         if after.any():
@@ -264,8 +270,67 @@ def run_trial(trial: Trial) -> dict:
     except Exception as exc:  # noqa: BLE001 - a trial that fails is a result, not a crash
         out = {"payload_rmse_m": math.nan, "min_h": math.nan, "violation": None, "error": f"{type(exc).__name__}: {exc}"}
     out.update(asdict(trial))
-    out["wall_s"] = time.perf_counter() - start
+    out["wall_s"] = wall_s
     return out
+
+
+def run_trial(trial: Trial) -> dict:
+    """One flight; never raises for a flight that goes wrong (it is reported)."""
+    from eshpc.study.flights import fly
+
+    kw = _trial_flight_args(trial)
+    start = time.perf_counter()
+    try:
+        flown = fly(trial.controller, "lissajous", **kw)
+    except Exception as exc:  # noqa: BLE001 - reported by _trial_result
+        flown = exc
+    return _trial_result(trial, flown, kw, time.perf_counter() - start)
+
+
+#: the scenarios whose flights of one (controller, speed, seed, settings) are the same flight until
+#: the push: same plant, same sensor noise (:func:`run_trials` flies that part once)
+BRANCHING_SCENARIOS = ("ideal", "force", "moment")
+
+
+def _common_args(kw: dict) -> dict:
+    from eshpc.study.flights import DISTURBANCE_ARGS
+
+    return {k: v for k, v in kw.items() if k not in DISTURBANCE_ARGS}
+
+
+def run_trials(group: Sequence[Trial]) -> list[dict]:
+    """``[run_trial(t) for t in group]``, the same results: trials that differ only in their
+    push (one pair's ideal, force and moment scenarios, :func:`branch_groups`) are flown as
+    branches of one flight (:func:`eshpc.study.flights.fly_branches`), their shared first
+    seconds once. Each trial's ``wall_s`` is its own branch plus an equal share of the trunk."""
+    from eshpc.study.flights import DISTURBANCE_ARGS, fly_branches
+
+    group = list(group)
+    kws = [_trial_flight_args(t) for t in group]
+    common = _common_args(kws[0])
+    if len(group) == 1 or any(_common_args(kw) != common or t.controller != group[0].controller
+                              for t, kw in zip(group, kws)):
+        return [run_trial(t) for t in group]
+    start = time.perf_counter()
+    try:
+        flown = fly_branches(group[0].controller, "lissajous",
+                             branches=[{k: kw[k] for k in DISTURBANCE_ARGS if k in kw} for kw in kws], **common)
+    except Exception:  # noqa: BLE001 - the shared part failed: each trial flown (and reported) alone
+        return [run_trial(t) for t in group]
+    share = (time.perf_counter() - start) / len(group)
+    return [_trial_result(t, f, kw, share) for t, f, kw in zip(group, flown, kws)]
+
+
+def branch_groups(trial_list: Sequence[Trial]) -> list[tuple[Trial, ...]]:
+    """``trial_list`` (distinct trials) in groups for :func:`run_trials`: the ideal, force and
+    moment trials that share controller, speed, seed, settings and push start form one group,
+    every other trial is alone; in first-seen order."""
+    groups: dict = {}
+    for t in trial_list:
+        key = (("branch", t.controller, t.speed, t.index, t.seed, t.duration, t.state, t.disturbance_start, t.variant)
+               if t.scenario in BRANCHING_SCENARIOS else ("alone", t))
+        groups.setdefault(key, []).append(t)
+    return [tuple(g) for g in groups.values()]
 
 
 #: variants that change only the force scenario's push: in the other scenarios they fly the default
@@ -322,7 +387,7 @@ def run_table1(trial_list: Sequence[Trial], jobs: int = 1, progress: bool = True
     the trials run there and ``jobs`` is ignored; a trial whose worker fails twice is
     reported as failed (:func:`failed_trial`)."""
     from eshpc.sim.parallel import map_flights
-    from eshpc.sim.trial_store import TrialStore
+    from eshpc.sim.trial_store import GroupedStore, TrialStore
 
     jobs = check_jobs(jobs)
     if store is not None and not isinstance(store, TrialStore):
@@ -331,9 +396,14 @@ def run_table1(trial_list: Sequence[Trial], jobs: int = 1, progress: bool = True
     flown = [flown_trial(t) for t in trial_list]
     unique = list(dict.fromkeys(flown))  # each distinct flight once, in first-seen order
     compile_trial_controllers(unique)
-    done = map_flights(run_trial, unique, jobs=jobs, progress=progress, desc="Table I", store=store,
-                       executor=executor, on_error=failed_trial)
-    by_flight = dict(zip(unique, done))
+    # trials already in the store are reused one by one; the others are grouped (one pair's
+    # ideal, force and moment flights share their start) and each stored as it finishes
+    by_flight = {t: h for t in unique if store is not None and (h := store.get(t)) is not None}
+    groups = branch_groups([t for t in unique if t not in by_flight])
+    done = map_flights(run_trials, groups, jobs=jobs, progress=progress, desc="Table I", unit="flight group",
+                       store=None if store is None else GroupedStore(store), executor=executor,
+                       on_error=lambda group, exc: [failed_trial(t, exc) for t in group])
+    by_flight.update({t: r for group, rs in zip(groups, done) for t, r in zip(group, rs)})
     return [{**by_flight[f], **asdict(t)} for t, f in zip(trial_list, flown)]
 
 

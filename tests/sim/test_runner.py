@@ -4,6 +4,7 @@ divergence ends a flight cleanly, argument validation."""
 import numpy as np
 import pytest
 
+import eshpc
 from eshpc import QuadrotorSE3Controller, make_state, simulate
 
 
@@ -99,3 +100,52 @@ def test_diagnostics_that_come_and_go_are_aligned_with_nan(params):
     np.testing.assert_array_equal(c["always"], np.arange(n))
     np.testing.assert_array_equal(np.isnan(c["every_third"]), np.arange(n) % 3 != 0)
     np.testing.assert_array_equal(np.isnan(c["late"]), np.arange(n) < 5)
+
+
+def _same_flight(a, b):
+    for name in ("t", "x", "u", "s", "tension", "F_L", "F_Q", "tau_ext"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    timing = ("step_ms", "solve_ms", "t_linearize_ms", "t_condense_ms", "t_qp_ms")
+    assert set(a.controller) == set(b.controller)
+    for k in a.controller:
+        if k not in timing:
+            assert np.array_equal(a.controller[k], b.controller[k], equal_nan=True), k
+    assert a.events == b.events
+
+
+@pytest.mark.parametrize("controller", ["es-hpc-mpc", "baseline", "geometric"])
+def test_a_branched_flight_is_the_flight_flown_from_the_start(controller):
+    """Flight.branch copies everything (plant, controller with its plan and warm start, estimator
+    with its random generator, the record so far): a push added to a branch at 1.5 s gives, bit
+    for bit, the flight that had the push from the start, and the trunk flown on is the flight
+    without it."""
+    from eshpc.sim.disturbances import StepForce
+    from eshpc.study.flights import _flight
+
+    args = dict(speed=2.5, disturbance="none", magnitude=None, disturbance_duration=0.5, disturbance_start=1.5,
+                mass_factor=1.0, duration=3.0, seed=3, params=eshpc.SystemParams(), progress=False,
+                controller_options={"verbose": False}, state="estimated", payload_motion=None, sensor_config=None,
+                estimator_options=None, controller_hook=None)
+    trunk, _ = _flight(controller, "lissajous", **args)
+    trunk.run(1.5)
+    assert trunk.tick == trunk.split_tick(1.5) == 1.5 * trunk.base
+    push = [StepForce(0.7, (1.0, 0.0, 0.0), start=1.5, duration=0.5)]
+    branch = trunk.branch(push).run().record()
+    alone, _ = _flight(controller, "lissajous", **{**args, "disturbance": push})
+    _same_flight(branch, alone.run().record())
+    plain, _ = _flight(controller, "lissajous", **args)
+    _same_flight(trunk.run().record(), plain.run().record())
+    assert branch.metadata["disturbances"] == [push[0].to_dict()]
+
+
+def test_a_branch_refuses_a_push_that_has_begun(params):
+    from eshpc.sim.disturbances import StepForce
+    from eshpc.sim.runner import Flight
+
+    f = Flight(QuadrotorSE3Controller(params), make_state(params), 1.0)
+    with pytest.raises(RuntimeError, match="before the flight has run"):
+        f.record()
+    f.run(0.5)
+    with pytest.raises(ValueError, match="at or after the branching instant"):
+        f.branch([StepForce(0.6, start=0.2)])
+    assert len(f.branch([StepForce(0.6, start=0.5)]).run().record().t) == len(f.run().record().t)

@@ -190,3 +190,50 @@ def test_run_table1_gives_each_trial_its_own_name_and_flies_duplicates_once(monk
     assert len(flown) == 2 and {f.variant for f in flown} == {"default"}
     assert [r["variant"] for r in out] == ["no-cbf", "no-cbf", "default", "default"]
     assert [r["payload_rmse_m"] for r in out] == [0.0, 0.01, 0.0, 0.01]
+
+
+def test_shared_starts_give_the_results_of_separate_flights():
+    """Table I flies one pair's ideal, force and moment trials as branches of one flight (their
+    first seconds are the same flight) and the limit map its pushes likewise: every result is
+    the one a flight of its own gives, all but the wall-clock fields."""
+    import json
+
+    from eshpc.study import robustness
+    from eshpc.study.flights import fly, fly_branches
+    from eshpc.study.table1 import branch_groups, protocol_trials, run_table1, run_trial
+
+    timing = ("wall_s", "max_step_ms", "median_step_ms")
+
+    def same(a, b):
+        return [json.dumps({k: v for k, v in x.items() if k not in timing}, sort_keys=True, default=str)
+                for x in a] == [json.dumps({k: v for k, v in x.items() if k not in timing}, sort_keys=True, default=str)
+                                for x in b]
+
+    grid = protocol_trials(1, seeds=1, duration=3.0, disturbance_start=1.5)
+    groups = branch_groups(grid)
+    assert sorted(len(g) for g in groups) == [1, 1, 3, 3]  # mass alone, ideal + force + moment together
+    assert same(run_table1(grid, jobs=1, progress=False), [run_trial(t) for t in grid])
+    kw = dict(controllers=("baseline",), forces=(1.8,), directions=("+x", "-z"), moments=(0.16,),
+              mass_factors=(1.0,), duration=4.0)
+    assert len(robustness._spec_groups([s for s in _limit_specs(robustness, kw)])) == 1
+    grouped = robustness.limit_map(**kw)
+    assert same(grouped, [robustness._flight(s) for s in _limit_specs(robustness, kw)])
+    with pytest.raises(ValueError, match="may set only"):
+        fly_branches("geometric", branches=[{"speed": 2.0}])
+    with pytest.raises(ValueError, match="controller_hook"):
+        fly_branches("geometric", branches=[{}], controller_hook=lambda c: None)
+    (r, _), = fly_branches("geometric", branches=[{"disturbance": "moment", "disturbance_start": 0.5}], duration=1.0)
+    r0, _ = fly("geometric", disturbance="moment", disturbance_start=0.5, duration=1.0)
+    assert np.array_equal(r.x, r0.x) and r.metadata["flight"] == r0.metadata["flight"]
+
+
+def _limit_specs(robustness, kw):
+    """The specs limit_map flies for ``kw`` (captured from its call of run_specs)."""
+    captured = []
+    real = robustness.run_specs
+    robustness.run_specs = lambda specs, **_: captured.extend(specs) or []
+    try:
+        robustness.limit_map(**kw)
+    finally:
+        robustness.run_specs = real
+    return captured

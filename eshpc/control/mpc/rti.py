@@ -195,6 +195,26 @@ class RtiSolver:
             self._ldp, self._apply = self._bind_ldp(self._kernel_lib)
             self._shift_c = self._bind_shift(self._kernel_lib)
 
+    #: what a solver carries from one step to the next (the rest is scratch, refilled every step)
+    _STATE = ("X", "U", "_sense", "_shift_stages", "_shift_key", "_shift_ix", "last", "keep_qp", "_last_solution",
+              "last_qp", "build_info")
+
+    def __deepcopy__(self, memo):
+        """A solver in the same state (a branched flight's controller, :class:`eshpc.sim.runner.Flight`):
+        a new one, with its own buffers bound to its compiled code, given this one's plan, warm
+        start and settings. (Copying the buffers would leave the compiled code and the kernels
+        bound to this solver's memory.)"""
+        import copy
+
+        other = RtiSolver(self.params, self.cfg, self.kind, constrain_clf=self.constrain_clf,
+                          constrain_cbf=self.constrain_cbf, verbose=False, warm_start=self.warm_start,
+                          condensing=self.condensing)
+        memo[id(self)] = other
+        for name in self._STATE:
+            if name in self.__dict__:
+                setattr(other, name, copy.deepcopy(self.__dict__[name], memo))
+        return other
+
     def reset(self) -> None:
         """Forget the plan (the next solve needs :meth:`initialize` first)."""
         self.X = None
