@@ -166,6 +166,7 @@ class Flight:
         other.diag = {k: list(v) for k, v in self.diag.items()}
         other.events = [dict(e) for e in self.events]
         other.x_hat_rows = list(self.x_hat_rows)
+        other.metadata = copy.deepcopy(self.metadata)
         other.bar = None
         if new:
             other.plant.add_disturbances(new)
