@@ -214,7 +214,7 @@ def test_tune_usage_errors_and_a_tuning_run(tmp_path, monkeypatch, capsys):
         return {"scenario": flight.scenario, "speed": flight.speed, "seed": flight.seed, "payload_rmse_m": 0.05,
                 "min_h": 0.01, "violation": False, "diverged": False, "fallbacks": 0, "error": None, "wall_s": 0.0}
 
-    monkeypatch.setattr(tuning, "run_flight", fake)
+    monkeypatch.setattr(tuning, "run_flights", lambda group: [fake(f) for f in group])
     monkeypatch.setattr(tuning, "compile_controllers", lambda configs: None)
     args = ["tune", "--controller", "es-hpc-mpc", "--budget", "2", "--jobs", "1", "--study", str(tmp_path / "s.db"),
             "--json"]

@@ -147,7 +147,12 @@ class Flight:
     def branch(self, disturbances=()) -> "Flight":
         """A copy of this flight, to be continued on its own, with ``disturbances`` added to the
         copy's plant. They must not act before the current instant: from here on the copy is the
-        flight that had them from the start."""
+        flight that had them from the start.
+
+        Plant, controller and estimator are copied with :func:`copy.deepcopy` (one memo, so what
+        they share stays shared); the package's own are tested to copy completely. A controller
+        that keeps its state outside itself (in a closure or a global) would be shared by the
+        copies, not copied: fly such a one from the start for each disturbance instead."""
         import copy
 
         new = tuple(disturbances)

@@ -113,7 +113,7 @@ def test_seeded_study_is_reproducible_and_resumes(tmp_path, monkeypatch):
     a fresh study and one interrupted after 5 trials propose the same 12 (past TPE's 10
     random start-up trials); a rerun with the same budget runs nothing."""
     _no_compile(monkeypatch)
-    monkeypatch.setattr(tuning, "run_flight", _fake_flight)
+    monkeypatch.setattr(tuning, "run_flights", lambda group: [_fake_flight(f) for f in group])
     kw = {"tuning_set": SHORT, "progress": False}
     a = tune("baseline", 12, study=tmp_path / "a.db", seed=7, **kw)
     assert a["new_trials"] == 12 and a["finished_trials"] == 12
@@ -251,3 +251,18 @@ def test_front_relation_on_hand_made_fronts():
     assert front_relation(a, list(a)) == "equal"
     with pytest.raises(ValueError):
         front_relation([], a)
+
+
+def test_a_speeds_scenarios_share_their_start_with_the_same_results():
+    """A trial's ideal, force and moment flights of one speed are flown as branches of one flight
+    (run_flights): the summaries are those of flights flown one by one, all but the wall time."""
+    cfg = tuning.config_from_params("baseline", tuning.default_params("baseline"))
+    tset = TuningSet(speeds=TUNING_SPEEDS[:1], seeds=TUNING_SEEDS[:1], scenarios=("ideal", "mass", "force", "moment"),
+                     duration=2.5, disturbance_start=1.0)
+    flights = tset.flights("baseline", cfg)
+    groups = tuning.flight_groups(flights)
+    assert sorted(len(g) for g in groups) == [1, 3]
+    together = {f: r for g in groups for f, r in zip(g, tuning.run_flights(g))}
+    for f in flights:
+        alone = tuning.run_flight(f)
+        assert {k: v for k, v in together[f].items() if k != "wall_s"} == {k: v for k, v in alone.items() if k != "wall_s"}
