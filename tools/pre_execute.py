@@ -95,10 +95,19 @@ def _execute(page: str, root: Path, settings: dict):
     from jupyter_cache.executors.utils import single_nb_execution
 
     src = root / f"{page}.md"
-    nb = read_page(src)
-    result = single_nb_execution(nb, cwd=str(src.parent), timeout=settings["timeout"],
-                                 allow_errors=settings["allow_errors"], meta_override=True)
-    return src, nb, result
+    for attempt in range(3):
+        nb = read_page(src)
+        try:
+            result = single_nb_execution(nb, cwd=str(src.parent), timeout=settings["timeout"],
+                                         allow_errors=settings["allow_errors"], meta_override=True)
+        except RuntimeError as exc:
+            # a kernel that dies before it answers (kernels started at once, here and in another
+            # process, can be handed the same free port) never ran a cell: start another one
+            if "before replying to kernel_info" not in str(exc) or attempt == 2:
+                raise
+        else:
+            return src, nb, result
+    raise AssertionError("unreachable")
 
 
 def run(build: Path, jobs: int, root: Path = ROOT, log=print) -> list[str]:

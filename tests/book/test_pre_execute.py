@@ -128,3 +128,31 @@ def test_page_times_say_one_at_a_time_unless_one_logged_run_made_exactly_these_t
     assert page_times._parallel_run({**log, "pages": {"book/a": {"seconds": 10.0}, "book/b": {"seconds": 7.0}}},
                                     pages) == (None, None)
     assert page_times._parallel_run({"jobs": "x", "wall_s": 1, "pages": log["pages"]}, pages) == (None, None)
+
+
+def test_a_kernel_that_dies_before_answering_is_started_again(tmp_path, monkeypatch):
+    """Kernels started at once can be handed the same free port and die before they answer: such a
+    page (no cell ran) is executed again in a new kernel; any other error is not retried."""
+    import jupyter_cache.executors.utils as utils
+
+    (tmp_path / "p.md").write_text(HEAD.format(title="p", code="x = 1"))
+    calls = []
+
+    def flaky(nb, **kw):
+        calls.append(kw["cwd"])
+        if len(calls) == 1:
+            raise RuntimeError("Kernel died before replying to kernel_info")
+        return "ran"
+
+    monkeypatch.setattr(utils, "single_nb_execution", flaky)
+    src, nb, result = pre_execute._execute("p", tmp_path, {"timeout": 10, "allow_errors": False})
+    assert result == "ran" and len(calls) == 2 and src == tmp_path / "p.md"
+
+    def broken(nb, **kw):
+        calls.append(kw["cwd"])
+        raise RuntimeError("something else")
+
+    monkeypatch.setattr(utils, "single_nb_execution", broken)
+    with pytest.raises(RuntimeError, match="something else"):
+        pre_execute._execute("p", tmp_path, {"timeout": 10, "allow_errors": False})
+    assert len(calls) == 3
