@@ -92,30 +92,43 @@ def fused_step(params: SystemParams) -> ca.Function:
                        ["x", "u", "s", "w", "dt"], ["f_c", "xdot", "x_next"])
 
 
-def _finish_expr(params: SystemParams, x: ca.SX, taut: bool) -> ca.SX:
-    """:meth:`Plant._finish_free` as an expression: the quaternion renormalised, in taut mode
-    positions and velocities projected onto the cable constraint with the mass metric, x_L^C
-    re-derived. The same operations in the same order as that scalar code (sums left to right,
-    the same constants), so compiled code gives the same numbers."""
-    v = [x[i] for i in range(NX)]
+def _projection_coefficients(params: SystemParams) -> tuple[float, ...]:
+    """(k_L, k_Q, w_L, w_Q, M) of the taut projection: the cable's ends at k_L, -k_Q along xi from the
+    centre of mass, the relative velocity shared in the mass ratios w_L, w_Q; M the total mass."""
+    M = params.total_mass
+    return params.m_Q / M * params.l, params.m_L / M * params.l, params.m_Q / M, params.m_L / M, M
+
+
+def _finish_values(v: list, taut: bool, params: SystemParams, proj: tuple, sqrt) -> list:
+    """The state's first 16 entries ``v`` (a list of Python floats or of CasADi scalars) with the
+    quaternion renormalised and, ``taut``, positions and velocities projected onto the cable
+    constraint with the mass metric (centre of mass and momentum kept), in place. One body for the
+    plant's scalar code and its compiled period, so both run the same operations in the same order
+    (3-term sums left to right, as numpy's dot does them): the same bits."""
     qw, qx, qy, qz = v[12:16]
-    n = ca.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+    n = sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
     v[12:16] = qw / n, qx / n, qy / n, qz / n
     if taut:
-        M = params.total_mass
-        kL, kQ, wL, wQ = params.m_Q / M * params.l, params.m_L / M * params.l, params.m_Q / M, params.m_L / M
+        kL, kQ, wL, wQ, M = proj
         mL, mQ = params.m_L, params.m_Q
         d0, d1, d2 = v[0] - v[6], v[1] - v[7], v[2] - v[8]
-        nd = ca.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        nd = sqrt(d0 * d0 + d1 * d1 + d2 * d2)
         x0, x1, x2 = d0 / nd, d1 / nd, d2 / nd
         r0, r1, r2 = v[3] - v[9], v[4] - v[10], v[5] - v[11]
         a = x0 * r0 + x1 * r1 + x2 * r2
         t0, t1, t2 = r0 - a * x0, r1 - a * x1, r2 - a * x2
-        c = [(mL * v[i] + mQ * v[i + 6]) / M for i in range(6)]
+        c = [(mL * v[i] + mQ * v[i + 6]) / M for i in range(6)]  # centre of mass, its velocity
         v[0:12] = (c[0] + kL * x0, c[1] + kL * x1, c[2] + kL * x2,
                    c[3] + wL * t0, c[4] + wL * t1, c[5] + wL * t2,
                    c[0] - kQ * x0, c[1] - kQ * x1, c[2] - kQ * x2,
                    c[3] - wQ * t0, c[4] - wQ * t1, c[5] - wQ * t2)
+    return v
+
+
+def _finish_expr(params: SystemParams, x: ca.SX, taut: bool) -> ca.SX:
+    """:meth:`Plant._finish_free` as an expression (:func:`_finish_values` on CasADi scalars), x_L^C
+    re-derived from the result."""
+    v = _finish_values([x[i] for i in range(NX)], taut, params, _projection_coefficients(params), ca.sqrt)
     y = ca.vertcat(*v)
     return ca.vertcat(y[:19], payload_in_camera(params)(y))
 
@@ -255,8 +268,7 @@ class Plant:
         self._period: dict = {}  # (steps, mode) -> NumpyFunction of _compiled_period, made at first use
         self._pre = None  # (t, s, u bytes, dt, f_c, xdot, x_next) from prepare()
         self._w_cache = None  # (t, w)
-        M = params.total_mass  # the taut projection's coefficients, as _finish used to form them
-        self._proj = (params.m_Q / M * params.l, params.m_L / M * params.l, params.m_Q / M, params.m_L / M, M)
+        self._proj = _projection_coefficients(params)
         self._xdot = None
         self._xdot_held = None
         self._fc_cache = None  # (t, u bytes, tension) of the current state
@@ -561,25 +573,7 @@ class Plant:
         operations, in the same order, as the vector form (3- and 4-term dot products summed
         left to right, as numpy's dot does them), at a fraction of the cost of a dozen tiny
         numpy calls. The state's layout is [x_L, v_L, x_Q, v_Q, q, omega, x_L^C]."""
-        v = x.tolist()
-        qw, qx, qy, qz = v[12:16]
-        n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-        v[12:16] = qw / n, qx / n, qy / n, qz / n
-        if s == 1:
-            p = self.params
-            kL, kQ, wL, wQ, M = self._proj
-            mL, mQ = p.m_L, p.m_Q
-            d0, d1, d2 = v[0] - v[6], v[1] - v[7], v[2] - v[8]
-            nd = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-            x0, x1, x2 = d0 / nd, d1 / nd, d2 / nd
-            r0, r1, r2 = v[3] - v[9], v[4] - v[10], v[5] - v[11]
-            a = x0 * r0 + x1 * r1 + x2 * r2
-            t0, t1, t2 = r0 - a * x0, r1 - a * x1, r2 - a * x2
-            c = [(mL * v[i] + mQ * v[i + 6]) / M for i in range(6)]  # centre of mass, its velocity
-            v[0:12] = (c[0] + kL * x0, c[1] + kL * x1, c[2] + kL * x2,
-                       c[3] + wL * t0, c[4] + wL * t1, c[5] + wL * t2,
-                       c[0] - kQ * x0, c[1] - kQ * x1, c[2] - kQ * x2,
-                       c[3] - wQ * t0, c[4] - wQ * t1, c[5] - wQ * t2)
+        v = _finish_values(x.tolist(), s == 1, self.params, self._proj, math.sqrt)
         out = np.array(v)
         out[19:22] = self._cam(out)
         return out
