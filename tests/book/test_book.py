@@ -34,17 +34,21 @@ def book_cache(fresh_compile_cache) -> Path:
 def built_book(book_cache, fresh_study_store):
     """Build the whole book once per session, in FAST mode, strictly (-W), with an empty
     compiled-function cache and study store, as on a fresh machine (both shared with the
-    downloaded-notebook run, conftest)."""
+    downloaded-notebook run, conftest). The same three steps as ``make book``: the cache check,
+    the pages executed several at a time, longest first (``tools/pre_execute.py``), then the
+    build, which finds every page executed."""
     env = dict(os.environ, ESHPC_FAST="1", ESHPC_BOOK_BUILD="1", ESHPC_CACHE=str(book_cache),
                ESHPC_STUDY_STORE=str(fresh_study_store))
     if BUILD.exists():
         shutil.rmtree(BUILD)
     jb = Path(sys.executable).parent / "jupyter-book"
-    proc = subprocess.run([str(jb), "build", str(ROOT), "--all", "-W", "--keep-going",
-                           "--path-output", str(BUILD)], env=env, capture_output=True, text=True,
-                          timeout=3000)
-    log = proc.stdout + proc.stderr
-    assert proc.returncode == 0, "book build failed:\n" + log[-6000:]
+    steps = [[sys.executable, str(ROOT / "tools" / "book_cache.py"), str(BUILD / "_build")],
+             [sys.executable, str(ROOT / "tools" / "pre_execute.py"), str(BUILD / "_build")],
+             [str(jb), "build", str(ROOT), "--all", "-W", "--keep-going", "--path-output", str(BUILD)]]
+    for cmd in steps:
+        proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=3000)
+        log = proc.stdout + proc.stderr
+        assert proc.returncode == 0, f"book build failed in {Path(cmd[1 if cmd[0] == sys.executable else 0]).name}:\n" + log[-6000:]
     return HTML
 
 
