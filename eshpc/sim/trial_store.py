@@ -5,7 +5,9 @@ configuration, of the package's source code (every ``.py`` file of ``eshpc``) an
 of the packages the numbers depend on. Rerunning a sweep on the same store reuses exactly the
 trials whose configuration *and* code match; a changed package or dependency gives new keys, so
 an old result is never shown for new code. Files are written atomically as each trial finishes:
-an interrupted sweep keeps everything it finished.
+an interrupted sweep keeps everything it finished. A flight whose whole record is needed (an
+experiment's figures and animation) is kept the same way as ``<key>.npz``
+(:meth:`TrialStore.put_record`, :meth:`eshpc.sim.record.Record.save`).
 """
 
 from __future__ import annotations
@@ -22,6 +24,8 @@ from eshpc.sim.provenance import package_versions
 
 if TYPE_CHECKING:
     from typing import Any
+
+    from eshpc.sim.record import Record
 
 __all__ = ["TrialStore", "GroupedStore", "code_hash", "trial_key", "DEPENDENCIES"]
 
@@ -121,6 +125,31 @@ class TrialStore:
         key = self.key(config)
         write_text(self.directory / f"{key}.json",
                    json.dumps({"key": key, "kind": self.kind, "code": code_hash(), "result": _encode(result)}))
+        self.saved += 1
+
+    def get_record(self, config: Any) -> Record | None:
+        """The stored flight record of ``config`` (``<key>.npz``, written by :meth:`put_record`),
+        or None: absent, damaged (:meth:`Record.load` refuses it), or in a directory others can
+        write, as :meth:`get`."""
+        from eshpc.sim.record import Record, RecordFormatError
+
+        if not self.trusted():
+            return None
+        path = self.directory / f"{self.key(config)}.npz"
+        if not path.is_file():
+            return None
+        try:
+            rec = Record.load(path)
+        except (OSError, RecordFormatError):
+            return None
+        self.reused += 1
+        return rec
+
+    def put_record(self, config: Any, record: Record) -> None:
+        """Save the flight ``record`` of ``config`` as ``<key>.npz`` (:meth:`Record.save`: checked,
+        then written atomically)."""
+        self.directory.mkdir(mode=0o700, parents=True, exist_ok=True)
+        record.save(self.directory / f"{self.key(config)}.npz")
         self.saved += 1
 
 

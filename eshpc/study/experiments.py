@@ -13,7 +13,9 @@ Every flight runs on the onboard estimator by default (``state='estimated'``), a
 robot. In FAST mode (``ESHPC_FAST=1``) the flights are shortened where that keeps the
 experiment's point (the disturbance still happens); the full durations are the defaults.
 The choices the paper does not state (push strength and timing, gripper path, step
-direction) are the documented defaults of each function.
+direction) are the documented defaults of each function. With ``store`` (a
+:class:`~eshpc.sim.trial_store.TrialStore`) each flight's record is kept under a key of everything
+the flight is given and the package's code hash, and read back instead of flown again.
 """
 
 from __future__ import annotations
@@ -31,7 +33,7 @@ from eshpc.study.metrics import cbf_series, clf_series, flight_summary
 from eshpc.model.camera import CameraIntrinsics, render_payload_image
 from eshpc.runmode import fast_or_full
 from eshpc.sim.disturbances import PayloadMotion, StepForce
-from eshpc.reference.flatness import FlatReference
+from eshpc.reference.flatness import FlatReference, flat_reference
 from eshpc.study.flights import fly
 from eshpc.control.mpc import MpcConfig
 from eshpc.model.so3 import quat_to_rot_np
@@ -43,6 +45,7 @@ from eshpc.state import X
 from eshpc.reference.trajectories import Hover, Lissajous, PointToPoint, StraightLine
 
 if TYPE_CHECKING:
+    from eshpc.sim.trial_store import TrialStore
     from collections.abc import Iterable, Sequence
 
     from numpy.typing import ArrayLike
@@ -135,12 +138,23 @@ def camera_images(record: Record, times: ArrayLike, intrinsics: CameraIntrinsics
 
 
 def _flight(key, controller, trajectory, *, barrier=None, cfg: MpcConfig | None = None, label: str | None = None,
-            state="estimated", seed=0, params=SystemParams(), progress=False, **kw) -> tuple[str, Flight]:
-    """One flight judged against its own barrier (``cfg.barrier`` or ``barrier``, else the default)."""
+            state="estimated", seed=0, params=SystemParams(), progress=False, store: TrialStore | None = None,
+            **kw) -> tuple[str, Flight]:
+    """One flight judged against its own barrier (``cfg.barrier`` or ``barrier``, else the default).
+    With ``store``, its record is read back if this flight (everything :func:`fly` is given) was
+    flown by this code before, else flown and kept (:meth:`TrialStore.put_record`)."""
     cfg = cfg or MpcConfig(barrier=barrier)
     barrier = cfg.resolved_barrier(params)
-    rec, ref = fly(controller, trajectory, state=state, seed=seed, params=params, progress=progress,
-                   controller_options={"verbose": False, "cfg": cfg}, **kw)
+    config = {"controller": controller, "trajectory": trajectory, "cfg": cfg, "state": state, "seed": seed,
+              "params": params, **kw}
+    rec = store.get_record(config) if store is not None else None
+    if rec is None:
+        rec, ref = fly(controller, trajectory, state=state, seed=seed, params=params, progress=progress,
+                       controller_options={"verbose": False, "cfg": cfg}, **kw)
+        if store is not None:
+            store.put_record(config, rec)
+    else:
+        ref = flat_reference(params, trajectory)  # what fly() builds for a Trajectory
     summ = flight_summary(rec, ref, params, barrier)
     return key, Flight(label or LABELS.get(controller, controller), controller, rec, ref, barrier, summ)
 
@@ -148,7 +162,7 @@ def _flight(key, controller, trajectory, *, barrier=None, cfg: MpcConfig | None 
 def lissajous_disturbance(*, speed: float = 2.4, magnitude: float = 0.6, push_duration: float = 0.5,
                           duration: float | None = None, start: float | None = None, state: str = "estimated",
                           controllers: Sequence[str] = ("es-hpc-mpc", "baseline"), seed: int = 0,
-                          progress: bool = False) -> Experiment:
+                          progress: bool = False, store: TrialStore | None = None) -> Experiment:
     """Section VI-B's figure: both controllers on a Lissajous with peak speed ``speed`` and a
     ``magnitude`` N step force on the payload along world +x from ``start`` for
     ``push_duration`` s (defaults: a 12 s flight, force at 6 s; FAST: 7 s, force at 3 s)."""
@@ -157,7 +171,7 @@ def lissajous_disturbance(*, speed: float = 2.4, magnitude: float = 0.6, push_du
     start = fast_or_full(3.0, 6.0) if start is None else start
     traj = Lissajous(peak_speed=speed, duration=duration)
     push = [StepForce(magnitude, (1.0, 0.0, 0.0), start=start, duration=push_duration)]
-    flights = dict(_flight(c, c, traj, disturbance=push, state=state, seed=seed, progress=progress)
+    flights = dict(_flight(c, c, traj, disturbance=push, state=state, seed=seed, progress=progress, store=store)
                    for c in controllers)
     return Experiment("lissajous_disturbance", f"Lissajous up to {speed} m/s, {magnitude} N step force for "
                       f"{push_duration} s", flights,
@@ -169,7 +183,7 @@ def lissajous_disturbance(*, speed: float = 2.4, magnitude: float = 0.6, push_du
 def line_with_pushes(*, max_speed: float = 2.0, push_times: Iterable[float] | None = None, push_force: float = 1.6,
                      push_duration: float = 0.15, state: str = "estimated",
                      controllers: Sequence[str] = ("es-hpc-mpc", "baseline"), seed: int = 0,
-                     progress: bool = False) -> Experiment:
+                     progress: bool = False, store: TrialStore | None = None) -> Experiment:
     """Section VI-C1: a straight line along world x accelerating to ``max_speed`` m/s, with
     upward pushes of ``push_force`` N on the payload for ``push_duration`` s at ``push_times``
     (default 2.0 and 4.0 s: during the acceleration and the cruise). The payload weighs
@@ -179,7 +193,7 @@ def line_with_pushes(*, max_speed: float = 2.0, push_times: Iterable[float] | No
     push_times = (2.0, 4.0) if push_times is None else tuple(push_times)
     traj = StraightLine(max_speed=max_speed, length=max(6.0, 3.2 * max_speed), duration=7.0)
     pushes = [StepForce(push_force, (0.0, 0.0, 1.0), start=t0, duration=push_duration) for t0 in push_times]
-    flights = dict(_flight(c, c, traj, disturbance=pushes, state=state, seed=seed, progress=progress)
+    flights = dict(_flight(c, c, traj, disturbance=pushes, state=state, seed=seed, progress=progress, store=store)
                    for c in controllers)
     return Experiment("line_with_pushes", f"Straight line up to {max_speed} m/s with upward pushes on the payload",
                       flights, {"max_speed": max_speed, "push_times": list(push_times), "push_force": push_force,
@@ -189,7 +203,7 @@ def line_with_pushes(*, max_speed: float = 2.0, push_times: Iterable[float] | No
 
 
 def infeasible_step(*, distance: float = 1.5, move_time: float = 1.5, state: str = "estimated", seed: int = 0,
-                    include_baseline: bool = True, progress: bool = False) -> Experiment:
+                    include_baseline: bool = True, progress: bool = False, store: TrialStore | None = None) -> Experiment:
     """Section VI-C2: a rest-to-rest move of ``distance`` m in ``move_time`` s along world x
     with the yaw reference fixed at 0, so the payload swings along the body x axis, which
     the downward camera sees along its *short* image axis (camera y = -body x). Flights:
@@ -202,7 +216,7 @@ def infeasible_step(*, distance: float = 1.5, move_time: float = 1.5, state: str
              ("symmetric_K", "es-hpc-mpc", symmetric_barrier(p), "ES-HPC-MPC, symmetric K")]
     if include_baseline:
         specs.append(("baseline", "baseline", default_barrier(p), LABELS["baseline"]))
-    flights = dict(_flight(key, c, traj, barrier=b, label=label, state=state, seed=seed, progress=progress)
+    flights = dict(_flight(key, c, traj, barrier=b, label=label, state=state, seed=seed, progress=progress, store=store)
                    for key, c, b, label in specs)
     return Experiment("infeasible_step", f"{distance} m in {move_time} s", flights,
                       {"distance": distance, "move_time": move_time, "state": state, "seed": seed,
@@ -212,7 +226,7 @@ def infeasible_step(*, distance: float = 1.5, move_time: float = 1.5, state: str
 
 def payload_manipulation(*, offsets: Sequence[Sequence[float]] | None = None, state: str = "estimated",
                          controllers: Sequence[str] = ("es-hpc-mpc", "baseline"), seed: int = 0,
-                         progress: bool = False) -> Experiment:
+                         progress: bool = False, store: TrialStore | None = None) -> Experiment:
     """Section VI-C3: hover at (0, 0, 1) m while a gripper grasps the payload at t = 1 s and
     moves it (minimum-jerk segments of 1.5 s, 1 s pauses) up by 0.25 m (the cable goes
     slack), then +0.3 m in x, +0.3 m in y, and back, and releases it."""
@@ -221,7 +235,7 @@ def payload_manipulation(*, offsets: Sequence[Sequence[float]] | None = None, st
     motion = PayloadMotion(offsets=offsets, grasp_time=1.0, segment_time=1.5, hold_time=1.0)
     duration = motion.release_time + 2.0
     traj = Hover(position=(0.0, 0.0, 1.0), duration=duration)
-    flights = dict(_flight(c, c, traj, payload_motion=motion, state=state, seed=seed, progress=progress)
+    flights = dict(_flight(c, c, traj, payload_motion=motion, state=state, seed=seed, progress=progress, store=store)
                    for c in controllers)
     return Experiment("payload_manipulation", "Hover while a gripper moves the payload", flights,
                       {"motion": motion.to_dict(), "state": state, "seed": seed, "controllers": list(controllers)},
@@ -229,7 +243,7 @@ def payload_manipulation(*, offsets: Sequence[Sequence[float]] | None = None, st
 
 
 def hover_push(*, magnitude: float = 0.6, duration: float | None = None, state: str = "ideal", seed: int = 0,
-               progress: bool = False) -> Experiment:
+               progress: bool = False, store: TrialStore | None = None) -> Experiment:
     """A diagnostic, not a paper experiment: the Table I push (0.6 N on the payload along +x
     for 0.5 s, at t = 1 s) while hovering, for ES-HPC-MPC, ES-HPC-MPC without its barrier
     (CBF slack penalties ~0) and the baseline. Separates what the barrier does to the swing
@@ -239,7 +253,7 @@ def hover_push(*, magnitude: float = 0.6, duration: float | None = None, state: 
     traj = Hover(position=(0.0, 0.0, 1.0), duration=duration)
     push = [StepForce(magnitude, (1.0, 0.0, 0.0), start=1.0, duration=0.5)]
     flights = dict(_flight(key, c, traj, cfg=cfg, label=label, disturbance=push, state=state, seed=seed,
-                           progress=progress)
+                           progress=progress, store=store)
                    for key, c, cfg, label in (("es-hpc-mpc", "es-hpc-mpc", MpcConfig(), "ES-HPC-MPC"),
                                               ("es-no-cbf", "es-hpc-mpc", MpcConfig(cbf_slack=(1e-6, 1e-6)),
                                                "ES-HPC-MPC without CBF"),

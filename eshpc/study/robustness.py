@@ -203,10 +203,12 @@ def run_specs(specs: Iterable[dict], jobs: int = 1, progress: bool = False,
 
 
 def fault_flights(*, faults: Iterable[str] = tuple(FAULTS), controller: str = "es-hpc-mpc",
-                  duration: float | None = None, jobs: int = 1, seed: int = 0) -> list[dict]:
+                  duration: float | None = None, jobs: int = 1, seed: int = 0,
+                  store: TrialStore | None = None) -> list[dict]:
     """One flight per fault (Lissajous at 2.0 m/s, on the estimator; windowed faults from
     t = 3 s, spurious detections throughout); each result keeps its ``record`` and
-    ``reference`` for plotting."""
+    ``reference`` for plotting. With ``store``, a flight that finished without an error is kept
+    (its numbers as JSON, its record as ``.npz``) and read back while the code is unchanged."""
     duration = fast_or_full(6.0, 10.0) if duration is None else duration
     specs = []
     for name in faults:
@@ -216,7 +218,31 @@ def fault_flights(*, faults: Iterable[str] = tuple(FAULTS), controller: str = "e
         specs.append({"fault": name, "controller": controller, "duration": duration, "sensor_config": cfg,
                       "estimator_options": est_opts, "solver_fault": solver_fault, "seed": seed, "speed": 2.0,
                       "keep_record": True})
-    return run_specs(specs, jobs=jobs)
+    if store is None:
+        return run_specs(specs, jobs=jobs)
+    out: list = [_stored_fault_flight(store, s) for s in specs]
+    todo = [i for i, r in enumerate(out) if r is None]
+    for i, r in zip(todo, run_specs([specs[i] for i in todo], jobs=jobs) if todo else ()):
+        out[i] = r
+        if r.get("error") is None:  # a flight that could not run is tried again next time
+            store.put(specs[i], {k: v for k, v in r.items() if k not in ("record", "reference")})
+            store.put_record(specs[i], r["record"])
+    return out
+
+
+def _stored_fault_flight(store: TrialStore, spec: dict) -> dict | None:
+    """A fault flight's result read back from ``store`` with its record and the reference
+    :func:`eshpc.study.flights.fly` builds for it, or None if either part is missing."""
+    from eshpc.reference.flatness import flat_reference
+
+    result = store.get(spec)
+    rec = store.get_record(spec) if result is not None else None
+    if rec is None:
+        store.reused -= result is not None  # not reused after all: flown again
+        return None
+    result["record"] = rec
+    result["reference"] = flat_reference(SystemParams(), _spec_args(spec)["trajectory"])
+    return result
 
 
 _DIRS = {"+x": (1.0, 0.0, 0.0), "+y": (0.0, 1.0, 0.0), "+z": (0.0, 0.0, 1.0), "-z": (0.0, 0.0, -1.0)}

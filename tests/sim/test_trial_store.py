@@ -86,3 +86,30 @@ def test_a_store_others_can_write_is_never_read(tmp_path):
     again = TrialStore(tmp_path / "s", "sq")
     assert not again.trusted() and map_flights(square, [6], store=again)[0]["y"] == 36
     assert CALLS == [6] and again.reused == 0
+
+
+def test_a_stored_record_comes_back_bit_for_bit_and_only_for_its_code(tmp_path, monkeypatch):
+    """Flight records (an experiment's flights) are kept as ``<key>.npz``: read back equal for the
+    same configuration and code, absent for another code, a damaged file or a store others can write."""
+    import numpy as np
+
+    import eshpc
+    from eshpc.sim.runner import simulate
+
+    params = eshpc.SystemParams()
+    rec = simulate(eshpc.QuadrotorSE3Controller(params), eshpc.swing_state(params, 10.0), 0.3, plant=eshpc.Plant(params))
+    store = TrialStore(tmp_path / "r", "rec")
+    store.put_record({"flight": 1}, rec)
+    back = store.get_record({"flight": 1})
+    assert back is not None and store.reused == 1
+    assert back.x.tobytes() == rec.x.tobytes() and np.array_equal(back.t, rec.t)
+    assert store.get_record({"flight": 2}) is None
+    monkeypatch.setattr(ts, "code_hash", lambda: "another version of the package")
+    assert store.get_record({"flight": 1}) is None
+    monkeypatch.undo()
+    (path,) = (tmp_path / "r").glob("*.npz")
+    (tmp_path / "r").chmod(0o777)
+    assert store.get_record({"flight": 1}) is None   # others could have planted it
+    (tmp_path / "r").chmod(0o700)
+    path.write_bytes(b"PK\x03\x04 not a record")
+    assert store.get_record({"flight": 1}) is None and store.reused == 1

@@ -70,3 +70,41 @@ def test_the_aspect_ratio_barrier_turns_the_vehicle_during_the_fast_move():
     exp = infeasible_step(state="ideal", include_baseline=False)
     turn = np.abs(heading_deg(exp.flights["aspect_K"].record)).max()
     assert turn >= 30.0, turn
+
+
+def test_stored_experiment_flights_are_the_flown_ones_and_a_changed_one_is_flown_again(tmp_path, monkeypatch):
+    """With a store, an experiment's records are kept and read back bit for bit (the figures,
+    tables and animations then show the same flights); a flight given anything different is
+    flown, not read; a damaged file counts as absent."""
+    import eshpc.study.experiments as ex
+    from eshpc.sim.trial_store import TrialStore
+
+    store = TrialStore(tmp_path / "experiments", "experiments")
+    plain = ex.hover_push(duration=1.2, state="ideal")
+    first = ex.hover_push(duration=1.2, state="ideal", store=store)
+    assert store.saved == 3 and store.reused == 0
+
+    def no_flying(*a, **k):
+        raise AssertionError("flown although stored")
+
+    monkeypatch.setattr(ex, "fly", no_flying)
+    again = ex.hover_push(duration=1.2, state="ideal", store=store)
+    assert store.reused == 3
+    for exp in (first, again):
+        assert list(exp.flights) == list(plain.flights)
+        for key, f in exp.flights.items():
+            p = plain.flights[key]
+            for name in ("t", "x", "u", "tension", "F_L", "F_Q", "tau_ext"):
+                a, b = getattr(f.record, name), getattr(p.record, name)
+                assert a.shape == b.shape and a.tobytes() == b.tobytes(), (key, name)
+            assert sorted(f.record.controller) == sorted(p.record.controller)
+            assert np.array_equal(f.reference.payload_positions(f.record.t), p.reference.payload_positions(p.record.t))
+    # the table's step times are measured per flight: the stored ones, not the plain run's
+    drop = lambda rows: [{k: v for k, v in r.items() if k != "median step [ms]"} for r in rows]
+    assert drop(again.table()) == drop(plain.table()) and again.table() == first.table()
+    with pytest.raises(AssertionError, match="flown although stored"):
+        ex.hover_push(duration=1.2, magnitude=0.5, state="ideal", store=store)
+    victim = sorted((tmp_path / "experiments").glob("*.npz"))[0]
+    victim.write_bytes(victim.read_bytes()[:100])
+    with pytest.raises(AssertionError, match="flown although stored"):
+        ex.hover_push(duration=1.2, state="ideal", store=store)

@@ -118,3 +118,29 @@ def test_long_flights_in_parallel_equal_serial_and_are_reused_from_the_store(tmp
     again = long_flights(("geometric", "baseline"), minutes=0.1, jobs=2, store=store)
     assert again == par  # from the store: the same measured numbers, not a new flight
     assert isinstance(again[0].step_ms_first_minute, tuple)
+
+
+def test_stored_fault_flights_come_back_with_their_records(tmp_path, monkeypatch):
+    """fault_flights with a store: the second call flies nothing and gives the same numbers,
+    records and references; a flight with other settings is flown."""
+    import eshpc.study.robustness as rb
+    from eshpc.sim.trial_store import TrialStore
+
+    store = TrialStore(tmp_path / "faults", "faults")
+    kw = dict(faults=("none", "QP fails for 0.1 s"), duration=3.3)
+    first = rb.fault_flights(store=store, **kw)
+    assert store.saved == 4 and all(r["error"] is None for r in first)  # 2 x (numbers, record)
+
+    def no_flying(*a, **k):
+        raise AssertionError("flown although stored")
+
+    monkeypatch.setattr(rb, "run_specs", no_flying)
+    again = rb.fault_flights(store=store, **kw)
+    assert store.reused == 4
+    for a, b in zip(first, again):
+        assert {k: v for k, v in a.items() if k not in ("record", "reference", "solver_fault")} == \
+               {k: v for k, v in b.items() if k not in ("record", "reference", "solver_fault")}
+        assert a["record"].x.tobytes() == b["record"].x.tobytes()
+        assert np.array_equal(a["reference"].payload_positions(a["record"].t), b["reference"].payload_positions(b["record"].t))
+    with pytest.raises(AssertionError, match="flown although stored"):
+        rb.fault_flights(store=store, faults=("none",), duration=3.4)
