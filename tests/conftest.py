@@ -42,6 +42,23 @@ def fresh_compile_cache(tmp_path_factory):
     return d
 
 
+@pytest.fixture(scope="session", autouse=True)
+def session_compile_cache(fresh_compile_cache):
+    """Every test of the session compiles into, and loads from, the session's fresh cache (tests of
+    the cache itself set their own): the library a test compiles is the one the book build
+    loads, and the other way round, so a session compiles each library once, from an empty
+    cache, instead of once for ``~/.cache/eshpc`` and again for the book."""
+    import os
+
+    old = os.environ.get("ESHPC_CACHE")
+    os.environ["ESHPC_CACHE"] = str(fresh_compile_cache)
+    yield fresh_compile_cache
+    if old is None:
+        os.environ.pop("ESHPC_CACHE", None)
+    else:
+        os.environ["ESHPC_CACHE"] = old
+
+
 @pytest.fixture(scope="session")
 def fresh_study_store(tmp_path_factory):
     """A store of finished study flights (``ESHPC_STUDY_STORE``) that is empty when the session
