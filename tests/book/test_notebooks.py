@@ -1,13 +1,10 @@
 """Every notebook page, as the book offers it for download (``.ipynb`` generated from the MyST
 source by ``tools/ipynb_download.py``; ``test_book.py`` checks the built downloads are these),
 runs top to bottom in a plain kernel outside the book: another directory, no book-build
-variables, FAST mode, the session's compile cache and study store.
-
-The pages that keep study flights in the store (``study_store(``: Table I, the sweeps, the
-experiments, the converged-vs-RTI flights) run after the session's FAST book build, on its xdist
-worker (group ``built-book``): every such flight that build kept is read back, as in a reader's
-second run, never flown a second time at the same moment. The other pages share nothing with the
-build and run beside it, on another worker. Every cell of every page runs here."""
+variables, FAST mode, the session's compile cache and study store. It runs after the session's
+FAST book build, on the same xdist worker (group ``built-book``), so every study flight that
+build kept is read back, as in a reader's second run, and never flown twice at the same moment;
+every cell still runs here."""
 
 import os
 from concurrent.futures import ThreadPoolExecutor
@@ -17,10 +14,7 @@ import pytest
 
 from tests.helpers import ROOT, load_tool
 
-pytestmark = pytest.mark.slow
-
-#: a page whose source contains this keeps study flights in the store
-STORED = "study_store("
+pytestmark = [pytest.mark.book, pytest.mark.slow, pytest.mark.xdist_group("built-book")]
 
 
 def _execute(name: str, nb, workdir: Path, env: dict) -> str | None:
@@ -46,19 +40,16 @@ def _execute(name: str, nb, workdir: Path, env: dict) -> str | None:
     return None
 
 
-def _pages(stored: bool) -> list[str]:
-    """The notebook pages that keep study flights in the store (``stored``) or those that do not."""
+def test_downloaded_notebooks_run_in_a_fresh_kernel(built_book, tmp_path, fresh_compile_cache, fresh_study_store):
     check_book = load_tool("check_book")
+    ipynb = load_tool("ipynb_download")
     pages = [p for p in check_book.toc_files(ROOT / "_toc.yml") if check_book.is_notebook(p)]
     assert len(pages) >= 12
-    return [p for p in pages if (STORED in (ROOT / f"{p}.md").read_text(encoding="utf-8")) == stored]
-
-
-def _run_downloads(pages: list[str], tmp_path: Path, cache: Path, store: Path) -> None:
-    ipynb = load_tool("ipynb_download")
-    # no ESHPC_* from the caller (no book build); the session's compile cache and study store
+    # no ESHPC_* from the caller (no book build); the session's compile cache and the study store
+    # the book build (``built_book``, finished by now) filled: the store's keys hold the code's
+    # hash, so what is read back is the same flight
     env = {k: v for k, v in os.environ.items() if not k.startswith("ESHPC_")}
-    env.update(ESHPC_FAST="1", ESHPC_CACHE=str(cache), ESHPC_STUDY_STORE=str(store))
+    env.update(ESHPC_FAST="1", ESHPC_CACHE=str(fresh_compile_cache), ESHPC_STUDY_STORE=str(fresh_study_store))
     jobs = []
     for page in pages:
         nb = ipynb.notebook_from_myst(ROOT / f"{page}.md")
@@ -72,20 +63,3 @@ def _run_downloads(pages: list[str], tmp_path: Path, cache: Path, store: Path) -
     with ThreadPoolExecutor(max_workers=2) as pool:
         errors = [e for e in pool.map(lambda job: _execute(*job, env), jobs) if e]
     assert not errors, "\n\n".join(errors)
-
-
-def test_downloaded_notebooks_run_in_a_fresh_kernel(tmp_path, fresh_compile_cache, fresh_study_store):
-    """The pages that keep no study flights, beside the book build."""
-    pages = _pages(stored=False)
-    assert pages and "book/hybrid_dynamics" in pages
-    _run_downloads(pages, tmp_path, fresh_compile_cache, fresh_study_store)
-
-
-@pytest.mark.book
-@pytest.mark.xdist_group("built-book")
-def test_downloaded_study_notebooks_run_after_the_book_build(built_book, tmp_path, fresh_compile_cache,
-                                                            fresh_study_store):
-    """The pages that keep study flights, once the book build (``built_book``) has kept them."""
-    pages = _pages(stored=True)
-    assert {"book/simulation_study", "book/robustness"} <= set(pages)
-    _run_downloads(pages, tmp_path, fresh_compile_cache, fresh_study_store)
