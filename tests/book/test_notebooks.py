@@ -1,10 +1,7 @@
 """Every notebook page, as the book offers it for download (``.ipynb`` generated from the MyST
 source by ``tools/ipynb_download.py``; ``test_book.py`` checks the built downloads are these),
 runs top to bottom in a plain kernel outside the book: another directory, no book-build
-variables, FAST mode, the session's compile cache and study store. It runs after the session's
-FAST book build, on the same xdist worker (group ``built-book``), so every study flight that
-build kept is read back, as in a reader's second run, and never flown twice at the same moment;
-every cell still runs here."""
+variables, FAST mode, the session's study store (shared with the book build). Independent of the book build, so ``pytest -n`` runs it beside it."""
 
 import os
 from concurrent.futures import ThreadPoolExecutor
@@ -14,7 +11,7 @@ import pytest
 
 from tests.helpers import ROOT, load_tool
 
-pytestmark = [pytest.mark.book, pytest.mark.slow, pytest.mark.xdist_group("built-book")]
+pytestmark = pytest.mark.slow
 
 
 def _execute(name: str, nb, workdir: Path, env: dict) -> str | None:
@@ -40,14 +37,15 @@ def _execute(name: str, nb, workdir: Path, env: dict) -> str | None:
     return None
 
 
-def test_downloaded_notebooks_run_in_a_fresh_kernel(built_book, tmp_path, fresh_compile_cache, fresh_study_store):
+def test_downloaded_notebooks_run_in_a_fresh_kernel(tmp_path, fresh_compile_cache, fresh_study_store):
     check_book = load_tool("check_book")
     ipynb = load_tool("ipynb_download")
     pages = [p for p in check_book.toc_files(ROOT / "_toc.yml") if check_book.is_notebook(p)]
     assert len(pages) >= 12
-    # no ESHPC_* from the caller (no book build); the session's compile cache and the study store
-    # the book build (``built_book``, finished by now) filled: the store's keys hold the code's
-    # hash, so what is read back is the same flight
+    # no ESHPC_* from the caller (no book build); the session's fresh compile cache and study
+    # store, which the book build (in another worker) fills too: a study flight either run has
+    # finished is read back by the other instead of flown again (the store's keys hold the code's
+    # hash, so it is the same flight), every cell still runs here
     env = {k: v for k, v in os.environ.items() if not k.startswith("ESHPC_")}
     env.update(ESHPC_FAST="1", ESHPC_CACHE=str(fresh_compile_cache), ESHPC_STUDY_STORE=str(fresh_study_store))
     jobs = []
@@ -57,9 +55,13 @@ def test_downloaded_notebooks_run_in_a_fresh_kernel(built_book, tmp_path, fresh_
         work = tmp_path / Path(page).name / "book"  # pages that save under ../ stay inside tmp_path
         work.mkdir(parents=True)
         jobs.append((f"{Path(page).name}.ipynb", nb, work))
-    # longest first (the last FAST page times), two kernels at once: the two finish together
+    # shortest first, the two sweep pages last: the book build (another worker, same session)
+    # executes the longest pages first, so by the time they come here their flights are in the
+    # shared store and are read back, not flown a second time at the same moment
     fast = load_tool("page_times").load().get("FAST", {}).get("pages", {})
-    jobs.sort(key=lambda j: -fast.get(f"book/{j[0].removesuffix('.ipynb')}", 0.0))
+    sweeps = ("robustness.ipynb", "simulation_study.ipynb")
+    jobs.sort(key=lambda j: (j[0] in sweeps, fast.get(f"book/{j[0].removesuffix('.ipynb')}", 0.0)))
+    assert {j[0] for j in jobs[-2:]} == set(sweeps), [j[0] for j in jobs]
     with ThreadPoolExecutor(max_workers=2) as pool:
         errors = [e for e in pool.map(lambda job: _execute(*job, env), jobs) if e]
     assert not errors, "\n\n".join(errors)
