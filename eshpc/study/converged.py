@@ -33,21 +33,20 @@ SOLVERS = ("rti", "ipopt")
 
 def _converged_flight(spec: dict) -> dict:
     """One flight of :func:`rti_against_converged` (module level: it runs in worker processes)."""
-    from eshpc.control.mpc import BaselineMpc, EsHpcMpc
     from eshpc.params import SystemParams
     from eshpc.reference.flatness import flat_reference
     from eshpc.reference.trajectories import Lissajous
     from eshpc.sim.disturbances import StepForce
     from eshpc.sim.plant import Plant
     from eshpc.sim.runner import simulate
+    from eshpc.study.flights import make_controller
     from eshpc.study.metrics import payload_rmse
 
     params = SystemParams()
     ref = flat_reference(params, Lissajous(peak_speed=spec["speed"], duration=spec["reference_duration"]))
     push = [StepForce(spec["magnitude"], tuple(spec["direction"]), start=spec["push_start"],
                       duration=spec["push_duration"])]
-    cls = {"es-hpc-mpc": EsHpcMpc, "baseline": BaselineMpc}[spec["controller"]]
-    c = cls(params, ref, verbose=False, solver=spec["solver"])
+    c = make_controller(spec["controller"], params, ref, verbose=False, solver=spec["solver"])
     r = simulate(c, ref.state(0.0), spec["duration"], plant=Plant(params, disturbances=push))
     failed = [e for e in r.events if e["kind"] == "controller_failure"]  # the first 20 are logged
     return {"controller": spec["controller"], "solver": spec["solver"],
