@@ -33,7 +33,12 @@ import casadi as ca
 
 __all__ = ["cache_dir", "compiled", "compiled_once", "compiled_kernel", "forget_compiled"]
 
-CFLAGS = ["-O2", "-fPIC", "-shared"]  # no -march=native: a cached library must run on any x86-64
+# -O1, not -O2: CasADi's generated code is straight-line arithmetic, which -O1 already schedules
+# as well (the same step times, measured), while -O2 takes twice as long to compile (a stage
+# library ~8 s instead of ~4), and a sweep or a test session compiles dozens. Neither level
+# reorders floating-point operations (no -ffast-math), so both give the same numbers.
+# No -march=native: a cached library must run on any x86-64.
+CFLAGS = ["-O1", "-fPIC", "-shared"]
 RECORD = ".sha256"  # the hash record of NAME.so is NAME.so.sha256
 _INTERPRETED = "using the slower interpreted CasADi Function"
 _mkdtemp_dir: Path | None = None  # the last-resort private directory of this process

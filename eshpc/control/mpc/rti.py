@@ -76,11 +76,25 @@ class _OneBlasThread:
         return False
 
 
+_MAPPED: dict = {}  # (key, N) -> (the loaded stage Function, its map over the N + 1 nodes)
+
+
 def _compiled_stages(params: SystemParams, cfg: MpcConfig, kind: str, verbose: bool) -> tuple:
-    """The N + 1 stage linearisations as one compiled Function, loaded once per process and
-    configuration (:func:`eshpc.model.codegen.compiled_once`)."""
-    return compiled_once(("rti-stages", params, cfg, kind),
-                         lambda: stage_function(params, cfg, kind).map(cfg.N + 1, "serial"), verbose=verbose)
+    """The N + 1 stage linearisations as one Function: the compiled stage (one library per stage
+    Function, loaded once per process by :func:`eshpc.model.codegen.compiled_once`) mapped over
+    the nodes. The library holds one stage, not the map: a horizon only says how many times it
+    is called (CasADi's map loop costs microseconds a step), so configurations that differ only
+    in N, the weights outside the stage or the slack penalties share one library instead of
+    compiling another (each costs seconds of the C compiler)."""
+    stage, info = compiled_once(("rti-stage", params, cfg, kind), lambda: stage_function(params, cfg, kind),
+                                verbose=verbose)
+    key = (("rti-stage", params, cfg, kind), cfg.N)
+    hit = _MAPPED.get(key)
+    if hit is None or hit[0] is not stage:  # a stage loaded again (forget_compiled) gets a new map
+        if len(_MAPPED) >= 64:
+            _MAPPED.pop(next(iter(_MAPPED)))
+        hit = _MAPPED[key] = (stage, stage.map(cfg.N + 1, "serial"))
+    return hit[1], info
 
 
 def condensing_path() -> str:

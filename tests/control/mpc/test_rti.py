@@ -6,6 +6,7 @@ import pytest
 
 import eshpc
 from eshpc.control.mpc import EsHpcMpc, MpcConfig
+from eshpc.control.mpc.ocp import STAGE_OUTPUTS
 
 
 def _clarabel(H, f, A, bu, bl):
@@ -143,6 +144,23 @@ def test_compiled_stages_are_cached_on_disk_and_loaded_once_per_process(params, 
     assert not a.solver.build_info["cached"] and b.solver.build_info["cached"] and c.solver.build_info["cached"]
     assert c.solver._fn is b.solver._fn and a.solver._fn is not b.solver._fn
     assert len(list(tmp_path.glob("*eshpc_stage_*.so"))) == 1
+    # another horizon and other weights outside the stage: the same library, called at 9 nodes
+    d = EsHpcMpc(params, ref, MpcConfig(N=8, input_weight=(1.0, 100.0, 100.0, 100.0)), verbose=False)
+    assert d.solver.build_info["cached"] and len(list(tmp_path.glob("*eshpc_stage_*.so"))) == 1
+    # and what it computes at each node is the stage Function's own (interpreted) value
+    rng = np.random.default_rng(1)
+    x = np.tile(eshpc.hover_state(params), (9, 1)) + 0.05 * rng.normal(size=(9, 22))
+    u = rng.normal(size=(9, 4))
+    r, rd = x[:, :19] + 0.01, 0.1 * rng.normal(size=(9, 19))
+    s = np.ones(9)
+    mapped = d.solver._fn(x.T, u.T, r.T, rd.T, s[None, :])
+    stage = rti.stage_function(params, d.cfg, "es-hpc-mpc")
+    for k in range(9):
+        own = stage(x[k], u[k], r[k], rd[k], s[k])
+        for name, m, o in zip(STAGE_OUTPUTS, mapped, own):
+            cols = np.asarray(o).shape[1]
+            got = np.asarray(m)[:, k * cols:(k + 1) * cols]
+            assert np.allclose(got, np.asarray(o), rtol=1e-10, atol=1e-10), name
 
 
 @pytest.mark.parametrize("N", [2, 3, 5, 12])
