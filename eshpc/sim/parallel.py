@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import os
+import time
 from typing import TYPE_CHECKING
 
 from eshpc.validate import jobs as check_jobs
@@ -23,10 +24,13 @@ if TYPE_CHECKING:
     T = TypeVar("T")
     R = TypeVar("R")
 
-__all__ = ["map_flights", "RETRIES"]
+__all__ = ["map_flights", "RETRIES", "CLAIM_POLL_S"]
 
 #: how many times a flight whose worker failed (or whose function raised) is resubmitted
 RETRIES = 1
+
+#: how often [s] a sweep looks for the results of items another process has claimed
+CLAIM_POLL_S = 0.5
 
 
 def _indexed(arg):
@@ -71,7 +75,15 @@ def map_flights(fn: Callable[[T], R], items: Iterable[T], *, jobs: int = 1, prog
     the others are computed and each is saved the moment it arrives, so an interrupted sweep
     (Ctrl-C raises ``KeyboardInterrupt`` here, after the pool is stopped or the executor's pending
     futures are cancelled) keeps its finished trials and the same call continues where it
-    stopped. Results must then be JSON dicts. ``unit`` names an item on the progress bar."""
+    stopped. Results must then be JSON dicts. ``unit`` names an item on the progress bar.
+
+    With a store that takes claims (:meth:`~eshpc.sim.trial_store.TrialStore.claim`), each item
+    to compute is claimed first; an item another live process has claimed is not computed here
+    but waited for (polled every :data:`CLAIM_POLL_S` seconds) and read from the store when it
+    arrives, or computed here after all if that claim is released without a result or goes
+    stale. Two sweeps on one store thus share the work instead of doing it twice. This
+    process's claims are released as results are stored, and all of them when the call ends,
+    however it ends."""
     if executor is None:
         jobs = check_jobs(jobs)
     elif not isinstance(executor, cf.Executor):
@@ -79,23 +91,28 @@ def map_flights(fn: Callable[[T], R], items: Iterable[T], *, jobs: int = 1, prog
     items = list(items)
     config = config or (lambda item: item)
     out: list = [None] * len(items)
-    todo = []
+    claims = store is not None and callable(getattr(store, "claim", None))
+    todo, waiting = [], []
     for i, item in enumerate(items):
         hit = store.get(config(item)) if store is not None else None
-        if hit is None:
-            todo.append(i)
-        else:
+        if hit is not None:
             out[i] = hit
+        elif claims and not store.claim(config(item)):
+            waiting.append(i)  # another process is computing it
+        else:
+            todo.append(i)
     bar = None
     if progress:  # imported only when shown: tqdm.auto warns on stderr in a kernel without ipywidgets
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=len(items), initial=len(items) - len(todo), desc=desc, unit=unit)
+        bar = tqdm(total=len(items), initial=len(items) - len(todo) - len(waiting), desc=desc, unit=unit)
 
     def finished(i: int, r: R) -> None:
         out[i] = r
         if store is not None:
             store.put(config(items[i]), r)
+            if claims:
+                store.release(config(items[i]))
         if bar is not None:
             bar.update()
 
@@ -103,50 +120,78 @@ def map_flights(fn: Callable[[T], R], items: Iterable[T], *, jobs: int = 1, prog
         if on_error is None:
             raise exc
         out[i] = on_error(items[i], exc)
+        if claims:
+            store.release(config(items[i]))  # not stored: whoever needs it next computes it
         if bar is not None:
             bar.update()
 
     try:
-        if executor is not None:
-            _run_executor(executor, fn, items, todo, finished, failed)
-        elif jobs == 1 or len(todo) <= 1:
-            for i in todo:
-                for attempt in range(RETRIES + 1):
-                    _, ok, r = _indexed((fn, i, items[i]))
-                    if ok:
-                        finished(i, r)
-                        break
-                    if attempt == RETRIES:
-                        failed(i, r)
-        else:
-            import multiprocessing as mp
-
-            ctx = mp.get_context("fork" if os.name == "posix" else "spawn")
-            pool = ctx.Pool(min(jobs, len(todo)))
-            try:
-                args = [(fn, i, items[i]) for i in todo]
-                for attempt in range(RETRIES + 1):
-                    again = []
-                    for i, ok, r in pool.imap_unordered(_indexed, args):
-                        if ok:
-                            finished(i, r)
-                        elif attempt < RETRIES:
-                            again.append((fn, i, items[i]))
-                        else:
-                            failed(i, r)
-                    args = again
-                    if not args:
-                        break
-                pool.close()
-            except BaseException:
-                pool.terminate()
-                raise
-            finally:
-                pool.join()
+        _compute(fn, items, todo, finished, failed, jobs, executor)
+        while waiting:
+            time.sleep(CLAIM_POLL_S)
+            ours, still = [], []
+            for i in waiting:
+                hit = store.get(config(items[i]))
+                if hit is not None:
+                    out[i] = hit
+                    if bar is not None:
+                        bar.update()
+                elif store.claim(config(items[i])):
+                    ours.append(i)  # released without a result, or its process is gone
+                else:
+                    still.append(i)
+            waiting = still
+            _compute(fn, items, ours, finished, failed, jobs, executor)
     finally:
+        if claims:
+            store.release_all()
         if bar is not None:
             bar.close()
     return out
+
+
+def _compute(fn, items: list, todo: list[int], finished, failed, jobs: int, executor: cf.Executor | None) -> None:
+    """Compute ``items[i]`` for ``i`` in ``todo``: serially, over ``jobs`` forked processes or on
+    ``executor``, each result handed to ``finished(i, r)`` as it arrives, a call that failed
+    ``RETRIES`` + 1 times to ``failed(i, exc)``."""
+    if not todo:
+        return
+    if executor is not None:
+        _run_executor(executor, fn, items, todo, finished, failed)
+    elif jobs == 1 or len(todo) <= 1:
+        for i in todo:
+            for attempt in range(RETRIES + 1):
+                _, ok, r = _indexed((fn, i, items[i]))
+                if ok:
+                    finished(i, r)
+                    break
+                if attempt == RETRIES:
+                    failed(i, r)
+    else:
+        import multiprocessing as mp
+
+        ctx = mp.get_context("fork" if os.name == "posix" else "spawn")
+        pool = ctx.Pool(min(jobs, len(todo)))
+        try:
+            args = [(fn, i, items[i]) for i in todo]
+            for attempt in range(RETRIES + 1):
+                again = []
+                for i, ok, r in pool.imap_unordered(_indexed, args):
+                    if ok:
+                        finished(i, r)
+                    elif attempt < RETRIES:
+                        again.append((fn, i, items[i]))
+                    else:
+                        failed(i, r)
+                args = again
+                if not args:
+                    break
+            pool.close()
+        except BaseException:
+            pool.terminate()
+            raise
+        finally:
+            pool.join()
 
 
 def _run_executor(executor: cf.Executor, fn, items: list, todo: list[int], finished, failed) -> None:

@@ -8,6 +8,12 @@ an old result is never shown for new code. Files are written atomically as each 
 an interrupted sweep keeps everything it finished. A flight whose whole record is needed (an
 experiment's figures and animation) is kept the same way as ``<key>.npz``
 (:meth:`TrialStore.put_record`, :meth:`eshpc.sim.record.Record.save`).
+
+Two sweeps on one store (a book build and a reader's notebook, two ``table1`` runs) do not fly
+the same trial twice at the same time: a sweep takes a *claim* on each trial it is about to fly
+(``<key>.claim``, created atomically, naming the host and process), and a sweep that finds a
+trial claimed waits for its result instead (:func:`eshpc.sim.parallel.map_flights`). A claim whose
+process has died (same host), or that is older than :data:`CLAIM_MAX_AGE_S`, is taken over.
 """
 
 from __future__ import annotations
@@ -16,6 +22,9 @@ import functools
 import hashlib
 import json
 import math
+import os
+import socket
+import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -27,7 +36,13 @@ if TYPE_CHECKING:
 
     from eshpc.sim.record import Record
 
-__all__ = ["TrialStore", "GroupedStore", "code_hash", "trial_key", "DEPENDENCIES"]
+__all__ = ["TrialStore", "GroupedStore", "code_hash", "trial_key", "DEPENDENCIES", "CLAIM_MAX_AGE_S"]
+
+#: a claim older than this [s] is taken over even if its process may still live (another host's
+#: process cannot be asked); the longest single task of the book, a full-size flight group, takes minutes
+CLAIM_MAX_AGE_S = 6 * 3600.0
+
+_PROCESS_CLAIMS: set[str] = set()  # claim files held by any TrialStore of this process
 
 #: packages whose versions enter every trial's key (they change the numbers)
 DEPENDENCIES = ("casadi", "numpy", "scipy", "filterpy", "daqp")
@@ -86,6 +101,7 @@ class TrialStore:
         self.kind = kind
         self.reused = 0
         self.saved = 0
+        self._held: set[str] = set()  # keys of the claims this object has taken and not released
 
     def key(self, config: Any) -> str:
         """The key under which the result of ``config`` is stored."""
@@ -126,6 +142,93 @@ class TrialStore:
         write_text(self.directory / f"{key}.json",
                    json.dumps({"key": key, "kind": self.kind, "code": code_hash(), "result": _encode(result)}))
         self.saved += 1
+
+    def claim(self, config: Any) -> bool:
+        """Take the claim on computing ``config``: True when this process may compute it (the
+        claim is now its own, or the directory is not one results are read from, so claims mean
+        nothing there); False while another live process holds it (wait for its result with
+        :meth:`get`, or call again: a released or stale claim is taken then). Claims are advisory:
+        they only keep two sweeps from computing the same trial at once."""
+        try:
+            self.directory.mkdir(mode=0o700, parents=True, exist_ok=True)  # as put would: claims from the start
+        except OSError:
+            return True
+        if not self.trusted():
+            return True
+        key = self.key(config)
+        if key in self._held:
+            return True
+        path = self.directory / f"{key}.claim"
+        mine = json.dumps({"host": socket.gethostname(), "pid": os.getpid(), "time": time.time()})
+        for _ in range(2):
+            tmp = self.directory / f".{key}.claim.{os.getpid()}.tmp"
+            try:
+                fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+                with os.fdopen(fd, "w") as f:
+                    f.write(mine)
+                os.link(tmp, path)  # fails if the claim exists: creation with its content, atomically
+                self._held.add(key)
+                _PROCESS_CLAIMS.add(str(path))
+                return True
+            except FileExistsError:
+                if not self._stale(path):
+                    return False
+                try:  # the holder is gone: move its claim aside (only one taker succeeds) and retry
+                    os.replace(path, tmp.with_suffix(".stale"))
+                    os.unlink(tmp.with_suffix(".stale"))
+                except OSError:
+                    pass
+            except OSError:
+                return True  # a directory claims cannot be written in: compute, as without claims
+            finally:
+                try:
+                    os.unlink(tmp)
+                except OSError:
+                    pass
+        return False
+
+    def _stale(self, path: Path) -> bool:
+        """Whether the claim at ``path`` is abandoned: its process is gone (same host), it is older
+        than :data:`CLAIM_MAX_AGE_S`, or it cannot be read."""
+        try:
+            doc = json.loads(path.read_text(encoding="utf-8"))
+            host, pid, started = str(doc["host"]), int(doc["pid"]), float(doc["time"])
+        except FileNotFoundError:
+            return True  # released meanwhile: try again
+        except (OSError, ValueError, KeyError, TypeError):
+            return True
+        if time.time() - started > CLAIM_MAX_AGE_S:
+            return True
+        if host != socket.gethostname():
+            return False
+        if pid == os.getpid():
+            return str(path) not in _PROCESS_CLAIMS  # held by another sweep of this process, or left over
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return True
+        except PermissionError:
+            return False
+        return False
+
+    def release(self, config: Any) -> None:
+        """Give up this process's claim on ``config`` (after its result is stored, or it failed)."""
+        self._release_key(self.key(config))
+
+    def release_all(self) -> None:
+        """Give up every claim this object still holds (a sweep that stops, however it stops)."""
+        for key in list(self._held):
+            self._release_key(key)
+
+    def _release_key(self, key: str) -> None:
+        if key in self._held:
+            self._held.discard(key)
+            path = self.directory / f"{key}.claim"
+            _PROCESS_CLAIMS.discard(str(path))
+            try:
+                os.unlink(path)
+            except OSError:
+                pass
 
     def get_record(self, config: Any) -> Record | None:
         """The stored flight record of ``config`` (``<key>.npz``, written by :meth:`put_record`),
@@ -192,3 +295,24 @@ class GroupedStore:
     def put(self, group, results) -> None:
         for t, r in zip(group, results):
             self.store.put(t, r)
+
+    def claim(self, group) -> bool:
+        """Claim every trial of the group not yet stored, or none (see :meth:`TrialStore.claim`)."""
+        taken = []
+        for t in group:
+            if self.store.get(t) is not None:
+                self.store.reused -= 1  # looked at, not reused: the group is read when complete
+                continue
+            if not self.store.claim(t):
+                for u in taken:
+                    self.store.release(u)
+                return False
+            taken.append(t)
+        return True
+
+    def release(self, group) -> None:
+        for t in group:
+            self.store.release(t)
+
+    def release_all(self) -> None:
+        self.store.release_all()
