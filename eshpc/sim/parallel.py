@@ -92,15 +92,31 @@ def map_flights(fn: Callable[[T], R], items: Iterable[T], *, jobs: int = 1, prog
     config = config or (lambda item: item)
     out: list = [None] * len(items)
     claims = store is not None and callable(getattr(store, "claim", None))
+
+    def look(i: int) -> str:
+        """'hit' (the result is in the store, now in out), 'mine' (claimed: compute it here) or
+        'theirs' (another process holds the claim)."""
+        if store is None:
+            return "mine"
+        hit = store.get(config(items[i]))
+        if hit is None and claims:
+            if not store.claim(config(items[i])):
+                return "theirs"
+            # the holder may have stored it and let go between the look and the claim
+            if (hit := store.get(config(items[i]))) is not None:
+                store.release(config(items[i]))
+        if hit is None:
+            return "mine"
+        out[i] = hit
+        return "hit"
+
     todo, waiting = [], []
-    for i, item in enumerate(items):
-        hit = store.get(config(item)) if store is not None else None
-        if hit is not None:
-            out[i] = hit
-        elif claims and not store.claim(config(item)):
-            waiting.append(i)  # another process is computing it
-        else:
+    for i in range(len(items)):
+        found = look(i)
+        if found == "mine":
             todo.append(i)
+        elif found == "theirs":
+            waiting.append(i)  # another process is computing it
     bar = None
     if progress:  # imported only when shown: tqdm.auto warns on stderr in a kernel without ipywidgets
         from tqdm.auto import tqdm
@@ -131,12 +147,11 @@ def map_flights(fn: Callable[[T], R], items: Iterable[T], *, jobs: int = 1, prog
             time.sleep(CLAIM_POLL_S)
             ours, still = [], []
             for i in waiting:
-                hit = store.get(config(items[i]))
-                if hit is not None:
-                    out[i] = hit
+                found = look(i)
+                if found == "hit":
                     if bar is not None:
                         bar.update()
-                elif store.claim(config(items[i])):
+                elif found == "mine":
                     ours.append(i)  # released without a result, or its process is gone
                 else:
                     still.append(i)

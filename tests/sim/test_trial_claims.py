@@ -73,6 +73,35 @@ def test_items_another_process_is_computing_are_waited_for_not_computed(tmp_path
     assert _claims(store.directory) == []
 
 
+def test_a_result_stored_between_the_look_and_the_claim_is_read_not_computed():
+    """The other process stores the item and lets its claim go after this one found no result
+    but before it claims: the claim succeeds, and the result is there to be read."""
+
+    class Racing:
+        def __init__(self):
+            self.looks, self.held = 0, set()
+
+        def get(self, x):
+            self.looks += 1
+            return None if self.looks == 1 else square(x)  # stored right after the first look
+
+        def claim(self, x):
+            self.held.add(x)
+            return True
+
+        def release(self, x):
+            self.held.discard(x)
+
+        def release_all(self):
+            self.held.clear()
+
+        def put(self, x, r):
+            raise AssertionError("nothing was computed, nothing to store")
+
+    st = Racing()
+    assert map_flights(never, [4], store=st) == [square(4)] and st.held == set()
+
+
 def test_a_claim_released_without_a_result_is_computed_here(tmp_path, monkeypatch):
     monkeypatch.setattr(parallel, "CLAIM_POLL_S", 0.05)
     store = TrialStore(tmp_path / "s", "t")
