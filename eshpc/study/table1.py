@@ -570,14 +570,15 @@ def load_rows(path: Path | str) -> list[dict]:
 def run_variants(variants: Iterable[str] = tuple(VARIANTS), *, speeds: Sequence[float] = (1.5, 2.5, 3.5),
                  scenarios: Sequence[str] = ("ideal", "force"), controllers: Sequence[str] = ("es-hpc-mpc", "baseline"),
                  duration: float = 12.0, state: str = "estimated", jobs: int = 1,
-                 progress: bool = True, store: TrialStore | Path | str | None = None) -> list[dict]:
+                 progress: bool = True, store: TrialStore | Path | str | None = None,
+                 disturbance_start: float = TABLE1_PUSH_START_S) -> list[dict]:
     """Table I's rows again under each variant (:data:`VARIANTS`), on a subset of speeds and
     scenarios: how much each unpublished choice moves the comparison. Returns aggregated rows
-    with a ``variant`` column."""
+    with a ``variant`` column. ``duration`` and ``disturbance_start`` [s] as in :func:`trials`."""
     tl = []
     for v in variants:
         tl += trials(len(speeds), controllers=controllers, scenarios=scenarios, duration=duration, state=state,
-                     variant=v, speeds=np.asarray(speeds, float))
+                     variant=v, speeds=np.asarray(speeds, float), disturbance_start=disturbance_start)
     return aggregate(run_table1(tl, jobs=jobs, progress=progress, store=store))
 
 

@@ -192,6 +192,20 @@ def test_run_table1_gives_each_trial_its_own_name_and_flies_duplicates_once(monk
     assert [r["payload_rmse_m"] for r in out] == [0.0, 0.01, 0.0, 0.01]
 
 
+def test_variants_fly_the_duration_and_push_start_they_are_given(monkeypatch):
+    import eshpc.study.table1 as t1
+
+    seen = []
+    monkeypatch.setattr(t1, "run_table1", lambda tl, **kw: seen.extend(tl) or [
+        {"payload_rmse_m": 0.1, "violation": False, "error": None, **t1.asdict(t)} for t in tl])
+    t1.run_variants(("default", "no-cbf"), speeds=(2.5,), scenarios=("force",), duration=6.0, disturbance_start=4.0,
+                    progress=False)
+    assert len(seen) == 4 and {(t.duration, t.disturbance_start) for t in seen} == {(6.0, 4.0)}
+    seen.clear()
+    t1.run_variants(("default",), speeds=(2.5,), scenarios=("force",), progress=False)
+    assert {(t.duration, t.disturbance_start) for t in seen} == {(12.0, t1.TABLE1_PUSH_START_S)}
+
+
 def test_shared_starts_give_the_results_of_separate_flights():
     """Table I flies one pair's ideal, force and moment trials as branches of one flight (their
     first seconds are the same flight) and the limit map its pushes likewise: every result is
