@@ -24,6 +24,7 @@ import json
 import math
 import os
 import socket
+import threading
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -161,7 +162,7 @@ class TrialStore:
         path = self.directory / f"{key}.claim"
         mine = json.dumps({"host": socket.gethostname(), "pid": os.getpid(), "time": time.time()})
         for _ in range(2):
-            tmp = self.directory / f".{key}.claim.{os.getpid()}.tmp"
+            tmp = self.directory / f".{key}.claim.{os.getpid()}.{threading.get_ident()}.tmp"  # this thread's own
             try:
                 fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
                 with os.fdopen(fd, "w") as f:
