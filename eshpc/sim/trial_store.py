@@ -194,10 +194,8 @@ class TrialStore:
         try:
             doc = json.loads(path.read_text(encoding="utf-8"))
             host, pid, started = str(doc["host"]), int(doc["pid"]), float(doc["time"])
-        except FileNotFoundError:
-            return True  # released meanwhile: try again
         except (OSError, ValueError, KeyError, TypeError):
-            return True
+            return True  # released meanwhile (try again) or unreadable
         if time.time() - started > CLAIM_MAX_AGE_S:
             return True
         if host != socket.gethostname():

@@ -76,7 +76,7 @@ class _OneBlasThread:
         return False
 
 
-_MAPPED: dict = {}  # (key, N) -> (the loaded stage Function, its map over the N + 1 nodes)
+_MAPPED: dict = {}  # stage key -> (the loaded stage Function, its map over the N + 1 nodes)
 
 
 def _compiled_stages(params: SystemParams, cfg: MpcConfig, kind: str, verbose: bool) -> tuple:
@@ -88,7 +88,7 @@ def _compiled_stages(params: SystemParams, cfg: MpcConfig, kind: str, verbose: b
     compiling another (each costs seconds of the C compiler)."""
     stage, info = compiled_once(("rti-stage", params, cfg, kind), lambda: stage_function(params, cfg, kind),
                                 verbose=verbose)
-    key = (("rti-stage", params, cfg, kind), cfg.N)
+    key = ("rti-stage", params, cfg, kind)  # cfg holds N
     hit = _MAPPED.get(key)
     if hit is None or hit[0] is not stage:  # a stage loaded again (forget_compiled) gets a new map
         if len(_MAPPED) >= 64:
