@@ -16,7 +16,7 @@ if TYPE_CHECKING:
     from numpy.typing import ArrayLike
 
 __all__ = ["hat", "vee", "quat_to_rot", "attitude_errors", "quat_mul", "hamilton_plus", "quat_from_axis_angle",
-           "rot_to_quat", "quat_conj", "hat_np", "vee_np", "quat_to_rot_np", "attitude_error_np", "exp_so3",
+           "rot_to_quat", "rot_to_quat_many", "quat_conj", "hat_np", "vee_np", "quat_to_rot_np", "attitude_error_np", "exp_so3",
            "exp_so3_minus_identity", "exp_so3_batch", "log_so3", "log_so3_batch"]
 
 
@@ -104,8 +104,34 @@ def rot_to_quat(R: np.ndarray) -> np.ndarray:
         S = np.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1]) * 2
         q = [(R[1, 0] - R[0, 1]) / S, (R[0, 2] + R[2, 0]) / S, (R[1, 2] + R[2, 1]) / S, 0.25 * S]
     q = np.array(q)
-    q /= np.linalg.norm(q)
+    q /= math.sqrt(((q[0] * q[0] + q[1] * q[1]) + q[2] * q[2]) + q[3] * q[3])  # the order of rot_to_quat_many
     return q if q[0] >= 0 else -q
+
+
+def rot_to_quat_many(R: np.ndarray) -> np.ndarray:
+    """:func:`rot_to_quat` of many rotation matrices (K, 3, 3) -> (K, 4): the same branch of
+    Shepperd's method for each and the same operations, vectorised."""
+    R = np.asarray(R, dtype=float)
+    K = R.shape[0]
+    q = np.empty((K, 4))
+    r = [[R[:, i, j] for j in range(3)] for i in range(3)]
+    tr = r[0][0] + r[1][1] + r[2][2]
+    b0 = tr > 0
+    b1 = ~b0 & (r[0][0] > r[1][1]) & (r[0][0] > r[2][2])
+    b2 = ~b0 & ~b1 & (r[1][1] > r[2][2])
+    b3 = ~b0 & ~b1 & ~b2
+    with np.errstate(invalid="ignore", divide="ignore"):  # each branch is kept only where it is chosen
+        S = np.sqrt(tr + 1.0) * 2
+        q[b0] = np.column_stack([0.25 * S, (r[2][1] - r[1][2]) / S, (r[0][2] - r[2][0]) / S, (r[1][0] - r[0][1]) / S])[b0]
+        S = np.sqrt(1.0 + r[0][0] - r[1][1] - r[2][2]) * 2
+        q[b1] = np.column_stack([(r[2][1] - r[1][2]) / S, 0.25 * S, (r[0][1] + r[1][0]) / S, (r[0][2] + r[2][0]) / S])[b1]
+        S = np.sqrt(1.0 + r[1][1] - r[0][0] - r[2][2]) * 2
+        q[b2] = np.column_stack([(r[0][2] - r[2][0]) / S, (r[0][1] + r[1][0]) / S, 0.25 * S, (r[1][2] + r[2][1]) / S])[b2]
+        S = np.sqrt(1.0 + r[2][2] - r[0][0] - r[1][1]) * 2
+        q[b3] = np.column_stack([(r[1][0] - r[0][1]) / S, (r[0][2] + r[2][0]) / S, (r[1][2] + r[2][1]) / S, 0.25 * S])[b3]
+    q /= np.sqrt(((q[:, 0] * q[:, 0] + q[:, 1] * q[:, 1]) + q[:, 2] * q[:, 2]) + q[:, 3] * q[:, 3])[:, None]
+    q[q[:, 0] < 0] *= -1
+    return q
 
 
 # -- numpy versions (estimators, verification) --------------------------------------

@@ -24,7 +24,7 @@ import numpy as np
 
 from eshpc.model.codegen import compiled
 from eshpc.params import SystemParams
-from eshpc.model.so3 import rot_to_quat, vee
+from eshpc.model.so3 import rot_to_quat, rot_to_quat_many, vee
 from eshpc.state import NR, NX, X
 from eshpc.reference.trajectories import Trajectory
 
@@ -53,12 +53,12 @@ class FlatReference:
             raise ValueError(f"trajectory must be an eshpc Trajectory, got {type(trajectory).__name__}")
         self.params = params
         self.trajectory = trajectory
-        self._fn = _reference_function(params, trajectory)
+        self._fn, self._numbers = _reference_function(params, trajectory)
         self._last_q = None
 
     def at(self, t: float) -> dict:
         """The reference at time ``t``: a dict of numpy arrays and numbers (see the class docstring)."""
-        out = self._fn(t=float(t))
+        out = self._fn(t=float(t)) if self._numbers is None else self._fn(t=float(t), p=self._numbers)
         r = {k: np.asarray(v).reshape(-1) for k, v in out.items()}
         r["R_d"] = np.asarray(out["R_d"]).reshape(3, 3, order="F")  # CasADi is column-major
         r["tension"] = float(r["tension"][0])
@@ -79,14 +79,17 @@ class FlatReference:
 
         times = np.asarray(times, dtype=float).reshape(-1)
         K = len(times)
-        out = _table_function(self.params, self.trajectory).map(K, "serial")(times[None, :])
-        names = self._fn.name_out()
-        o = {n: np.asarray(v) for n, v in zip(names, out)}
+        fn, numbers = _table_function(self.params, self.trajectory)
+        args = [times[None, :]] if numbers is None else [times[None, :], np.repeat(numbers[:, None], K, axis=1)]
+        out = fn.map(K, "serial")(*args)
+        o = {n: np.asarray(v) for n, v in zip(fn.name_out(), out)}
         Rd = o["R_d"].T.reshape(K, 3, 3).transpose(0, 2, 1)  # column-major 9-vectors
-        q = np.array([rot_to_quat(M) for M in Rd])
-        for k in range(1, K):  # continuous sign
-            if q[k] @ q[k - 1] < 0:
-                q[k] = -q[k]
+        q = rot_to_quat_many(Rd)
+        # continuous sign: q_k flips when q_k . q_(k-1) < 0 after q_(k-1)'s own flips, i.e. when
+        # an odd number of the original neighbours' dot products before it are negative
+        dots = np.einsum("ij,ij->i", q[1:], q[:-1])
+        flips = np.concatenate([[False], np.logical_xor.accumulate(dots < 0)])
+        q[flips] = -q[flips]
         w = o["omega_d"].T
         qv, qw = q[:, 1:], q[:, 0]
         q_dot = 0.5 * np.column_stack([-(qv * w).sum(1), qw[:, None] * w + np.cross(qv, w)])
@@ -124,14 +127,19 @@ class FlatReference:
         return np.concatenate([r["v_L"], r["a_L"], r["v_Q"], r["a_Q"], q_dot, r["omega_dot_d"]])
 
 
+def _table_function(params: SystemParams, trajectory: Trajectory) -> tuple[ca.Function, np.ndarray | None]:
+    """:func:`_reference_function` compiled to C for :meth:`FlatReference.table`, and the numbers
+    to feed it. The interpreted Function costs about 0.14 ms per sample (its sixth derivatives are
+    some 20 000 operations), so a 12 s table took a quarter of a second per flight; compiled, a few
+    ms. Same operations, so the same numbers as :meth:`FlatReference.at`."""
+    fn, numbers = _reference_function(params, trajectory)
+    return _compiled_reference(fn), numbers
+
+
 @functools.lru_cache(maxsize=64)
-def _table_function(params: SystemParams, trajectory: Trajectory) -> ca.Function:
-    """:func:`_reference_function` compiled to C for :meth:`FlatReference.table` (cached on disk
-    per trajectory by :func:`eshpc.model.codegen.compiled`). The interpreted Function costs about
-    0.14 ms per sample (its sixth derivatives are some 20 000 operations), so a 12 s table took
-    a quarter of a second per flight; compiled, a few ms, after a one-off compile of under a
-    second per trajectory. Same operations, so the same numbers."""
-    return compiled(_reference_function(params, trajectory), verbose=False)[0]
+def _compiled_reference(fn: ca.Function) -> ca.Function:
+    """``fn`` compiled (cached on disk under a hash of ``fn``, :func:`eshpc.model.codegen.compiled`)."""
+    return compiled(fn, verbose=False)[0]
 
 
 @functools.lru_cache(maxsize=64)
@@ -140,10 +148,50 @@ def _position_function(trajectory: Trajectory) -> ca.Function:
     return ca.Function("payload_reference", [t], [trajectory.expr(t)[0]])
 
 
+def _reference_function(params: SystemParams, trajectory: Trajectory) -> tuple[ca.Function, np.ndarray | None]:
+    """The flat reference of ``trajectory`` (module docstring) as an interpreted Function, and
+    the numbers to feed it. A trajectory written with :meth:`Trajectory.expr_with` (the built-in
+    ones) gets the Function of its whole family, inputs t and the curve's numbers p, built once
+    per form and system (:func:`_family_function`): the twenty speeds of Table I then share one
+    compiled library instead of compiling twenty (under a second each). Any other gets a Function
+    of t alone, built per curve (:func:`_curve_function`); ``None`` for its numbers."""
+    numbers = trajectory.numbers()
+    if numbers is None:
+        return _curve_function(params, trajectory), None
+    return _family_function(params, trajectory.form(), trajectory), np.asarray(numbers, dtype=float)
+
+
 @functools.lru_cache(maxsize=64)
-def _reference_function(params: SystemParams, trajectory: Trajectory) -> ca.Function:
+def _curve_function(params: SystemParams, trajectory: Trajectory) -> ca.Function:
     t = ca.SX.sym("t")
     xL, psi = trajectory.expr(t)
+    outs = _flat_outputs(params, t, xL, psi)
+    return ca.Function("flat_reference", {"t": t, **outs}, ["t"], list(outs))
+
+
+#: (params, form) -> the family Function; at most _FAMILIES_MAX entries, the oldest dropped
+_FAMILIES: dict = {}
+_FAMILIES_MAX = 64
+
+
+def _family_function(params: SystemParams, form: tuple, trajectory: Trajectory) -> ca.Function:
+    """The flat reference of every curve of ``form`` (``trajectory`` is one of them), inputs t and
+    the curve's numbers p (:meth:`Trajectory.numbers`)."""
+    key = (params, form)
+    if key not in _FAMILIES:
+        t = ca.SX.sym("t")
+        p = ca.SX.sym("p", len(trajectory.numbers()))
+        xL, psi = trajectory.expr_with(t, [p[i] for i in range(p.shape[0])])
+        outs = _flat_outputs(params, t, xL, psi)
+        if len(_FAMILIES) >= _FAMILIES_MAX:
+            _FAMILIES.pop(next(iter(_FAMILIES)))
+        _FAMILIES[key] = ca.Function("flat_reference_family", {"t": t, "p": p, **outs}, ["t", "p"], list(outs))
+    return _FAMILIES[key]
+
+
+def _flat_outputs(params: SystemParams, t: ca.SX, xL: ca.SX, psi: ca.SX) -> dict:
+    """The outputs of the flat map (module docstring) for the payload path ``xL`` and yaw ``psi``
+    (expressions of ``t``)."""
     vL = _d(xL, t)
     aL = _d(vL, t)
     a = aL + params.g * _E3
@@ -168,7 +216,7 @@ def _reference_function(params: SystemParams, trajectory: Trajectory) -> ca.Func
     outs = {"x_L": xL, "v_L": vL, "a_L": aL, "x_Q": xQ, "v_Q": vQ, "a_Q": aQ, "xi": xi,
             "xi_dot": _d(xi, t), "xi_ddot": _d(_d(xi, t), t), "tension": params.m_L * na, "f": f, "R_d": ca.reshape(Rd, 9, 1),
             "omega_d": omega, "omega_dot_d": omega_dot, "tau_d": tau, "psi": psi}
-    return ca.Function("flat_reference", {"t": t, **outs}, ["t"], list(outs))
+    return outs
 
 
 def flat_reference(params: SystemParams, trajectory: Trajectory) -> FlatReference:

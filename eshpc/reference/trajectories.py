@@ -77,6 +77,11 @@ def _smoothstep_integral(tau):
     return ca.if_else(tau <= 0, 0, ca.if_else(tau >= 1, end + (tau - 1), inside))
 
 
+def _warp(t, ramp):
+    """:func:`ramped_time` for a ramp > 0 that may be a symbol (no checks)."""
+    return ramp * _smoothstep_integral(t / ramp)
+
+
 def ramped_time(t: ca.SX | ca.MX | float, ramp: float) -> ca.SX | ca.MX | ca.DM:
     """A time warp tau(t) = int_0^t S(s / ramp) ds that starts a trajectory at rest: its rate
     d tau / dt rises from 0 to 1 over ``ramp`` seconds along :func:`smoothstep`, whose first six
@@ -88,7 +93,7 @@ def ramped_time(t: ca.SX | ca.MX | float, ramp: float) -> ca.SX | ca.MX | ca.DM:
         raise ValueError(f"ramp must be a non-negative number of seconds, got {ramp!r}")
     if ramp == 0:
         return t
-    return ramp * _smoothstep_integral(t / ramp)
+    return _warp(t, ramp)
 
 
 def _set_start_and_direction(line: StraightLine | PointToPoint) -> None:
@@ -101,6 +106,11 @@ def _set_start_and_direction(line: StraightLine | PointToPoint) -> None:
     object.__setattr__(line, "direction", tuple(d / np.linalg.norm(d)))
 
 
+def _along(p, i: int, s):
+    """start + direction * s, the start at ``p[i:i+3]`` and the direction at ``p[i+3:i+6]``."""
+    return ca.vertcat(*(p[i + k] + p[i + 3 + k] * s for k in range(3)))
+
+
 def _vec3(name, v):
     a = np.asarray(v, dtype=float).reshape(-1)
     if a.shape != (3,) or not np.all(np.isfinite(a)):
@@ -110,13 +120,38 @@ def _vec3(name, v):
 
 @dataclass(frozen=True)
 class Trajectory:
-    """Base: subclasses define :meth:`expr` (payload position and yaw as SX of t)."""
+    """Base: subclasses define :meth:`expr` (payload position and yaw as SX of t).
+
+    A subclass may also write its curve as one expression of ``t`` and a vector of numbers
+    (:meth:`numbers`, :meth:`expr_with`, :meth:`form`): the built-in ones do, so that
+    :meth:`eshpc.reference.flatness.FlatReference.table` compiles one C function per family
+    (say every Lissajous with a ramp-in) and feeds it the numbers, instead of one per curve.
+    A subclass that defines only :meth:`expr` gets a compiled function of its own per curve."""
 
     duration: float = field(default=10.0)
 
-    def expr(self, t: ca.SX | ca.MX | float) -> tuple[ca.SX | ca.MX | ca.DM, ca.SX | ca.MX | float]:  # pragma: no cover - abstract
+    def expr(self, t: ca.SX | ca.MX | float) -> tuple[ca.SX | ca.MX | ca.DM, ca.SX | ca.MX | float]:
         """The payload position x_L(t) (3-vector) and the yaw psi(t) as CasADi expressions of ``t``."""
-        raise NotImplementedError
+        numbers = self.numbers()
+        if numbers is None:  # pragma: no cover - abstract
+            raise NotImplementedError(f"{type(self).__name__} must define expr(t)")
+        return self.expr_with(t, numbers)
+
+    def numbers(self) -> tuple[float, ...] | None:
+        """The numbers :meth:`expr_with` builds this curve from, in its order; ``None`` (the
+        default) when the curve is written only as :meth:`expr`."""
+        return None
+
+    def expr_with(self, t: ca.SX | ca.MX | float, p) -> tuple[ca.SX | ca.MX | ca.DM, ca.SX | ca.MX | float]:
+        """(x_L(t), psi(t)) built from the numbers ``p`` (a tuple like :meth:`numbers`, or the
+        entries of a CasADi symbol): the same operations whether they are numbers or symbols, so a
+        function compiled with ``p`` as an input gives this curve's values exactly."""
+        raise NotImplementedError(f"{type(self).__name__} defines no expr_with")  # pragma: no cover - abstract
+
+    def form(self) -> tuple:
+        """What fixes the expression of :meth:`expr_with` besides the numbers (the class, and a
+        choice of branch such as a ramp of zero): curves of one form share a compiled function."""
+        return (type(self).__qualname__,)
 
     def config(self) -> dict:
         """The trajectory's kind and fields as a JSON-serialisable dict."""
@@ -168,13 +203,20 @@ class Lissajous(Trajectory):
         """The time-warped t'(t) of the ramp-in (:func:`ramped_time`; ``t`` itself when ``ramp`` is 0)."""
         return ramped_time(t, self.ramp)
 
-    def expr(self, t: ca.SX | ca.MX | float) -> tuple[ca.SX | ca.MX | ca.DM, ca.SX | ca.MX | float]:
-        """(x_L(t), psi(t)) of the Lissajous curve as CasADi expressions."""
-        tw = self.warped_time(t)
-        w, A = self.omega, self.amplitude
-        c = self.center
-        p = ca.vertcat(c[0] + A * ca.sin(w * tw), c[1] + A * ca.sin(2 * w * tw), c[2] + 0 * t)
-        return p, self.yaw + 0 * t
+    def numbers(self) -> tuple[float, ...]:
+        """(w, A, c_x, c_y, c_z, yaw, ramp)."""
+        return (self.omega, self.amplitude, *self.center, self.yaw, self.ramp)
+
+    def form(self) -> tuple:
+        """Lissajous curves with and without a ramp-in are two forms (the warp is left out at 0)."""
+        return (type(self).__qualname__, self.ramp > 0)
+
+    def expr_with(self, t: ca.SX | ca.MX | float, p) -> tuple[ca.SX | ca.MX | ca.DM, ca.SX | ca.MX | float]:
+        """(x_L(t), psi(t)) of the Lissajous curve with numbers ``p`` (:meth:`numbers`)."""
+        w, A, cx, cy, cz, yaw, ramp = (p[i] for i in range(7))
+        tw = _warp(t, ramp) if self.ramp > 0 else t
+        pos = ca.vertcat(cx + A * ca.sin(w * tw), cy + A * ca.sin(2 * w * tw), cz + 0 * t)
+        return pos, yaw + 0 * t
 
 
 @dataclass(frozen=True)
@@ -206,13 +248,16 @@ class StraightLine(Trajectory):
         accel_dist = self.max_speed * self.accel_time * float(np.polyval(_S_INT, 1.0))
         return (self.length - 2 * accel_dist) / self.max_speed
 
-    def expr(self, t: ca.SX | ca.MX | float) -> tuple[ca.SX | ca.MX | ca.DM, ca.SX | ca.MX | float]:
-        """(x_L(t), psi(t)) of the straight line as CasADi expressions."""
-        Ta, Tc, v = self.accel_time, self.cruise_time, self.max_speed
+    def numbers(self) -> tuple[float, ...]:
+        """(accel_time, cruise_time, max_speed, start (3), direction (3), yaw)."""
+        return (self.accel_time, self.cruise_time, self.max_speed, *self.start, *self.direction, self.yaw)
+
+    def expr_with(self, t: ca.SX | ca.MX | float, p) -> tuple[ca.SX | ca.MX | ca.DM, ca.SX | ca.MX | float]:
+        """(x_L(t), psi(t)) of the straight line with numbers ``p`` (:meth:`numbers`)."""
+        Ta, Tc, v = p[0], p[1], p[2]
         # speed v (S(t/Ta) - S((t - Ta - Tc)/Ta)); distance is its integral
         s = v * Ta * (_smoothstep_integral(t / Ta) - _smoothstep_integral((t - Ta - Tc) / Ta))
-        p = ca.DM(self.start) + ca.DM(self.direction) * s
-        return p, self.yaw + 0 * t
+        return _along(p, 3, s), p[9] + 0 * t
 
 
 @dataclass(frozen=True)
@@ -233,10 +278,14 @@ class PointToPoint(Trajectory):
             object.__setattr__(self, k, finite_number(f"PointToPoint.{k}", getattr(self, k), positive=True))
         _set_start_and_direction(self)
 
-    def expr(self, t: ca.SX | ca.MX | float) -> tuple[ca.SX | ca.MX | ca.DM, ca.SX | ca.MX | float]:
-        """(x_L(t), psi(t)) of the rest-to-rest move as CasADi expressions."""
-        s = self.distance * smoothstep((t - self.t0) / self.move_time)
-        return ca.DM(self.start) + ca.DM(self.direction) * s, self.yaw + 0 * t
+    def numbers(self) -> tuple[float, ...]:
+        """(distance, move_time, t0, start (3), direction (3), yaw)."""
+        return (self.distance, self.move_time, self.t0, *self.start, *self.direction, self.yaw)
+
+    def expr_with(self, t: ca.SX | ca.MX | float, p) -> tuple[ca.SX | ca.MX | ca.DM, ca.SX | ca.MX | float]:
+        """(x_L(t), psi(t)) of the rest-to-rest move with numbers ``p`` (:meth:`numbers`)."""
+        s = p[0] * smoothstep((t - p[2]) / p[1])
+        return _along(p, 3, s), p[9] + 0 * t
 
 
 @dataclass(frozen=True)
@@ -251,9 +300,13 @@ class Hover(Trajectory):
         object.__setattr__(self, "position", tuple(_vec3("Hover.position", self.position)))
         object.__setattr__(self, "duration", finite_number("Hover.duration", self.duration, positive=True))
 
-    def expr(self, t: ca.SX | ca.MX | float) -> tuple[ca.SX | ca.MX | ca.DM, ca.SX | ca.MX | float]:
-        """(x_L(t), psi(t)) of the fixed point as CasADi expressions."""
-        return ca.DM(self.position) + 0 * t, self.yaw + 0 * t
+    def numbers(self) -> tuple[float, ...]:
+        """(position (3), yaw)."""
+        return (*self.position, self.yaw)
+
+    def expr_with(self, t: ca.SX | ca.MX | float, p) -> tuple[ca.SX | ca.MX | ca.DM, ca.SX | ca.MX | float]:
+        """(x_L(t), psi(t)) of the fixed point with numbers ``p`` (:meth:`numbers`)."""
+        return ca.vertcat(p[0] + 0 * t, p[1] + 0 * t, p[2] + 0 * t), p[3] + 0 * t
 
 
 #: trajectory name -> its class (:func:`trajectory_from_name`)

@@ -8,7 +8,7 @@ from scipy.spatial.transform import Rotation
 
 from eshpc.model.so3 import (attitude_error_np, attitude_errors, exp_so3, exp_so3_batch, exp_so3_minus_identity,
                              hat, hat_np, log_so3, log_so3_batch, quat_conj, quat_from_axis_angle, quat_mul,
-                             quat_to_rot, quat_to_rot_np, rot_to_quat, vee, vee_np)
+                             quat_to_rot, quat_to_rot_np, rot_to_quat, rot_to_quat_many, vee, vee_np)
 
 from tests.helpers import random_unit
 
@@ -91,7 +91,8 @@ def test_quat_from_axis_angle_matches_scipy_rotvec(rng):
 @pytest.mark.parametrize("case", ["random", "near pi about x", "near pi about y", "near pi about z", "identity"])
 def test_rot_to_quat_inverts_quat_to_rot(rng, case):
     """Every branch of Shepperd's method (the trace and each largest diagonal element):
-    the quaternion is scipy's, with the sign that makes w >= 0."""
+    the quaternion is scipy's, with the sign that makes w >= 0; and rot_to_quat_many's."""
+    mats, wants = [], []
     for _ in range(50):
         if case == "random":
             rot = Rotation.from_quat(random_unit(rng, 4))
@@ -106,6 +107,12 @@ def test_rot_to_quat_inverts_quat_to_rot(rng, case):
         assert q[0] >= 0
         np.testing.assert_allclose(q, want, atol=1e-12)
         np.testing.assert_allclose(quat_to_rot_np(q), rot.as_matrix(), atol=1e-12)
+        mats.append(rot.as_matrix())
+        wants.append(want)
+    # the batch version: the same branch and operations for each matrix, so the same bits
+    many = rot_to_quat_many(np.array(mats))
+    assert many.tobytes() == np.array([rot_to_quat(M) for M in mats]).tobytes()
+    np.testing.assert_allclose(many, np.array(wants), atol=1e-12)
 
 
 def test_exp_and_log_match_scipy_and_invert_each_other(rng):

@@ -50,3 +50,68 @@ def test_open_loop_flat_inputs_recover_the_trajectory(params):
                     rtol=1e-10, atol=1e-10, dense_output=True)
     for t in np.linspace(0, 1.5, 7):
         np.testing.assert_allclose(sol.sol(t)[X.xL], ref.at(t)["x_L"], atol=1e-5)
+
+
+def test_curves_of_one_family_share_one_compiled_library(params, tmp_path, monkeypatch):
+    """Table I's Lissajous speeds (and other centres and amplitudes) are one compiled library,
+    fed each curve's numbers; a ramp of zero is another form, hence another library. The
+    compiled table equals the interpreted at() bit for bit, and the family function (numbers as
+    inputs) equals the curve written with its numbers folded in as constants (another CasADi
+    expression of the same curve) to rounding."""
+    from eshpc.reference import flatness
+
+    monkeypatch.setenv("ESHPC_CACHE", str(tmp_path))
+    flatness._compiled_reference.cache_clear()
+    curves = [Lissajous(peak_speed=v, duration=6.0) for v in (1.5, 2.5, 3.5)]
+    curves.append(Lissajous(peak_speed=2.0, amplitude=0.8, center=(0.3, -0.2, 1.2), yaw=0.4, ramp=2.0))
+    times = np.linspace(0.0, 6.0, 301)
+    for traj in curves:
+        ref = flat_reference(params, traj)
+        tab = ref.table(times)
+        for k in (0, 77, 200, 300):
+            r = ref.at(times[k])
+            assert tab["u"][k].tobytes() == r["u"].tobytes()
+            assert tab["r"][k, 6:9].tobytes() == r["x_Q"].tobytes()
+        folded = flatness._curve_function(params, traj)  # t alone, the numbers as constants
+        want = np.asarray(folded.map(len(times))(times[None, :])[folded.name_out().index("tau_d")]).T
+        np.testing.assert_allclose(tab["u"][:, 1:], want, rtol=1e-9, atol=1e-9 * np.abs(want).max())
+    assert len(list(tmp_path.glob("flat_reference_family_*.so"))) == 1
+    flat_reference(params, Lissajous(peak_speed=2.5, ramp=0.0)).table(times)
+    assert len(list(tmp_path.glob("flat_reference_family_*.so"))) == 2
+    assert len(list(tmp_path.glob("*.so"))) == 2  # and no library of a single curve
+    flatness._compiled_reference.cache_clear()
+
+
+def test_a_trajectory_written_only_as_expr_gets_its_own_function(params):
+    """A user's Trajectory with nothing but expr(t) (no numbers): compiled per curve, and the
+    same reference as the built-in curve it copies, to rounding."""
+    from dataclasses import dataclass
+
+    from eshpc.reference.trajectories import Trajectory
+
+    @dataclass(frozen=True)
+    class Copied(Trajectory):
+        duration: float = 6.0
+
+        def expr(self, t):
+            return Lissajous(peak_speed=2.7).expr(t)
+
+    assert Copied().numbers() is None and Lissajous().numbers() is not None
+    times = np.linspace(0.0, 6.0, 181)
+    mine = flat_reference(params, Copied()).table(times)
+    built_in = flat_reference(params, Lissajous(peak_speed=2.7)).table(times)
+    for k in ("r", "r_dot", "u", "x_LC"):
+        np.testing.assert_allclose(mine[k], built_in[k], rtol=1e-9, atol=1e-9 * np.abs(built_in[k]).max())
+
+
+def test_the_table_keeps_the_quaternion_continuous_where_w_changes_sign(params):
+    """Yawed by nearly pi, the tilts of the Lissajous turn the attitude through pi, where
+    rot_to_quat's w >= 0 flips the sign: the table follows at()'s sign (the previous sample's),
+    sample for sample, and has no jump."""
+    ref = flat_reference(params, Lissajous(peak_speed=3.0, yaw=np.pi - 0.03, duration=6.0))
+    times = np.linspace(0.0, 6.0, 900)
+    q = ref.table(times)["r"][:, 12:16]
+    assert (q[:, 0] < 0).any() and (q[:, 0] > 0).any()  # both signs of w occur
+    assert (np.einsum("ij,ij->i", q[1:], q[:-1]) > 0).all()
+    seq = flat_reference(params, ref.trajectory)
+    assert q.tobytes() == np.array([seq.at(t)["q_d"] for t in times]).tobytes()
