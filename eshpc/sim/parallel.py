@@ -24,13 +24,41 @@ if TYPE_CHECKING:
     T = TypeVar("T")
     R = TypeVar("R")
 
-__all__ = ["map_flights", "RETRIES", "CLAIM_POLL_S"]
+__all__ = ["map_flights", "quiet_worker_shutdown", "RETRIES", "CLAIM_POLL_S"]
 
 #: how many times a flight whose worker failed (or whose function raised) is resubmitted
 RETRIES = 1
 
 #: how often [s] a sweep looks for the results of items another process has claimed
 CLAIM_POLL_S = 0.5
+
+
+#: what a Dask worker logs when its cluster closes under a heartbeat in flight (dask/distributed#7105)
+SHUTDOWN_HEARTBEAT_ERROR = "Failed to communicate with scheduler during heartbeat"
+
+
+class _DropShutdownHeartbeat:
+    """A logging filter that drops :data:`SHUTDOWN_HEARTBEAT_ERROR` and nothing else."""
+
+    def filter(self, record) -> bool:
+        return not str(record.msg).startswith(SHUTDOWN_HEARTBEAT_ERROR)
+
+
+def _drop_shutdown_heartbeat() -> None:
+    import logging
+
+    log = logging.getLogger("distributed.worker")
+    if not any(isinstance(f, _DropShutdownHeartbeat) for f in log.filters):
+        log.addFilter(_DropShutdownHeartbeat())
+
+
+def quiet_worker_shutdown(client: Any) -> None:
+    """Make the workers of a ``dask.distributed`` ``client`` drop the one error a worker may log
+    while its cluster closes: a heartbeat in flight when the scheduler's connection closes
+    ("Failed to communicate with scheduler during heartbeat", a known race of closing a
+    LocalCluster, dask/distributed#7105; on a loaded machine it comes at random). Every other
+    message stays. The book needs it because it treats any output on stderr as an error."""
+    client.run(_drop_shutdown_heartbeat)
 
 
 def _indexed(arg):

@@ -11,7 +11,7 @@ import threading
 
 import pytest
 
-from eshpc.sim.parallel import map_flights
+from eshpc.sim.parallel import map_flights, quiet_worker_shutdown
 from eshpc.sim.trial_store import TrialStore
 
 # helpers at module level: the cluster's worker processes import them from this module
@@ -63,7 +63,29 @@ def cluster_executor():
                                   dashboard_address=None, worker_dashboard_address=None,
                                   scheduler_kwargs={"dashboard_address": "127.0.0.1:0"}) as cluster, \
             distributed.Client(cluster) as client:
-        yield client.get_executor()
+        quiet_worker_shutdown(client)
+        ex = client.get_executor()
+        ex.client = client
+        yield ex
+
+
+def _worker_log_drops(msg: str) -> bool:
+    import logging
+
+    rec = logging.LogRecord("distributed.worker", logging.ERROR, __file__, 0, msg, None, None)
+    return not logging.getLogger("distributed.worker").filter(rec)
+
+
+@pytest.mark.slow
+def test_workers_drop_the_shutdown_heartbeat_error_and_nothing_else(cluster_executor):
+    """quiet_worker_shutdown ran on every worker: the heartbeat race's message is dropped there,
+    any other error kept (the book's Dask cell treats stderr as an error)."""
+    from eshpc.sim.parallel import SHUTDOWN_HEARTBEAT_ERROR
+
+    client = cluster_executor.client
+    dropped = client.run(_worker_log_drops, SHUTDOWN_HEARTBEAT_ERROR + ".")
+    kept = client.run(_worker_log_drops, "Failed to communicate with scheduler")
+    assert len(dropped) == 2 and all(dropped.values()) and not any(kept.values())
 
 
 @pytest.mark.slow
