@@ -53,14 +53,20 @@ class FlatReference:
             raise ValueError(f"trajectory must be an eshpc Trajectory, got {type(trajectory).__name__}")
         self.params = params
         self.trajectory = trajectory
-        self._fn, self._numbers = _reference_function(params, trajectory)
+        _reference_function(params, trajectory)  # the expression now: a bad trajectory fails here
+        self._fn = None  # the compiled Function and its numbers, on first use (:meth:`at`)
         self._last_q = None
 
     def at(self, t: float) -> dict:
         """The reference at time ``t``: a dict of numpy arrays and numbers (see the class docstring)."""
-        out = self._fn(t=float(t)) if self._numbers is None else self._fn(t=float(t), p=self._numbers)
-        r = {k: np.asarray(v).reshape(-1) for k, v in out.items()}
-        r["R_d"] = np.asarray(out["R_d"]).reshape(3, 3, order="F")  # CasADi is column-major
+        if self._fn is None:
+            # the compiled function of table(): the same values as the interpreted one, in a
+            # tenth of the time (the geometric controller asks for one sample every step)
+            self._fn = _table_function(self.params, self.trajectory)
+        fn, rows, numbers = self._fn
+        v = np.asarray(fn(float(t)) if numbers is None else fn(float(t), numbers)).reshape(-1)
+        r = {k: v[sl] for k, sl in rows.items()}
+        r["R_d"] = r["R_d"].reshape(3, 3, order="F")  # CasADi is column-major
         r["tension"] = float(r["tension"][0])
         r["f"] = float(r["f"][0])
         r["psi"] = float(r["psi"][0])
@@ -79,10 +85,10 @@ class FlatReference:
 
         times = np.asarray(times, dtype=float).reshape(-1)
         K = len(times)
-        fn, numbers = _table_function(self.params, self.trajectory)
+        fn, rows, numbers = _table_function(self.params, self.trajectory)
         args = [times[None, :]] if numbers is None else [times[None, :], np.repeat(numbers[:, None], K, axis=1)]
-        out = fn.map(K, "serial")(*args)
-        o = {n: np.asarray(v) for n, v in zip(fn.name_out(), out)}
+        out = np.asarray(fn.map(K, "serial")(*args))
+        o = {n: out[sl] for n, sl in rows.items()}
         Rd = o["R_d"].T.reshape(K, 3, 3).transpose(0, 2, 1)  # column-major 9-vectors
         q = rot_to_quat_many(Rd)
         # continuous sign: q_k flips when q_k . q_(k-1) < 0 after q_(k-1)'s own flips, i.e. when
@@ -127,19 +133,31 @@ class FlatReference:
         return np.concatenate([r["v_L"], r["a_L"], r["v_Q"], r["a_Q"], q_dot, r["omega_dot_d"]])
 
 
-def _table_function(params: SystemParams, trajectory: Trajectory) -> tuple[ca.Function, np.ndarray | None]:
-    """:func:`_reference_function` compiled to C for :meth:`FlatReference.table`, and the numbers
-    to feed it. The interpreted Function costs about 0.14 ms per sample (its sixth derivatives are
-    some 20 000 operations), so a 12 s table took a quarter of a second per flight; compiled, a few
-    ms. Same operations, so the same numbers as :meth:`FlatReference.at`."""
+def _table_function(params: SystemParams, trajectory: Trajectory) -> tuple[ca.Function, dict, np.ndarray | None]:
+    """:func:`_reference_function` compiled to C with its outputs stacked in one column, the rows
+    of each output in it, and the numbers to feed it (for :meth:`FlatReference.table` and
+    :meth:`FlatReference.at`). The interpreted Function costs about 0.14 ms per sample (its sixth
+    derivatives are some 20 000 operations), so a 12 s table took a quarter of a second per
+    flight; compiled, a few ms. One output, not sixteen: a single sample converts one array."""
     fn, numbers = _reference_function(params, trajectory)
-    return _compiled_reference(fn), numbers
+    compiled_fn, rows = _compiled_reference(fn)
+    return compiled_fn, rows, numbers
 
 
 @functools.lru_cache(maxsize=64)
-def _compiled_reference(fn: ca.Function) -> ca.Function:
-    """``fn`` compiled (cached on disk under a hash of ``fn``, :func:`eshpc.model.codegen.compiled`)."""
-    return compiled(fn, verbose=False)[0]
+def _compiled_reference(fn: ca.Function) -> tuple[ca.Function, dict]:
+    """``fn`` with its outputs stacked (the same operations), compiled (cached on disk under a hash
+    of the Function, :func:`eshpc.model.codegen.compiled`), and each output's rows in the stack."""
+    ins = [ca.SX.sym(fn.name_in(i), fn.size_in(i)) for i in range(fn.n_in())]
+    outs = fn(*ins)
+    outs = outs if isinstance(outs, (list, tuple)) else [outs]
+    rows, start = {}, 0
+    for name, o in zip(fn.name_out(), outs):
+        rows[name] = slice(start, start + o.numel())
+        start += o.numel()
+    stacked = ca.Function(fn.name() + "_stacked", ins, [ca.vertcat(*[ca.vec(o) for o in outs])],
+                          fn.name_in(), ["stacked"])
+    return compiled(stacked, verbose=False)[0], rows
 
 
 @functools.lru_cache(maxsize=64)
