@@ -174,7 +174,8 @@ def _reference_function(params: SystemParams, trajectory: Trajectory) -> tuple[c
     compiled library instead of compiling twenty (under a second each). Any other gets a Function
     of t alone, built per curve (:func:`_curve_function`); ``None`` for its numbers."""
     numbers = trajectory.numbers()
-    if numbers is None:
+    if numbers is None or type(trajectory).expr is not Trajectory.expr:
+        # no numbers, or a subclass that redefines expr(t) (its curve is not expr_with's)
         return _curve_function(params, trajectory), None
     return _family_function(params, trajectory.form(), trajectory), np.asarray(numbers, dtype=float)
 

@@ -151,7 +151,7 @@ class Trajectory:
     def form(self) -> tuple:
         """What fixes the expression of :meth:`expr_with` besides the numbers (the class, and a
         choice of branch such as a ramp of zero): curves of one form share a compiled function."""
-        return (type(self).__qualname__,)
+        return (type(self),)
 
     def config(self) -> dict:
         """The trajectory's kind and fields as a JSON-serialisable dict."""
@@ -209,7 +209,7 @@ class Lissajous(Trajectory):
 
     def form(self) -> tuple:
         """Lissajous curves with and without a ramp-in are two forms (the warp is left out at 0)."""
-        return (type(self).__qualname__, self.ramp > 0)
+        return (type(self), self.ramp > 0)
 
     def expr_with(self, t: ca.SX | ca.MX | float, p) -> tuple[ca.SX | ca.MX | ca.DM, ca.SX | ca.MX | float]:
         """(x_L(t), psi(t)) of the Lissajous curve with numbers ``p`` (:meth:`numbers`)."""

@@ -84,7 +84,8 @@ def test_curves_of_one_family_share_one_compiled_library(params, tmp_path, monke
 
 def test_a_trajectory_written_only_as_expr_gets_its_own_function(params):
     """A user's Trajectory with nothing but expr(t) (no numbers): compiled per curve, and the
-    same reference as the built-in curve it copies, to rounding."""
+    same reference as the built-in curve it copies, to rounding; a subclass of a built-in one
+    that redefines expr(t) is flown on its own curve."""
     from dataclasses import dataclass
 
     from eshpc.reference.trajectories import Trajectory
@@ -97,6 +98,15 @@ def test_a_trajectory_written_only_as_expr_gets_its_own_function(params):
             return Lissajous(peak_speed=2.7).expr(t)
 
     assert Copied().numbers() is None and Lissajous().numbers() is not None
+
+    @dataclass(frozen=True)
+    class Slower(Lissajous):  # inherits numbers() and expr_with, redefines the curve
+        def expr(self, t):
+            return Lissajous(peak_speed=2.7).expr(t)
+
+    # its own expr counts, not the Lissajous family's: the same reference as Copied's
+    slower = flat_reference(params, Slower(peak_speed=1.0)).table(np.linspace(0.0, 6.0, 181))
+    np.testing.assert_array_equal(slower["u"], flat_reference(params, Copied()).table(np.linspace(0.0, 6.0, 181))["u"])
     times = np.linspace(0.0, 6.0, 181)
     mine = flat_reference(params, Copied()).table(times)
     built_in = flat_reference(params, Lissajous(peak_speed=2.7)).table(times)
