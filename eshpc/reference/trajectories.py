@@ -144,8 +144,9 @@ class Trajectory:
 
     def expr_with(self, t: ca.SX | ca.MX | float, p) -> tuple[ca.SX | ca.MX | ca.DM, ca.SX | ca.MX | float]:
         """(x_L(t), psi(t)) built from the numbers ``p`` (a tuple like :meth:`numbers`, or the
-        entries of a CasADi symbol): the same operations whether they are numbers or symbols, so a
-        function compiled with ``p`` as an input gives this curve's values exactly."""
+        entries of a CasADi symbol): the same expression whether they are numbers or symbols, but
+        for CasADi folding operations on constants, so a function with ``p`` as an input gives this
+        curve's values to rounding (about 1e-11 relative in the sixth derivatives)."""
         raise NotImplementedError(f"{type(self).__name__} defines no expr_with")  # pragma: no cover - abstract
 
     def form(self) -> tuple:
