@@ -54,16 +54,20 @@ class FlatReference:
         self.params = params
         self.trajectory = trajectory
         _reference_function(params, trajectory)  # the expression now: a bad trajectory fails here
-        self._fn = None  # the compiled Function and its numbers, on first use (:meth:`at`)
+        self._fn = None  # (compiled Function, rows of each output, numbers): on first use, :meth:`_compiled`
         self._last_q = None
+
+    def _compiled(self) -> tuple[ca.Function, dict, np.ndarray | None]:
+        """:func:`_table_function` of this reference, looked up once."""
+        if self._fn is None:
+            self._fn = _table_function(self.params, self.trajectory)
+        return self._fn
 
     def at(self, t: float) -> dict:
         """The reference at time ``t``: a dict of numpy arrays and numbers (see the class docstring)."""
-        if self._fn is None:
-            # the compiled function of table(): the same values as the interpreted one, in a
-            # tenth of the time (the geometric controller asks for one sample every step)
-            self._fn = _table_function(self.params, self.trajectory)
-        fn, rows, numbers = self._fn
+        # the compiled function of table(): the same values as the interpreted one, in a tenth
+        # of the time (the geometric controller asks for one sample every step)
+        fn, rows, numbers = self._compiled()
         v = np.asarray(fn(float(t)) if numbers is None else fn(float(t), numbers)).reshape(-1)
         r = {k: v[sl] for k, sl in rows.items()}
         r["R_d"] = r["R_d"].reshape(3, 3, order="F")  # CasADi is column-major
@@ -85,7 +89,7 @@ class FlatReference:
 
         times = np.asarray(times, dtype=float).reshape(-1)
         K = len(times)
-        fn, rows, numbers = _table_function(self.params, self.trajectory)
+        fn, rows, numbers = self._compiled()
         args = [times[None, :]] if numbers is None else [times[None, :], np.repeat(numbers[:, None], K, axis=1)]
         out = np.asarray(fn.map(K, "serial")(*args))
         o = {n: out[sl] for n, sl in rows.items()}
