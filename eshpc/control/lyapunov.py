@@ -228,11 +228,13 @@ def _snorm(v, eps):
 
 
 def clf_expressions(params: SystemParams, gains: ClfGains, x: ca.SX | ca.MX, r: ca.SX | ca.MX,
-                    s: ca.SX | ca.MX | float, eps: float = 0.0) -> dict:
+                    s: ca.SX | ca.MX | float, eps: float = 0.0, W: dict | None = None) -> dict:
     """Errors, Psi, the three V blocks, V, z and ``|z|^2_W`` as CasADi expressions of the
-    state x (22), the reference r (19) and the mode s."""
+    state x (22), the reference r (19) and the mode s. ``gains`` may hold CasADi symbols (the
+    MPC's parametric stage), and then ``W`` the decay matrices W1..W3 (read as ``M[i, j]``) in
+    symbols too; by default they are :func:`bound_matrices` of ``gains``."""
     g = gains
-    W = bound_matrices(gains, params)
+    W = bound_matrices(gains, params) if W is None else W
     R = quat_to_rot(x[X.q])
     Rd = quat_to_rot(r[X.q])
     J = ca.DM(params.J)

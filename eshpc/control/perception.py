@@ -151,7 +151,8 @@ def barrier_expressions(params: SystemParams, barrier: PerceptionBarrier, x: ca.
     and the CBF row h-dot + alpha h (>= 0 required, eq. barrier_set_condition_perception) as
     CasADi expressions; ``xdot`` reuses a model expression the caller already built."""
     xc = x[X.xLC]
-    lateral = ca.dot(xc, ca.mtimes(ca.DM(barrier.K), xc))
+    # as h_numpy writes it; the numbers may be CasADi symbols (the MPC's parametric stage)
+    lateral = barrier.kappa_x * xc[0] ** 2 + barrier.kappa_y * xc[1] ** 2
     if barrier.depth is None:
         h = barrier.r_max**2 - lateral
     else:

@@ -402,6 +402,8 @@ def compiled_once(key, build, *, verbose: bool = False) -> tuple[ca.Function, di
     if hit is not None:
         return hit[0], {**hit[1], "cached": True, "build_s": 0.0}
     fn, info = compiled(build(), verbose=verbose)
+    if info.get("interpreted"):  # not kept: a later call, with a compiler or a filled cache, gets the library
+        return fn, info
     if len(_LOADED) >= _LOADED_MAX:
         _LOADED.pop(next(iter(_LOADED)))
     _LOADED[key] = (fn, dict(info))

@@ -14,6 +14,10 @@ Stage function ``(x[22], u[4], r[19], r_dot[19], s) ->``
     cbf_x
     V, h     the stage cost (ES: clf_cost_scale x the ES-CLF V) and the barrier h
 
+The RTI solver runs the same stage with the configuration's numbers as a sixth input ``p``
+(:func:`parametric_stage_function`, :func:`stage_numbers`), so that one compiled library serves
+every configuration of a vehicle; :func:`stage_function` builds it with the numbers folded in.
+
 ES-HPC-MPC's stage cost is the ES-CLF itself, V(x, r, s) (running cost L = V dt and
 terminal cost V, eq. objective). Its gradient is exact; its Hessian is the Gauss-Newton
 matrix of a residual whose squared norm equals V to second order about zero error
@@ -34,12 +38,13 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import asdict, dataclass, field
+from types import SimpleNamespace
 
 import casadi as ca
 import numpy as np
 
 from eshpc.control.actuators import RotorLimits
-from eshpc.control.lyapunov import ClfGains, LoopBandwidths, clf_expressions, clf_gains_for
+from eshpc.control.lyapunov import ClfGains, LoopBandwidths, bound_matrices, clf_expressions, clf_gains_for
 from eshpc.model.dynamics import dynamics_expr
 from eshpc.model.integrators import rk4
 from eshpc.params import SystemParams
@@ -47,7 +52,8 @@ from eshpc.control.perception import PerceptionBarrier, barrier_expressions, def
 from eshpc.model.so3 import attitude_errors, quat_to_rot
 from eshpc.state import NR, NU, NX, X
 
-__all__ = ["MpcConfig", "BaselineWeights", "stage_function", "stage_parts", "STAGE_OUTPUTS"]
+__all__ = ["MpcConfig", "BaselineWeights", "stage_function", "stage_parts", "stage_numbers", "stage_key",
+           "parametric_stage_function", "STAGE_OUTPUTS"]
 
 #: outputs of the stage function, in order: next state, its Jacobians, cost gradient and Gauss-Newton
 #: Hessian, the CLF and CBF rows with their Jacobians, the CLF value V and the barrier h
@@ -141,41 +147,164 @@ def _default_mpc_gains() -> ClfGains:
     return clf_gains_for(LoopBandwidths(), SystemParams())
 
 
-def _chol2(M):
-    return np.linalg.cholesky(np.asarray(M, float))
+def _sqrt(v):
+    """sqrt of a number (folded now) or of a CasADi symbol (computed in the stage)."""
+    return math.sqrt(v) if isinstance(v, (int, float)) else ca.sqrt(v)
 
 
-def _es_cost(params, cfg, x, r, s):
-    """V (exact) and the Gauss-Newton residual whose ``|.|^2 / 2`` matches V to second order."""
-    g = cfg.gains
-    ex = clf_expressions(params, g, x, r, s, cfg.eps_norm)
-    w = math.sqrt(cfg.clf_cost_scale)
-    L1 = _chol2([[g.k_q, g.c_1], [g.c_1, params.m_Q]]).T
-    L3 = _chol2([[g.k_l, g.c_3], [g.c_3, params.m_L]]).T
-    Jm = np.asarray(params.J)
-    P2 = np.block([[g.k_R * np.eye(3), g.c_2 * np.eye(3)], [g.c_2 * np.eye(3), Jm]])
-    L2 = np.linalg.cholesky(P2).T
+def _chol_upper(M: list) -> list:
+    """The upper-triangular U with U^T U = M of a symmetric positive definite M given as nested
+    lists of numbers or CasADi scalars (Cholesky-Banachiewicz): the same formula for a stage built
+    on its configuration's numbers and for the parametric stage, where they are symbols. Zero
+    entries that are Python numbers stay structural zeros."""
+    n = len(M)
+    U = [[0.0] * n for _ in range(n)]
+    for i in range(n):
+        U[i][i] = _sqrt(M[i][i] - sum(U[k][i] * U[k][i] for k in range(i)))
+        for j in range(i + 1, n):
+            U[i][j] = (M[i][j] - sum(U[k][i] * U[k][j] for k in range(i))) / U[i][i]
+    return U
+
+
+def _pair_residual(U: list, a, b):
+    """``U [a; b]`` for a 2 x 2 upper-triangular U acting on two 3-vectors (the factor of the
+    block ``[[k, c], [c, m]]`` kron I3 of a translational V block)."""
+    return ca.vertcat(U[0][0] * a + U[0][1] * b, U[1][1] * b)
+
+
+def _es_cost(params, gains, W, scale, eps, x, r, s):
+    """V (exact, times ``scale``) and the Gauss-Newton residual whose ``|.|^2 / 2`` matches it to
+    second order: the error vectors of each V block weighted by the Cholesky factor of the block's
+    quadratic form (k, c, m of V_xQ and V_xL; k_R, c_2, J of V_q with Psi -> |e_R|^2 / 2)."""
+    g = gains
+    ex = clf_expressions(params, g, x, r, s, eps, W=W)
+    w = _sqrt(scale)
+    U1 = _chol_upper([[g.k_q, g.c_1], [g.c_1, params.m_Q]])
+    U3 = _chol_upper([[g.k_l, g.c_3], [g.c_3, params.m_L]])
+    J = [[float(v) for v in row] for row in np.asarray(params.J, float)]
+    P2 = [[g.k_R if i == j else 0.0 for j in range(3)] + [g.c_2 if i == j else 0.0 for j in range(3)] for i in range(3)]
+    P2 += [[g.c_2 if i == j else 0.0 for j in range(3)] + J[i] for i in range(3)]
+    U2 = _chol_upper(P2)
+    e2 = ca.vertcat(ex["e_R"], ex["e_w"])
+    res2 = ca.vertcat(*[sum(U2[i][j] * e2[j] for j in range(i, 6)) for i in range(6)])
     res = w * ca.vertcat(
-        ca.mtimes(ca.DM(np.kron(L1, np.eye(3))), ca.vertcat(ex["e_xQ"], ex["e_vQ"])),
-        ca.mtimes(ca.DM(L2), ca.vertcat(ex["e_R"], ex["e_w"])),
-        s * ca.mtimes(ca.DM(np.kron(L3, np.eye(3))), ca.vertcat(ex["e_xL"], ex["e_vL"])),
+        _pair_residual(U1, ex["e_xQ"], ex["e_vQ"]),
+        res2,
+        s * _pair_residual(U3, ex["e_xL"], ex["e_vL"]),
     )
-    return cfg.clf_cost_scale * ex["V"], res, ex
+    return scale * ex["V"], res, ex
 
 
-def _baseline_residual(params, cfg, x, r, s):
-    w = cfg.baseline
+def _baseline_residual(params, w, x, r, s):
+    """The baseline's least-squares residual; ``w`` its weights (numbers or symbols)."""
     e_R, e_w = attitude_errors(quat_to_rot(x[X.q]), quat_to_rot(r[X.q]), x[X.omega], r[X.omega])
-    sq = np.sqrt
+    att = ca.vertcat(_sqrt(w.attitude_x), _sqrt(w.attitude_y), _sqrt(w.attitude_z))
     return ca.vertcat(
-        s * sq(w.payload_position) * (x[X.xL] - r[X.xL]),
-        s * sq(w.payload_velocity) * (x[X.vL] - r[X.vL]),
-        (1 - s) * sq(w.quad_position) * (x[X.xQ] - r[X.xQ]),
-        (1 - s) * sq(w.quad_velocity) * (x[X.vQ] - r[X.vQ]),
-        ca.DM(np.sqrt(w.attitude)) * e_R,
-        sq(w.omega) * e_w,
-        sq(w.perception) * x[X.xLC][0:2],
+        s * _sqrt(w.payload_position) * (x[X.xL] - r[X.xL]),
+        s * _sqrt(w.payload_velocity) * (x[X.vL] - r[X.vL]),
+        (1 - s) * _sqrt(w.quad_position) * (x[X.xQ] - r[X.xQ]),
+        (1 - s) * _sqrt(w.quad_velocity) * (x[X.vQ] - r[X.vQ]),
+        att * e_R,
+        _sqrt(w.omega) * e_w,
+        _sqrt(w.perception) * x[X.xLC][0:2],
     )
+
+
+_BARRIER_NUMBERS = ("r_max", "kappa_x", "kappa_y", "alpha")  # and "depth" for the visibility cone
+_GAIN_NUMBERS = ("k_q", "c_1", "k_R", "c_2", "k_l", "c_3")
+_DECAY_NUMBERS = tuple(f"{b}_{ij}" for b in ("W1", "W2", "W3") for ij in ("00", "01", "11"))
+_BASELINE_NUMBERS = ("payload_position", "payload_velocity", "quad_position", "quad_velocity",
+                     "attitude_x", "attitude_y", "attitude_z", "omega", "perception")
+
+
+def _check_kind(kind: str) -> None:
+    if kind not in ("es-hpc-mpc", "baseline"):
+        raise ValueError(f"unknown MPC kind {kind!r}; valid: es-hpc-mpc, baseline")
+
+
+def stage_numbers(params: SystemParams, cfg: MpcConfig, kind: str) -> dict[str, float]:
+    """The numbers of ``cfg`` a stage of ``kind`` depends on, by name, in the order of the
+    parametric stage's input ``p`` (:func:`parametric_stage_function`): the step dt, the
+    barrier's r_max, kappa_x, kappa_y, alpha (and depth), and for ES-HPC-MPC the ES-CLF gains,
+    the entries of its decay matrices W1..W3 (:func:`eshpc.control.lyapunov.bound_matrices`), the
+    cost scale and gamma; for the baseline its weights. Everything else a stage depends on is
+    :func:`stage_key`."""
+    _check_kind(kind)
+    bar = cfg.resolved_barrier(params)
+    d = {"dt": float(cfg.dt), **{k: float(getattr(bar, k)) for k in _BARRIER_NUMBERS}}
+    if bar.depth is not None:
+        d["depth"] = float(bar.depth)
+    if kind == "es-hpc-mpc":
+        d.update({k: float(getattr(cfg.gains, k)) for k in _GAIN_NUMBERS})
+        W = bound_matrices(cfg.gains, params)
+        for b in ("W1", "W2", "W3"):
+            d[f"{b}_00"], d[f"{b}_01"], d[f"{b}_11"] = (float(W[b][0, 0]), float(W[b][0, 1]), float(W[b][1, 1]))
+        d["clf_cost_scale"] = float(cfg.clf_cost_scale)
+        d["decay_gamma"] = float(cfg.decay_gamma)
+    else:
+        w = cfg.baseline
+        d.update(payload_position=float(w.payload_position), payload_velocity=float(w.payload_velocity),
+                 quad_position=float(w.quad_position), quad_velocity=float(w.quad_velocity),
+                 attitude_x=float(w.attitude[0]), attitude_y=float(w.attitude[1]), attitude_z=float(w.attitude[2]),
+                 omega=float(w.omega), perception=float(w.perception))
+    return d
+
+
+def stage_key(params: SystemParams, cfg: MpcConfig, kind: str) -> tuple:
+    """What a stage of ``kind`` depends on besides :func:`stage_numbers`: the vehicle, the kind,
+    the smoothing eps of the CLF's norms (it selects a formula) and whether the barrier is the
+    visibility cone or the cylinder. Configurations with the same key share one parametric stage
+    (one compiled library)."""
+    _check_kind(kind)
+    return params, kind, float(cfg.eps_norm), cfg.resolved_barrier(params).depth is not None
+
+
+def _stage_outputs(params: SystemParams, kind: str, eps: float, n, x, u, r, rd, s) -> list:
+    """The stage's outputs (``STAGE_OUTPUTS``) from the numbers ``n`` (name -> number or symbol,
+    the names of :func:`stage_numbers`): the one body behind :func:`stage_function` and
+    :func:`parametric_stage_function`. It reads no configuration, only ``n``, so that what it
+    depends on is exactly :func:`stage_key` and :func:`stage_numbers`."""
+    xn = rk4(lambda y: dynamics_expr(params, y, u, s), x, n["dt"])
+    A = ca.jacobian(xn, x)
+    B = ca.jacobian(xn, u)
+    xdot = dynamics_expr(params, x, u, s)
+    barrier = SimpleNamespace(**{k: n[k] for k in _BARRIER_NUMBERS}, depth=n.get("depth"))
+    bar = barrier_expressions(params, barrier, x, u, s, xdot)
+    h, cbf = bar["h"], bar["cbf"]
+    if kind == "es-hpc-mpc":
+        gains = SimpleNamespace(**{k: n[k] for k in _GAIN_NUMBERS})
+        W = {b: _Sym2(n[f"{b}_00"], n[f"{b}_01"], n[f"{b}_11"]) for b in ("W1", "W2", "W3")}
+        V, res, ex = _es_cost(params, gains, W, n["clf_cost_scale"], eps, x, r, s)
+        Jr = ca.jacobian(res, x)
+        g = ca.jacobian(V, x).T
+        H = ca.mtimes(Jr.T, Jr)
+        # the row uses V itself, not the scaled cost: the decay demanded is independent of the scale
+        Vdot = ca.mtimes(ca.jacobian(ex["V"], x), xdot) + ca.mtimes(ca.jacobian(ex["V"], r), rd)
+        clf = Vdot + n["decay_gamma"] * ex["zWz"]
+    else:
+        res = _baseline_residual(params, SimpleNamespace(**{k: n[k] for k in _BASELINE_NUMBERS}), x, r, s)
+        Jr = ca.jacobian(res, x)
+        g = ca.mtimes(Jr.T, res)
+        H = ca.mtimes(Jr.T, Jr)
+        V = 0.5 * ca.dot(res, res)
+        clf = ca.SX(0)
+    # dense outputs: the solver reads them through a raw buffer, entry by entry
+    return [ca.densify(o) for o in (xn, A, B, g, H, clf, ca.jacobian(clf, x), ca.jacobian(clf, u), cbf,
+                                    ca.jacobian(cbf, x), V, h)]
+
+
+class _Sym2:
+    """A symmetric 2 x 2 matrix read as ``M[i, j]`` (the decay matrices in ``|z|^2_W``)."""
+
+    def __init__(self, a, b, c):
+        self._m = ((a, b), (b, c))
+
+    def __getitem__(self, ij):
+        return self._m[ij[0]][ij[1]]
+
+
+def _stage_symbols():
+    return (ca.SX.sym("x", NX), ca.SX.sym("u", NU), ca.SX.sym("r", NR), ca.SX.sym("r_dot", NR), ca.SX.sym("s"))
 
 
 @functools.lru_cache(maxsize=16)
@@ -197,37 +326,29 @@ def stage_parts(params: SystemParams, cfg: MpcConfig, kind: str) -> ca.Function:
 
 @functools.lru_cache(maxsize=16)
 def stage_function(params: SystemParams, cfg: MpcConfig, kind: str) -> ca.Function:
-    """The stage Function for ``kind`` 'es-hpc-mpc' or 'baseline' (see module doc)."""
-    if kind not in ("es-hpc-mpc", "baseline"):
-        raise ValueError(f"unknown MPC kind {kind!r}; valid: es-hpc-mpc, baseline")
-    x = ca.SX.sym("x", NX)
-    u = ca.SX.sym("u", NU)
-    r = ca.SX.sym("r", NR)
-    rd = ca.SX.sym("r_dot", NR)
-    s = ca.SX.sym("s")
-    xn = rk4(lambda y: dynamics_expr(params, y, u, s), x, cfg.dt)
-    A = ca.jacobian(xn, x)
-    B = ca.jacobian(xn, u)
-    xdot = dynamics_expr(params, x, u, s)
-    bar = barrier_expressions(params, cfg.resolved_barrier(params), x, u, s, xdot)
-    h, cbf = bar["h"], bar["cbf"]
-    if kind == "es-hpc-mpc":
-        V, res, ex = _es_cost(params, cfg, x, r, s)
-        Jr = ca.jacobian(res, x)
-        g = ca.jacobian(V, x).T
-        H = ca.mtimes(Jr.T, Jr)
-        # the row uses V itself, not the scaled cost: the decay demanded is independent of the scale
-        Vdot = ca.mtimes(ca.jacobian(ex["V"], x), xdot) + ca.mtimes(ca.jacobian(ex["V"], r), rd)
-        clf = Vdot + cfg.decay_gamma * ex["zWz"]
-    else:
-        res = _baseline_residual(params, cfg, x, r, s)
-        Jr = ca.jacobian(res, x)
-        g = ca.mtimes(Jr.T, res)
-        H = ca.mtimes(Jr.T, Jr)
-        V = 0.5 * ca.dot(res, res)
-        clf = ca.SX(0)
-    # dense outputs: the solver reads them through a raw buffer, entry by entry
-    outs = [ca.densify(o) for o in (xn, A, B, g, H, clf, ca.jacobian(clf, x), ca.jacobian(clf, u), cbf,
-                                    ca.jacobian(cbf, x), V, h)]
+    """The stage Function ``(x, u, r, r_dot, s) -> STAGE_OUTPUTS`` of ``kind`` 'es-hpc-mpc' or
+    'baseline' with ``cfg``'s numbers built in (see module doc): what the book's pages inspect and
+    the converged solve uses. The RTI solver runs :func:`parametric_stage_function` instead, the
+    same body with the numbers as an input."""
+    _check_kind(kind)
+    key = stage_key(params, cfg, kind)
+    x, u, r, rd, s = _stage_symbols()
+    outs = _stage_outputs(params, kind, key[2], stage_numbers(params, cfg, kind), x, u, r, rd, s)
     name = "eshpc_stage_" + kind.replace("-", "_")
     return ca.Function(name, [x, u, r, rd, s], outs, ["x", "u", "r", "r_dot", "s"], STAGE_OUTPUTS)
+
+
+@functools.lru_cache(maxsize=16)
+def parametric_stage_function(key: tuple, names: tuple) -> ca.Function:
+    """``(x, u, r, r_dot, s, p) -> STAGE_OUTPUTS``: the stage of :func:`stage_key` ``key`` with
+    the numbers ``names`` (those of :func:`stage_numbers`, in order) as the input ``p``. One
+    Function, hence one compiled library, serves every configuration of the key: the horizon
+    sweeps, ablation variants and every trial of a tuning study, which change only numbers,
+    compile nothing new."""
+    params, kind, eps, _cone = key
+    syms = {k: ca.SX.sym(k) for k in names}
+    x, u, r, rd, s = _stage_symbols()
+    outs = _stage_outputs(params, kind, eps, syms, x, u, r, rd, s)
+    p = ca.vertcat(*syms.values())
+    name = "eshpc_pstage_" + kind.replace("-", "_")
+    return ca.Function(name, [x, u, r, rd, s, p], outs, ["x", "u", "r", "r_dot", "s", "p"], STAGE_OUTPUTS)

@@ -36,7 +36,7 @@ from threadpoolctl import ThreadpoolController
 from eshpc.params import SystemParams
 from eshpc.state import NR, NU, NX, X
 from eshpc.model.codegen import compiled_kernel, compiled_once
-from eshpc.control.mpc.ocp import MpcConfig, stage_function
+from eshpc.control.mpc.ocp import MpcConfig, parametric_stage_function, stage_key, stage_numbers
 
 __all__ = ["RtiSolver", "QpFailure", "ACTIVE_SLACK_TOL", "condensing_path"]
 
@@ -76,24 +76,28 @@ class _OneBlasThread:
         return False
 
 
-_MAPPED: dict = {}  # stage key -> (the loaded stage Function, its map over the N + 1 nodes)
+_MAPPED: dict = {}  # (stage key, numbers' names, N) -> (the loaded stage Function, its map over the N + 1 nodes)
 
 
 def _compiled_stages(params: SystemParams, cfg: MpcConfig, kind: str, verbose: bool) -> tuple:
-    """The N + 1 stage linearisations as one Function: the compiled stage (one library per stage
-    Function, loaded once per process by :func:`eshpc.model.codegen.compiled_once`) mapped over
-    the nodes. The library holds one stage, not the map: a horizon only says how many times it
-    is called (CasADi's map loop costs microseconds a step), so configurations that differ only
-    in N, the weights outside the stage or the slack penalties share one library instead of
-    compiling another (each costs seconds of the C compiler)."""
-    stage, info = compiled_once(("rti-stage", params, cfg, kind), lambda: stage_function(params, cfg, kind),
+    """The N + 1 stage linearisations as one Function of ``(X, U, R, RD, S, P)``: the compiled
+    parametric stage (:func:`eshpc.control.mpc.ocp.parametric_stage_function`, one library per
+    vehicle, kind and barrier shape, loaded once per process by
+    :func:`eshpc.model.codegen.compiled_once`) mapped over the nodes, P its numbers at every node.
+    The library holds one stage with the configuration's numbers as an input, not the map: a
+    horizon only says how many times it is called (CasADi's map loop costs microseconds a step),
+    and the gains, weights, barrier and step are only numbers, so the horizon sweeps, the
+    ablation variants and every trial of a tuning study share one library instead of compiling
+    another (each costs seconds of the C compiler)."""
+    key, names = stage_key(params, cfg, kind), tuple(stage_numbers(params, cfg, kind))
+    stage, info = compiled_once(("rti-stage", key, names), lambda: parametric_stage_function(key, names),
                                 verbose=verbose)
-    key = ("rti-stage", params, cfg, kind)  # cfg holds N
-    hit = _MAPPED.get(key)
+    mkey = (key, names, cfg.N)
+    hit = _MAPPED.get(mkey)
     if hit is None or hit[0] is not stage:  # a stage loaded again (forget_compiled) gets a new map
         if len(_MAPPED) >= 64:
             _MAPPED.pop(next(iter(_MAPPED)))
-        hit = _MAPPED[key] = (stage, stage.map(cfg.N + 1, "serial"))
+        hit = _MAPPED[mkey] = (stage, stage.map(cfg.N + 1, "serial"))
     return hit[1], info
 
 
@@ -141,6 +145,7 @@ class RtiSolver:
         # preallocated buffers, in CasADi's column-major layout (C-order transposes)
         n1 = N + 1
         self._in = [np.zeros((n1, NX)), np.zeros((n1, NU)), np.zeros((n1, NR)), np.zeros((n1, NR)), np.zeros(n1)]
+        self._in.append(np.tile(np.fromiter(stage_numbers(params, cfg, kind).values(), float), (n1, 1)))
         shapes = [(n1, NX), (n1 * NX, NX), (n1 * NU, NX), (n1, NX), (n1 * NX, NX), (n1,), (n1 * NX,), (n1 * NU,),
                   (n1,), (n1 * NX,), (n1,), (n1,)]
         self._out = [np.zeros(sh) for sh in shapes]

@@ -29,6 +29,9 @@ def solved(request, params, ref, tmp_path_factory):
     x[X.vL] += [0.3, -0.2, -0.3]
     ipopt = cls(params, ref, CFG, solver="ipopt", verbose=False, tol=1e-10)
     u_ipopt = ipopt(T0, x, 1)
+    from eshpc.model.codegen import forget_compiled
+
+    forget_compiled()  # as in a new process: a stage loaded by an earlier test would be used instead
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("CC", "no-such-compiler-eshpc")
         mp.setenv("ESHPC_CACHE", str(tmp_path_factory.mktemp("empty-cache")))

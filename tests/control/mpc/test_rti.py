@@ -7,6 +7,7 @@ import pytest
 import eshpc
 from eshpc.control.mpc import EsHpcMpc, MpcConfig
 from eshpc.control.mpc.ocp import STAGE_OUTPUTS
+from eshpc.control.perception import default_barrier
 
 
 def _clarabel(H, f, A, bu, bl):
@@ -130,37 +131,83 @@ def test_warm_started_qps_at_n40_agree_with_clarabel(params, ref):
     _assert_clarabel_agrees(_flight_qps(c, 1.5, push_start=0.5)[60::25])
 
 
+def _stage_points(params, n, seed):
+    rng = np.random.default_rng(seed)
+    x = np.tile(eshpc.hover_state(params), (n, 1)) + 0.05 * rng.normal(size=(n, 22))
+    x[:, 12:16] /= np.linalg.norm(x[:, 12:16], axis=1)[:, None]
+    u = rng.normal(size=(n, 4))
+    r, rd = x[:, :19] + 0.01, 0.1 * rng.normal(size=(n, 19))
+    return x, u, r, rd, np.ones(n)
+
+
+def _other_numbers(kind):
+    """A configuration whose every stage number differs from the default's."""
+    from dataclasses import replace
+    from eshpc.control.lyapunov import ClfGains, derive_gains
+    from eshpc.control.mpc.ocp import BaselineWeights
+    bar = replace(default_barrier(eshpc.SystemParams()), alpha=13.0, r_max=0.41, kappa_x=1.3, kappa_y=0.8)
+    if kind == "es-hpc-mpc":
+        return MpcConfig(N=8, dt=0.04, gains=derive_gains(eshpc.SystemParams(), c_1=0.7, c_2=0.04, c_3=1.5, margin=2.0),
+                         clf_cost_scale=7.0, decay_gamma=0.6, barrier=bar, input_weight=(1.0, 100.0, 100.0, 100.0))
+    return MpcConfig(N=8, dt=0.04, barrier=bar, baseline=BaselineWeights(
+        payload_position=70.0, payload_velocity=11.0, quad_position=130.0, quad_velocity=3.0,
+        attitude=(40.0, 45.0, 90.0), omega=0.3, perception=20.0))
+
+
 @pytest.mark.slow
-def test_compiled_stages_are_cached_on_disk_and_loaded_once_per_process(params, ref, tmp_path, monkeypatch):
+@pytest.mark.parametrize("kind", ["es-hpc-mpc", "baseline"])
+def test_compiled_stages_are_cached_on_disk_and_loaded_once_per_process(params, ref, tmp_path, monkeypatch, kind):
     monkeypatch.setenv("ESHPC_CACHE", str(tmp_path))
-    from eshpc.control.mpc import rti
+    from eshpc.control.mpc import BaselineMpc, rti
+    from eshpc.control.mpc.ocp import stage_function
     from eshpc.model.codegen import forget_compiled
-    rti.stage_function.cache_clear()
+    Ctl = EsHpcMpc if kind == "es-hpc-mpc" else BaselineMpc
+    rti.parametric_stage_function.cache_clear()
     forget_compiled()
-    a = EsHpcMpc(params, ref, MpcConfig(N=5), verbose=False)
+    a = Ctl(params, ref, MpcConfig(N=5), verbose=False)
     forget_compiled()  # a new process: only the disk cache is left
-    b = EsHpcMpc(params, ref, MpcConfig(N=5), verbose=False)
-    c = EsHpcMpc(params, ref, MpcConfig(N=5), verbose=False)  # same process: the loaded library
+    b = Ctl(params, ref, MpcConfig(N=5), verbose=False)
+    c = Ctl(params, ref, MpcConfig(N=5), verbose=False)  # same process: the loaded library
     assert not a.solver.build_info["cached"] and b.solver.build_info["cached"] and c.solver.build_info["cached"]
     assert c.solver._fn is b.solver._fn and a.solver._fn is not b.solver._fn
-    assert len(list(tmp_path.glob("*eshpc_stage_*.so"))) == 1
-    # another horizon and other weights outside the stage: the same library, called at 9 nodes
-    d = EsHpcMpc(params, ref, MpcConfig(N=8, input_weight=(1.0, 100.0, 100.0, 100.0)), verbose=False)
-    assert d.solver.build_info["cached"] and len(list(tmp_path.glob("*eshpc_stage_*.so"))) == 1
-    # and what it computes at each node is the stage Function's own (interpreted) value
-    rng = np.random.default_rng(1)
-    x = np.tile(eshpc.hover_state(params), (9, 1)) + 0.05 * rng.normal(size=(9, 22))
-    u = rng.normal(size=(9, 4))
-    r, rd = x[:, :19] + 0.01, 0.1 * rng.normal(size=(9, 19))
-    s = np.ones(9)
-    mapped = d.solver._fn(x.T, u.T, r.T, rd.T, s[None, :])
-    stage = rti.stage_function(params, d.cfg, "es-hpc-mpc")
+    assert len(list(tmp_path.glob("*eshpc_pstage_*.so"))) == 1
+    # another horizon and other numbers everywhere (step, gains, cost scale, gamma, barrier,
+    # weights): the same library, called at 9 nodes with the other numbers
+    d = Ctl(params, ref, _other_numbers(kind), verbose=False)
+    assert d.solver.build_info["cached"] and len(list(tmp_path.glob("*eshpc_pstage_*.so"))) == 1
+    # and what it computes at each node is that of the stage built with those numbers folded in
+    # as constants (interpreted, not through the parameter input): the numbers reach their places
+    x, u, r, rd, s = _stage_points(params, 9, 1)
+    mapped = d.solver._fn(x.T, u.T, r.T, rd.T, s[None, :], d.solver._in[5].T)
+    stage = stage_function(params, d.cfg, kind)
     for k in range(9):
         own = stage(x[k], u[k], r[k], rd[k], s[k])
         for name, m, o in zip(STAGE_OUTPUTS, mapped, own):
             cols = np.asarray(o).shape[1]
             got = np.asarray(m)[:, k * cols:(k + 1) * cols]
             assert np.allclose(got, np.asarray(o), rtol=1e-10, atol=1e-10), name
+
+
+@pytest.mark.parametrize("kind", ["es-hpc-mpc", "baseline"])
+def test_every_stage_number_changes_the_stage(params, kind):
+    """Each entry of the parametric stage's input p is read: changing it alone changes an output
+    (a number the stage ignored would let two configurations share a library wrongly)."""
+    from eshpc.control.mpc.ocp import parametric_stage_function, stage_key, stage_numbers
+    cfg = _other_numbers(kind)
+    nums = stage_numbers(params, cfg, kind)
+    F = parametric_stage_function(stage_key(params, cfg, kind), tuple(nums))
+    x, u, r, rd, s = _stage_points(params, 1, 2)
+    x[0, 19:] = (0.1, -0.05, 0.4)  # the payload off the camera's axis: the barrier's numbers all act
+    p0 = np.fromiter(nums.values(), float)
+
+    def outputs(p):  # in both modes: the baseline's quadrotor weights act only when slack
+        return [np.asarray(o) for mode in (0.0, 1.0) for o in F(x[0], u[0], r[0], rd[0], mode, p)]
+
+    base = outputs(p0)
+    for i, name in enumerate(nums):
+        p = p0.copy()
+        p[i] *= 1.1
+        assert any(not np.allclose(o, b, rtol=1e-9, atol=0) for o, b in zip(outputs(p), base)), name
 
 
 @pytest.mark.parametrize("N", [2, 3, 5, 12])
