@@ -389,8 +389,21 @@ def _kernel_library(source: Path, text: bytes, name: str, flags: list, verbose: 
 _KERNELS: dict = {}  # source path -> ctypes.CDLL, this process's loaded kernels
 
 
-_LOADED: dict = {}  # key -> (compiled Function, its build info), this process's libraries
-_LOADED_MAX = 64  # a tuning study builds many MPC configurations: keep the memory bounded
+class BoundedDict(dict):
+    """A dict of at most ``maxsize`` entries: adding one more drops the oldest (insertion order).
+    The in-process caches of built or loaded Functions, which a long study keeps adding to."""
+
+    def __init__(self, maxsize: int):
+        super().__init__()
+        self.maxsize = int(maxsize)
+
+    def __setitem__(self, key, value) -> None:
+        if key not in self and len(self) >= self.maxsize:
+            del self[next(iter(self))]
+        super().__setitem__(key, value)
+
+
+_LOADED = BoundedDict(64)  # key -> (compiled Function, its build info), this process's libraries
 
 
 def compiled_once(key, build, *, verbose: bool = False) -> tuple[ca.Function, dict]:
@@ -404,8 +417,6 @@ def compiled_once(key, build, *, verbose: bool = False) -> tuple[ca.Function, di
     fn, info = compiled(build(), verbose=verbose)
     if info.get("interpreted"):  # not kept: a later call, with a compiler or a filled cache, gets the library
         return fn, info
-    if len(_LOADED) >= _LOADED_MAX:
-        _LOADED.pop(next(iter(_LOADED)))
     _LOADED[key] = (fn, dict(info))
     return fn, info
 

@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING
 import casadi as ca
 import numpy as np
 
-from eshpc.model.codegen import compiled
+from eshpc.model.codegen import BoundedDict, compiled
 from eshpc.params import SystemParams
 from eshpc.model.so3 import rot_to_quat, rot_to_quat_many, vee
 from eshpc.state import NR, NX, X
@@ -192,9 +192,8 @@ def _curve_function(params: SystemParams, trajectory: Trajectory) -> ca.Function
     return ca.Function("flat_reference", {"t": t, **outs}, ["t"], list(outs))
 
 
-#: (params, form) -> the family Function; at most _FAMILIES_MAX entries, the oldest dropped
-_FAMILIES: dict = {}
-_FAMILIES_MAX = 64
+#: (params, form) -> the family Function (the oldest dropped beyond 64)
+_FAMILIES = BoundedDict(64)
 
 
 def _family_function(params: SystemParams, form: tuple, trajectory: Trajectory) -> ca.Function:
@@ -206,8 +205,6 @@ def _family_function(params: SystemParams, form: tuple, trajectory: Trajectory) 
         p = ca.SX.sym("p", len(trajectory.numbers()))
         xL, psi = trajectory.expr_with(t, [p[i] for i in range(p.shape[0])])
         outs = _flat_outputs(params, t, xL, psi)
-        if len(_FAMILIES) >= _FAMILIES_MAX:
-            _FAMILIES.pop(next(iter(_FAMILIES)))
         _FAMILIES[key] = ca.Function("flat_reference_family", {"t": t, "p": p, **outs}, ["t", "p"], list(outs))
     return _FAMILIES[key]
 

@@ -94,3 +94,35 @@ def test_without_a_compiler_the_interpreted_function_is_used(cache, monkeypatch)
         c, info = compiled(fn, verbose=False)
     assert c is fn and info["interpreted"] and not info["cached"]
     assert not cache.exists() or not list(cache.iterdir())
+
+
+def test_compiled_once_keeps_a_library_but_not_an_interpreted_fallback(cache, monkeypatch):
+    """Without a compiler the Function itself is returned and not kept: once a compiler is at
+    hand, the same key gets the library (a stage loaded interpreted by one test, or in a
+    moment without gcc, must not stay interpreted for the rest of the process)."""
+    from eshpc.model.codegen import compiled_once, forget_compiled
+
+    forget_compiled()
+    fn = _function()
+    monkeypatch.setenv("CC", "no-such-compiler-eshpc")
+    with pytest.warns(RuntimeWarning, match="no C compiler"):
+        a, info = compiled_once(("test-fallback",), lambda: fn)
+    assert a is fn and info["interpreted"]
+    monkeypatch.delenv("CC")
+    b, info = compiled_once(("test-fallback",), lambda: fn)
+    assert b is not fn and not info.get("interpreted")
+    c, info = compiled_once(("test-fallback",), lambda: fn)
+    assert c is b and info["cached"]
+
+
+def test_bounded_dict_drops_the_oldest_entry():
+    from eshpc.model.codegen import BoundedDict
+
+    d = BoundedDict(3)
+    for k in "abcd":
+        d[k] = k.upper()
+    assert list(d) == ["b", "c", "d"]
+    d["c"] = "C2"  # replacing an entry drops nothing
+    assert list(d) == ["b", "c", "d"] and d["c"] == "C2"
+    d["e"] = "E"
+    assert list(d) == ["c", "d", "e"]

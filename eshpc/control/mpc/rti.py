@@ -35,7 +35,7 @@ from threadpoolctl import ThreadpoolController
 
 from eshpc.params import SystemParams
 from eshpc.state import NR, NU, NX, X
-from eshpc.model.codegen import compiled_kernel, compiled_once
+from eshpc.model.codegen import BoundedDict, compiled_kernel, compiled_once
 from eshpc.control.mpc.ocp import MpcConfig, parametric_stage_function, stage_key, stage_numbers
 
 __all__ = ["RtiSolver", "QpFailure", "ACTIVE_SLACK_TOL", "condensing_path"]
@@ -76,7 +76,7 @@ class _OneBlasThread:
         return False
 
 
-_MAPPED: dict = {}  # (stage key, numbers' names, N) -> (the loaded stage Function, its map over the N + 1 nodes)
+_MAPPED = BoundedDict(64)  # (stage key, numbers' names, N) -> (the loaded stage Function, its map over the N + 1 nodes)
 
 
 def _compiled_stages(params: SystemParams, cfg: MpcConfig, kind: str, verbose: bool) -> tuple:
@@ -95,8 +95,6 @@ def _compiled_stages(params: SystemParams, cfg: MpcConfig, kind: str, verbose: b
     mkey = (key, names, cfg.N)
     hit = _MAPPED.get(mkey)
     if hit is None or hit[0] is not stage:  # a stage loaded again (forget_compiled) gets a new map
-        if len(_MAPPED) >= 64:
-            _MAPPED.pop(next(iter(_MAPPED)))
         hit = _MAPPED[mkey] = (stage, stage.map(cfg.N + 1, "serial"))
     return hit[1], info
 
