@@ -25,7 +25,12 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet -e ".[book,test]"
 	touch $(STAMP)
 
+# Every kernel, worker and CLI run of a build or a test session imports the package: its bytecode
+# is written once here (where PYTHONDONTWRITEBYTECODE is set, each process would compile it again)
+BYTECODE := $(PY) -m compileall -q eshpc
+
 book: $(STAMP)
+	@$(BYTECODE)
 	ESHPC_BOOK_BUILD=1 $(PY) tools/book_cache.py _build
 	ESHPC_BOOK_BUILD=1 $(PY) tools/pre_execute.py _build
 	ESHPC_BOOK_BUILD=1 $(VENV)/bin/jupyter-book build . --all -W --keep-going
@@ -42,6 +47,7 @@ pdf: $(STAMP)
 	@test -s _build/latex/eshpc.pdf && echo "PDF: _build/latex/eshpc.pdf"
 
 test: $(STAMP)
+	@$(BYTECODE)
 	$(PY) -m pytest -n auto --dist loadgroup --durations=25
 
 clean:
