@@ -431,6 +431,7 @@ def aggregate(results: list[dict]) -> list[dict]:
                      "slack_share": mean_of("slack_share"),
                      "rmse_mean_m": float(rm[ok].mean()) if ok.any() else math.nan,
                      "rmse_std_m": float(rm[ok].std(ddof=1)) if ok.sum() > 1 else 0.0,
+                     "rmse_median_m": float(np.median(rm[ok])) if ok.any() else math.nan,
                      "rmse_ci95": mean_interval(rm[ok]),
                      "violation_rate": float(np.mean(viol)) if viol else math.nan,
                      "violation_ci95": wilson_interval(sum(viol), len(viol)),

@@ -270,9 +270,13 @@ def table1_figure(rows: Iterable[dict[str, Any]]) -> Figure:
     width = 0.8 / (len(controllers) + 2)
     j = 0
     for c in controllers:
-        m = [100 * by.get((s, c), {}).get("rmse_mean_m", np.nan) for s in SCENARIOS]
-        e = [100 * by.get((s, c), {}).get("rmse_std_m", np.nan) for s in SCENARIOS]
-        ax.bar(xs + j * width, m, width, yerr=e, color=COLORS[c], label=f"{c} (this reproduction)", capsize=2)
+        m = np.array([100 * by.get((s, c), {}).get("rmse_mean_m", np.nan) for s in SCENARIOS])
+        e = np.array([100 * by.get((s, c), {}).get("rmse_std_m", np.nan) for s in SCENARIOS])
+        # an RMSE is not negative: a spread wider than the mean (one flight flown away) stops at zero
+        ax.bar(xs + j * width, m, width, yerr=[np.minimum(e, m), e], color=COLORS[c],
+               label=f"{c} (this reproduction)", capsize=2)
+        med = [100 * by.get((s, c), {}).get("rmse_median_m", np.nan) for s in SCENARIOS]
+        ax.plot(xs + j * width, med, "k.", ms=7, label="median over trials" if j == 0 else None)
         v = [100 * by.get((s, c), {}).get("violation_rate", np.nan) for s in SCENARIOS]
         ax2.bar(xs + j * width, v, width, color=COLORS[c], label=c)
         j += 1
@@ -289,7 +293,7 @@ def table1_figure(rows: Iterable[dict[str, Any]]) -> Figure:
         a.grid(alpha=0.3, axis="y")
         a.set_xlabel("scenario")
     ax.set_ylabel("payload position RMSE [cm]")
-    ax.set_title("Table I: tracking (mean $\\pm$ std over trials)")
+    ax.set_title("Table I: tracking (mean $\\pm$ std over trials, dots the median)")
     ax.legend(fontsize=7, ncol=2)
     ax2.set_ylabel("trials with $h(x) < 0$ [%]")
     ax2.set_title("perception violation rate")
