@@ -330,8 +330,7 @@ def stage_function(params: SystemParams, cfg: MpcConfig, kind: str) -> ca.Functi
     'baseline' with ``cfg``'s numbers built in (see module doc): what the book's pages inspect and
     the converged solve uses. The RTI solver runs :func:`parametric_stage_function` instead, the
     same body with the numbers as an input."""
-    _check_kind(kind)
-    key = stage_key(params, cfg, kind)
+    key = stage_key(params, cfg, kind)  # checks the kind
     x, u, r, rd, s = _stage_symbols()
     outs = _stage_outputs(params, kind, key[2], stage_numbers(params, cfg, kind), x, u, r, rd, s)
     name = "eshpc_stage_" + kind.replace("-", "_")

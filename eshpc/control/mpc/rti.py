@@ -79,7 +79,7 @@ class _OneBlasThread:
 _MAPPED = BoundedDict(64)  # (stage key, numbers' names, N) -> (the loaded stage Function, its map over the N + 1 nodes)
 
 
-def _compiled_stages(params: SystemParams, cfg: MpcConfig, kind: str, verbose: bool) -> tuple:
+def _compiled_stages(params: SystemParams, cfg: MpcConfig, kind: str, names: tuple, verbose: bool) -> tuple:
     """The N + 1 stage linearisations as one Function of ``(X, U, R, RD, S, P)``: the compiled
     parametric stage (:func:`eshpc.control.mpc.ocp.parametric_stage_function`, one library per
     vehicle, kind and barrier shape, loaded once per process by
@@ -88,8 +88,8 @@ def _compiled_stages(params: SystemParams, cfg: MpcConfig, kind: str, verbose: b
     horizon only says how many times it is called (CasADi's map loop costs microseconds a step),
     and the gains, weights, barrier and step are only numbers, so the horizon sweeps, the
     ablation variants and every trial of a tuning study share one library instead of compiling
-    another (each costs seconds of the C compiler)."""
-    key, names = stage_key(params, cfg, kind), tuple(stage_numbers(params, cfg, kind))
+    another (each costs seconds of the C compiler). ``names``: those of :func:`stage_numbers`."""
+    key = stage_key(params, cfg, kind)
     stage, info = compiled_once(("rti-stage", key, names), lambda: parametric_stage_function(key, names),
                                 verbose=verbose)
     mkey = (key, names, cfg.N)
@@ -134,7 +134,8 @@ class RtiSolver:
         self.constrain_clf = (kind == "es-hpc-mpc") if constrain_clf is None else constrain_clf
         self.constrain_cbf = (kind == "es-hpc-mpc") if constrain_cbf is None else constrain_cbf
         start = time.perf_counter()
-        self._fn, self.build_info = _compiled_stages(params, cfg, kind, verbose)
+        numbers = stage_numbers(params, cfg, kind)  # the decay matrices' eigenvalues: computed once
+        self._fn, self.build_info = _compiled_stages(params, cfg, kind, tuple(numbers), verbose)
         self.build_info["startup_s"] = time.perf_counter() - start
         N = cfg.N
         self.nw = NU * N + 2 * N
@@ -143,7 +144,7 @@ class RtiSolver:
         # preallocated buffers, in CasADi's column-major layout (C-order transposes)
         n1 = N + 1
         self._in = [np.zeros((n1, NX)), np.zeros((n1, NU)), np.zeros((n1, NR)), np.zeros((n1, NR)), np.zeros(n1)]
-        self._in.append(np.tile(np.fromiter(stage_numbers(params, cfg, kind).values(), float), (n1, 1)))
+        self._in.append(np.tile(np.fromiter(numbers.values(), float), (n1, 1)))
         shapes = [(n1, NX), (n1 * NX, NX), (n1 * NU, NX), (n1, NX), (n1 * NX, NX), (n1,), (n1 * NX,), (n1 * NU,),
                   (n1,), (n1 * NX,), (n1,), (n1,)]
         self._out = [np.zeros(sh) for sh in shapes]
