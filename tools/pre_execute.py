@@ -42,6 +42,7 @@ for _p in (ROOT / "tools", ROOT):  # the sibling tools, and the repository's esh
     if str(_p) not in sys.path:
         sys.path.insert(0, str(_p))
 from check_book import is_notebook, toc_files  # noqa: E402
+from kernels import IpcKernelManager  # noqa: E402
 from page_times import RUN_LOG, RUN_LOG_FORMAT  # noqa: E402  (the log's reader owns its name and format)
 
 #: page -> pages whose output it reads while it executes (it starts after they finished)
@@ -95,19 +96,13 @@ def _execute(page: str, root: Path, settings: dict):
     from jupyter_cache.executors.utils import single_nb_execution
 
     src = root / f"{page}.md"
-    for attempt in range(3):
-        nb = read_page(src)
-        try:
-            result = single_nb_execution(nb, cwd=str(src.parent), timeout=settings["timeout"],
-                                         allow_errors=settings["allow_errors"], meta_override=True)
-        except RuntimeError as exc:
-            # a kernel that dies before it answers (kernels started at once, here and in another
-            # process, can be handed the same free port) never ran a cell: start another one
-            if "before replying to kernel_info" not in str(exc) or attempt == 2:
-                raise
-        else:
-            return src, nb, result
-    raise AssertionError("unreachable")
+    nb = read_page(src)
+    # Unix-socket kernels (tools/kernels.py): kernels started at once, here and in another
+    # process, are never handed the same free TCP port
+    result = single_nb_execution(nb, cwd=str(src.parent), timeout=settings["timeout"],
+                                 allow_errors=settings["allow_errors"], meta_override=True,
+                                 kernel_manager_class=IpcKernelManager)
+    return src, nb, result
 
 
 def run(build: Path, jobs: int, root: Path = ROOT, log=print) -> list[str]:

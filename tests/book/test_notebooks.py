@@ -21,19 +21,13 @@ def _execute(name: str, nb, workdir: Path, env: dict) -> str | None:
 
     import copy
 
-    for attempt in range(3):
-        try:
-            NotebookClient(copy.deepcopy(nb), timeout=900, kernel_name="python3",
-                           resources={"metadata": {"path": str(workdir)}}).execute(env=env)
-        except CellExecutionError as exc:
-            return f"{name}: {str(exc)[-1500:]}"
-        except RuntimeError as exc:
-            # a kernel that dies before it answers (two kernels of this session started at once
-            # can be handed the same free port) never ran a cell: start another one
-            if "before replying to kernel_info" not in str(exc) or attempt == 2:
-                raise
-        else:
-            return None
+    kernels = load_tool("kernels")  # Unix-socket kernels: two started at once never share a port
+    try:
+        NotebookClient(copy.deepcopy(nb), timeout=900, kernel_name="python3",
+                       kernel_manager_class=kernels.IpcKernelManager,
+                       resources={"metadata": {"path": str(workdir)}}).execute(env=env)
+    except CellExecutionError as exc:
+        return f"{name}: {str(exc)[-1500:]}"
     return None
 
 

@@ -130,29 +130,18 @@ def test_page_times_say_one_at_a_time_unless_one_logged_run_made_exactly_these_t
     assert page_times._parallel_run({"jobs": "x", "wall_s": 1, "pages": log["pages"]}, pages) == (None, None)
 
 
-def test_a_kernel_that_dies_before_answering_is_started_again(tmp_path, monkeypatch):
-    """Kernels started at once can be handed the same free port and die before they answer: such a
-    page (no cell ran) is executed again in a new kernel; any other error is not retried."""
-    import jupyter_cache.executors.utils as utils
-
-    (tmp_path / "p.md").write_text(HEAD.format(title="p", code="x = 1"))
-    calls = []
-
-    def flaky(nb, **kw):
-        calls.append(kw["cwd"])
-        if len(calls) == 1:
-            raise RuntimeError("Kernel died before replying to kernel_info")
-        return "ran"
-
-    monkeypatch.setattr(utils, "single_nb_execution", flaky)
-    src, nb, result = pre_execute._execute("p", tmp_path, {"timeout": 10, "allow_errors": False})
-    assert result == "ran" and len(calls) == 2 and src == tmp_path / "p.md"
-
-    def broken(nb, **kw):
-        calls.append(kw["cwd"])
-        raise RuntimeError("something else")
-
-    monkeypatch.setattr(utils, "single_nb_execution", broken)
-    with pytest.raises(RuntimeError, match="something else"):
-        pre_execute._execute("p", tmp_path, {"timeout": 10, "allow_errors": False})
-    assert len(calls) == 3
+def test_pages_run_in_unix_socket_kernels(tmp_path):
+    """Kernels started at once (here and in another process) were once handed the same free TCP
+    port, and one died before it answered: the pages now run in kernels that listen on Unix
+    sockets (``tools/kernels.py``), which the page itself can see in its connection file."""
+    code = textwrap.dedent("""\
+        import json, os
+        from ipykernel import get_connection_file
+        info = json.load(open(get_connection_file()))
+        assert info["transport"] == "ipc", info["transport"]
+        print("sockets in", os.path.dirname(info["ip"]))""")
+    (tmp_path / "p.md").write_text(HEAD.format(title="p", code=code))
+    src, nb, result = pre_execute._execute("p", tmp_path, {"timeout": 60, "allow_errors": False})
+    assert result.err is None, result.exc_string
+    out = next(c for c in nb.cells if c.cell_type == "code").outputs[0]["text"]
+    assert out.startswith("sockets in") and "eshpc-kernels-" in out

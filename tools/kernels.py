@@ -1,0 +1,52 @@
+"""The kernel manager that the book's own executions use (``tools/pre_execute.py`` and the
+downloaded-notebook test): a kernel that talks over Unix sockets in a private folder, not TCP.
+
+Why. A TCP kernel's five ports are chosen by binding port 0 and letting it go; the kernel binds
+them a moment later. Kernels started at once in two processes (``make test`` runs the book build
+and the notebook test side by side, each starting two) can be handed the same free port, and the
+kernel that loses dies during start-up: CI failed so once after 7 minutes ("Kernel didn't respond
+in 60 seconds"). Unix sockets need no ports, so there is nothing to race for. They also listen on
+no network at all, and they live in a folder only this user can open (``mkdtemp``: mode 0700),
+rather than where jupyter_client puts them by default (``kernel-ipc-N`` in the notebook's own
+folder, numbered by the first free name, which two kernels in one folder race for as well).
+
+Pass ``kernel_manager_class=IpcKernelManager`` to ``nbclient.NotebookClient`` (or to
+``jupyter_cache``'s ``single_nb_execution``, which hands it on).
+"""
+
+from __future__ import annotations
+
+import atexit
+import shutil
+import tempfile
+import threading
+import uuid
+from pathlib import Path
+
+from jupyter_client import AsyncKernelManager
+from traitlets import CaselessStrEnum, default
+
+_LOCK = threading.Lock()
+_FOLDER: Path | None = None
+
+
+def socket_folder() -> Path:
+    """This process's private folder for kernel sockets (made once, removed at exit)."""
+    global _FOLDER
+    with _LOCK:
+        if _FOLDER is None or not _FOLDER.is_dir():
+            _FOLDER = Path(tempfile.mkdtemp(prefix="eshpc-kernels-"))
+            atexit.register(shutil.rmtree, _FOLDER, True)
+        return _FOLDER
+
+
+class IpcKernelManager(AsyncKernelManager):
+    """An ``AsyncKernelManager`` (nbclient's default) whose kernel listens on Unix sockets
+    ``<private folder>/<random name>-<n>``; jupyter_client removes them when the kernel stops."""
+
+    transport = CaselessStrEnum(["tcp", "ipc"], default_value="ipc", config=True)
+
+    @default("ip")
+    def _ip_default(self) -> str:
+        # a name of its own per kernel: the socket numbers are then never contested
+        return str(socket_folder() / uuid.uuid4().hex[:12])
