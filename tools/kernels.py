@@ -4,8 +4,8 @@ downloaded-notebook test): a kernel that talks over Unix sockets in a private fo
 Why. A TCP kernel's five ports are chosen by binding port 0 and letting it go; the kernel binds
 them a moment later. Kernels started at once in two processes (``make test`` runs the book build
 and the notebook test side by side, each starting two) can be handed the same free port, and the
-kernel that loses dies during start-up: CI failed so once after 7 minutes ("Kernel didn't respond
-in 60 seconds"). Unix sockets need no ports, so there is nothing to race for. They also listen on
+kernel that loses dies during start-up (the likely cause of a CI run that failed after 7 minutes
+with "Kernel didn't respond in 60 seconds", the kernel's traceback cut short). Unix sockets need no ports, so there is nothing to race for. They also listen on
 no network at all, and they live in a folder only this user can open (``mkdtemp``: mode 0700),
 rather than where jupyter_client puts them by default (``kernel-ipc-N`` in the notebook's own
 folder, numbered by the first free name, which two kernels in one folder race for as well).
