@@ -11,7 +11,8 @@ rather than where jupyter_client puts them by default (``kernel-ipc-N`` in the n
 folder, numbered by the first free name, which two kernels in one folder race for as well).
 
 Pass ``kernel_manager_class=IpcKernelManager`` to ``nbclient.NotebookClient`` (or to
-``jupyter_cache``'s ``single_nb_execution``, which hands it on).
+``jupyter_cache``'s ``single_nb_execution``, which hands it on). A kernel that still fails to
+start (:func:`never_started`: no cell has run) may be started again; nothing else is retried.
 """
 
 from __future__ import annotations
@@ -25,6 +26,9 @@ from pathlib import Path
 
 from jupyter_client import AsyncKernelManager
 from traitlets import CaselessStrEnum, default
+
+#: what nbclient raises when a kernel never answered, so that no cell can have run
+START_FAILURES = ("Kernel died before replying to kernel_info", "Kernel didn't respond in")
 
 _LOCK = threading.Lock()
 _FOLDER: Path | None = None
@@ -50,3 +54,10 @@ class IpcKernelManager(AsyncKernelManager):
     def _ip_default(self) -> str:
         # a name of its own per kernel: the socket numbers are then never contested
         return str(socket_folder() / uuid.uuid4().hex[:12])
+
+
+def never_started(exc: BaseException) -> bool:
+    """Whether ``exc`` says the kernel died or stayed silent before it answered its first
+    request (nbclient's start-up errors), as opposed to a cell's error or a kernel that died
+    while running one."""
+    return isinstance(exc, RuntimeError) and any(m in str(exc) for m in START_FAILURES)

@@ -13,6 +13,8 @@ from tests.helpers import ROOT, load_tool
 
 pytestmark = pytest.mark.slow
 
+kernels = load_tool("kernels")  # Unix-socket kernels: two started at once never share a port
+
 
 def _execute(name: str, nb, workdir: Path, env: dict) -> str | None:
     """Run a notebook in a fresh kernel; None if it ran, else the error."""
@@ -21,13 +23,18 @@ def _execute(name: str, nb, workdir: Path, env: dict) -> str | None:
 
     import copy
 
-    kernels = load_tool("kernels")  # Unix-socket kernels: two started at once never share a port
-    try:
-        NotebookClient(copy.deepcopy(nb), timeout=900, kernel_name="python3",
-                       kernel_manager_class=kernels.IpcKernelManager,
-                       resources={"metadata": {"path": str(workdir)}}).execute(env=env)
-    except CellExecutionError as exc:
-        return f"{name}: {str(exc)[-1500:]}"
+    for attempt in range(2):
+        try:
+            NotebookClient(copy.deepcopy(nb), timeout=900, kernel_name="python3",
+                           kernel_manager_class=kernels.IpcKernelManager,
+                           resources={"metadata": {"path": str(workdir)}}).execute(env=env)
+        except CellExecutionError as exc:
+            return f"{name}: {str(exc)[-1500:]}"
+        except RuntimeError as exc:
+            if not kernels.never_started(exc) or attempt == 1:  # a kernel that never answered ran no cell
+                raise
+        else:
+            return None
     return None
 
 

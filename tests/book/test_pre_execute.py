@@ -145,3 +145,42 @@ def test_pages_run_in_unix_socket_kernels(tmp_path):
     assert result.err is None, result.exc_string
     out = next(c for c in nb.cells if c.cell_type == "code").outputs[0]["text"]
     assert out.startswith("sockets in") and "eshpc-kernels-" in out
+
+
+def test_a_kernel_that_never_answers_is_started_again_once(tmp_path, monkeypatch):
+    """A kernel that died or stayed silent before it answered ran no cell: the page runs again in
+    a new kernel, once; any other error (a kernel that died in a cell, say) is not retried."""
+    import jupyter_cache.executors.utils as utils
+    from nbclient.exceptions import DeadKernelError
+
+    (tmp_path / "p.md").write_text(HEAD.format(title="p", code="x = 1"))
+    calls = []
+
+    def flaky(nb, **kw):
+        calls.append(kw["kernel_manager_class"])
+        if len(calls) == 1:
+            raise RuntimeError("Kernel didn't respond in 60 seconds")
+        return "ran"
+
+    monkeypatch.setattr(utils, "single_nb_execution", flaky)
+    src, nb, result = pre_execute._execute("p", tmp_path, {"timeout": 10, "allow_errors": False})
+    assert result == "ran" and len(calls) == 2 and src == tmp_path / "p.md"
+    assert all(c.__name__ == "IpcKernelManager" for c in calls)
+
+    def never(nb, **kw):
+        calls.append(kw)
+        raise RuntimeError("Kernel died before replying to kernel_info")
+
+    monkeypatch.setattr(utils, "single_nb_execution", never)
+    with pytest.raises(RuntimeError, match="before replying"):
+        pre_execute._execute("p", tmp_path, {"timeout": 10, "allow_errors": False})
+    assert len(calls) == 4  # two attempts, then the error
+
+    def dead(nb, **kw):
+        calls.append(kw)
+        raise DeadKernelError("Kernel died")
+
+    monkeypatch.setattr(utils, "single_nb_execution", dead)
+    with pytest.raises(DeadKernelError):
+        pre_execute._execute("p", tmp_path, {"timeout": 10, "allow_errors": False})
+    assert len(calls) == 5
