@@ -11,8 +11,9 @@ rather than where jupyter_client puts them by default (``kernel-ipc-N`` in the n
 folder, numbered by the first free name, which two kernels in one folder race for as well).
 
 Pass ``kernel_manager_class=IpcKernelManager`` to ``nbclient.NotebookClient`` (or to
-``jupyter_cache``'s ``single_nb_execution``, which hands it on). A kernel that still fails to
-start (:func:`never_started`: no cell has run) may be started again; nothing else is retried.
+``jupyter_cache``'s ``single_nb_execution``, which hands it on), inside
+:func:`run_with_start_retry`: a kernel that still fails to start (:func:`never_started`: no cell
+has run) is started again once; nothing else is retried.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ import tempfile
 import threading
 import uuid
 from pathlib import Path
+from typing import Callable, TypeVar
 
 from jupyter_client import AsyncKernelManager
 from traitlets import CaselessStrEnum, default
@@ -31,6 +33,7 @@ from traitlets import CaselessStrEnum, default
 START_FAILURES = ("Kernel died before replying to kernel_info", "Kernel didn't respond in")
 
 _LOCK = threading.Lock()
+_T = TypeVar("_T")
 _FOLDER: Path | None = None
 
 
@@ -61,3 +64,16 @@ def never_started(exc: BaseException) -> bool:
     request (nbclient's start-up errors), as opposed to a cell's error or a kernel that died
     while running one."""
     return isinstance(exc, RuntimeError) and any(m in str(exc) for m in START_FAILURES)
+
+
+def run_with_start_retry(run: Callable[[], _T], attempts: int = 2) -> _T:
+    """``run()`` (one execution in a new kernel; it must build its notebook afresh, since an
+    execution fills the one it is given), called again when its kernel never started, at most
+    ``attempts`` times in all; any other error, and the last start-up failure, propagate."""
+    for attempt in range(attempts):
+        try:
+            return run()
+        except RuntimeError as exc:
+            if not never_started(exc) or attempt == attempts - 1:
+                raise
+    raise ValueError(f"attempts must be at least 1, got {attempts}")

@@ -42,7 +42,7 @@ for _p in (ROOT / "tools", ROOT):  # the sibling tools, and the repository's esh
     if str(_p) not in sys.path:
         sys.path.insert(0, str(_p))
 from check_book import is_notebook, toc_files  # noqa: E402
-from kernels import IpcKernelManager, never_started  # noqa: E402
+from kernels import IpcKernelManager, run_with_start_retry  # noqa: E402
 from page_times import RUN_LOG, RUN_LOG_FORMAT  # noqa: E402  (the log's reader owns its name and format)
 
 #: page -> pages whose output it reads while it executes (it starts after they finished)
@@ -96,20 +96,17 @@ def _execute(page: str, root: Path, settings: dict):
     from jupyter_cache.executors.utils import single_nb_execution
 
     src = root / f"{page}.md"
-    for attempt in range(2):
+
+    def execute():
         nb = read_page(src)
-        try:
-            # Unix-socket kernels (tools/kernels.py): kernels started at once, here and in
-            # another process, are never handed the same free TCP port
-            result = single_nb_execution(nb, cwd=str(src.parent), timeout=settings["timeout"],
-                                         allow_errors=settings["allow_errors"], meta_override=True,
-                                         kernel_manager_class=IpcKernelManager)
-        except RuntimeError as exc:
-            if not never_started(exc) or attempt == 1:
-                raise
-        else:
-            return src, nb, result
-    raise AssertionError("unreachable")
+        # Unix-socket kernels (tools/kernels.py): kernels started at once, here and in another
+        # process, are never handed the same free TCP port
+        return nb, single_nb_execution(nb, cwd=str(src.parent), timeout=settings["timeout"],
+                                       allow_errors=settings["allow_errors"], meta_override=True,
+                                       kernel_manager_class=IpcKernelManager)
+
+    nb, result = run_with_start_retry(execute)
+    return src, nb, result
 
 
 def run(build: Path, jobs: int, root: Path = ROOT, log=print) -> list[str]:

@@ -1,6 +1,7 @@
 """``tools/kernels.py``: the book's own executions start kernels on Unix sockets in a private
 folder, so kernels started at once in several processes never contend for a TCP port."""
 
+import asyncio
 import os
 import stat
 import subprocess
@@ -12,9 +13,13 @@ from tests.helpers import ROOT, load_tool
 kernels = load_tool("kernels")
 
 
-def test_a_kernel_listens_on_private_unix_sockets_and_removes_them():
-    import asyncio
+def _sockets_of(info: dict) -> list:
+    """The files of a kernel's connection ``info`` in the socket folder (``<ip>-<n>``)."""
+    name = os.path.basename(info["ip"])
+    return sorted(p.name for p in kernels.socket_folder().iterdir() if p.name.startswith(name))
 
+
+def test_a_kernel_listens_on_private_unix_sockets_and_removes_them():
     km = kernels.IpcKernelManager(kernel_name="python3")
 
     async def run():
@@ -30,7 +35,7 @@ def test_a_kernel_listens_on_private_unix_sockets_and_removes_them():
             client.start_channels()
             await client.wait_for_ready(timeout=60)
             # the kernel has bound its five channels (shell, iopub, stdin, control, heartbeat) there
-            sockets = sorted(p.name for p in folder.iterdir() if p.name.startswith(os.path.basename(info["ip"])))
+            sockets = _sockets_of(info)
             assert len(sockets) == 5, sockets
             assert all(stat.S_ISSOCK((folder / s).stat().st_mode) for s in sockets)
             msg_id = client.execute("x = 6 * 7")
@@ -42,8 +47,7 @@ def test_a_kernel_listens_on_private_unix_sockets_and_removes_them():
         return info
 
     info = asyncio.run(run())
-    left = [p for p in kernels.socket_folder().iterdir() if p.name.startswith(os.path.basename(info["ip"]))]
-    assert not left, left
+    assert not _sockets_of(info), _sockets_of(info)
 
 
 def test_notebooks_run_at_once_in_two_processes_and_the_folders_go():

@@ -23,18 +23,13 @@ def _execute(name: str, nb, workdir: Path, env: dict) -> str | None:
 
     import copy
 
-    for attempt in range(2):
-        try:
-            NotebookClient(copy.deepcopy(nb), timeout=900, kernel_name="python3",
-                           kernel_manager_class=kernels.IpcKernelManager,
-                           resources={"metadata": {"path": str(workdir)}}).execute(env=env)
-        except CellExecutionError as exc:
-            return f"{name}: {str(exc)[-1500:]}"
-        except RuntimeError as exc:
-            if not kernels.never_started(exc) or attempt == 1:  # a kernel that never answered ran no cell
-                raise
-        else:
-            return None
+    try:
+        kernels.run_with_start_retry(  # a kernel that never answered ran no cell: started again once
+            lambda: NotebookClient(copy.deepcopy(nb), timeout=900, kernel_name="python3",
+                                   kernel_manager_class=kernels.IpcKernelManager,
+                                   resources={"metadata": {"path": str(workdir)}}).execute(env=env))
+    except CellExecutionError as exc:
+        return f"{name}: {str(exc)[-1500:]}"
     return None
 
 
