@@ -267,29 +267,31 @@ def table1_figure(rows: Iterable[dict[str, Any]]) -> Figure:
     controllers = [c for c in ("es-hpc-mpc", "baseline", "geometric") if any(k[1] == c for k in by)]
     fig, (ax, ax2) = plt.subplots(1, 2, figsize=(12, 4.2), layout="constrained", gridspec_kw={"width_ratios": [2, 1]})
     xs = np.arange(len(SCENARIOS))
-    width = 0.8 / (len(controllers) + 2)
-    j = 0
-    for c in controllers:
-        m = np.array([100 * by.get((s, c), {}).get("rmse_mean_m", np.nan) for s in SCENARIOS])
-        e = np.array([100 * by.get((s, c), {}).get("rmse_std_m", np.nan) for s in SCENARIOS])
+    paper = ("es-hpc-mpc", "baseline")
+    bars = len(controllers) + len(paper)  # per scenario: this reproduction's, then the paper's
+    width = 0.8 / bars
+
+    def percent(c: str, key: str) -> np.ndarray:
+        """100 x ``key`` of controller ``c``'s row in each scenario (NaN where it has none)."""
+        return np.array([100 * by.get((s, c), {}).get(key, np.nan) for s in SCENARIOS])
+
+    for j, c in enumerate(controllers):
+        m, e = percent(c, "rmse_mean_m"), percent(c, "rmse_std_m")
         # an RMSE is not negative: a spread wider than the mean (one flight flown away) stops at zero
         ax.bar(xs + j * width, m, width, yerr=[np.minimum(e, m), e], color=COLORS[c],
                label=f"{c} (this reproduction)", capsize=2)
-        med = [100 * by.get((s, c), {}).get("rmse_median_m", np.nan) for s in SCENARIOS]
-        ax.plot(xs + j * width, med, "k.", ms=7, label="median over trials" if j == 0 else None)
-        v = [100 * by.get((s, c), {}).get("violation_rate", np.nan) for s in SCENARIOS]
-        ax2.bar(xs + j * width, v, width, color=COLORS[c], label=c)
-        j += 1
-    for c in ("es-hpc-mpc", "baseline"):
+        ax.plot(xs + j * width, percent(c, "rmse_median_m"), "k.", ms=7,
+                label="median over trials" if j == 0 else None)
+        ax2.bar(xs + j * width, percent(c, "violation_rate"), width, color=COLORS[c], label=c)
+    for j, c in enumerate(paper, start=len(controllers)):
         m = [100 * PAPER_TABLE1[s][c][0] for s in SCENARIOS]
         e = [100 * PAPER_TABLE1[s][c][1] for s in SCENARIOS]
         ax.bar(xs + j * width, m, width, yerr=e, color=COLORS[c], alpha=0.35, hatch="//", capsize=2,
                label=f"{c} (paper)")
         v = [100 * PAPER_TABLE1[s][c][2] for s in SCENARIOS]
         ax2.bar(xs + j * width, v, width, color=COLORS[c], alpha=0.35, hatch="//", label=f"{c} (paper)")
-        j += 1
     for a in (ax, ax2):
-        a.set_xticks(xs + width * (j - 1) / 2, ["ideal", "mass\n+50 %", "force\n0.6 N", "moment\n0.04 N m"])
+        a.set_xticks(xs + width * (bars - 1) / 2, ["ideal", "mass\n+50 %", "force\n0.6 N", "moment\n0.04 N m"])
         a.grid(alpha=0.3, axis="y")
         a.set_xlabel("scenario")
     ax.set_ylabel("payload position RMSE [cm]")

@@ -243,10 +243,8 @@ def stage_numbers(params: SystemParams, cfg: MpcConfig, kind: str) -> dict[str, 
         d["decay_gamma"] = float(cfg.decay_gamma)
     else:
         w = cfg.baseline
-        d.update(payload_position=float(w.payload_position), payload_velocity=float(w.payload_velocity),
-                 quad_position=float(w.quad_position), quad_velocity=float(w.quad_velocity),
-                 attitude_x=float(w.attitude[0]), attitude_y=float(w.attitude[1]), attitude_z=float(w.attitude[2]),
-                 omega=float(w.omega), perception=float(w.perception))
+        attitude = dict(zip(("attitude_x", "attitude_y", "attitude_z"), w.attitude))  # per body axis
+        d.update({k: float(attitude[k] if k in attitude else getattr(w, k)) for k in _BASELINE_NUMBERS})
     return d
 
 
@@ -313,11 +311,7 @@ def stage_parts(params: SystemParams, cfg: MpcConfig, kind: str) -> ca.Function:
     converged (IPOPT) solve of the same OCP: the exact cost V (ES) or the least-squares cost
     (baseline), the same RK4 step and the same constraint functions."""
     full = stage_function(params, cfg, kind)
-    x = ca.SX.sym("x", NX)
-    u = ca.SX.sym("u", NU)
-    r = ca.SX.sym("r", NR)
-    rd = ca.SX.sym("r_dot", NR)
-    s = ca.SX.sym("s")
+    x, u, r, rd, s = _stage_symbols()
     out = full(x=x, u=u, r=r, r_dot=rd, s=s)
     return ca.Function("stage_parts_" + kind.replace("-", "_"), [x, u, r, rd, s],
                        [out["x_next"], out["V"], out["clf"], out["cbf"]], ["x", "u", "r", "r_dot", "s"],
