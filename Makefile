@@ -6,8 +6,10 @@ PYTHON ?= $(shell command -v python3.11 >/dev/null 2>&1 && echo python3.11 || ec
 VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
+# The lock file: every package version of the book's and the tests' environment (pyproject.toml keeps ranges)
+LOCK   := constraints.txt
 
-.PHONY: book test fast-book pdf clean help
+.PHONY: book test fast-book pdf clean help lock
 
 # The PDF needs XeLaTeX, latexmk, xindy and the FreeFont family (Debian/Ubuntu package names):
 TEX_PACKAGES := latexmk texlive-xetex texlive-latex-recommended texlive-latex-extra texlive-fonts-recommended tex-gyre fonts-freefont-otf xindy
@@ -17,13 +19,26 @@ help:
 	@echo "make test   run the whole test suite (builds the FAST book once, in _build/test-book)"
 	@echo "make pdf    optional: the book as one PDF, _build/latex/eshpc.pdf (needs XeLaTeX; ESHPC_FAST=1 for a quick one)"
 	@echo "make clean  remove builds (keeps .venv)"
+	@echo "make lock   re-resolve pyproject.toml's ranges and rewrite the lock file, constraints.txt"
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml $(LOCK)
 	@command -v $(PYTHON) >/dev/null || { echo "error: $(PYTHON) not found; install Python 3.11 or run 'make PYTHON=python3 ...'"; exit 2; }
 	$(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e ".[book,test]"
+	$(PY) -m pip install --quiet -c $(LOCK) --upgrade pip
+	$(PY) -m pip install --quiet -c $(LOCK) -e ".[book,test]"
+	$(PY) -m eshpc check-lock $(LOCK)
 	touch $(STAMP)
+
+# Regenerate the lock from a fresh resolution of pyproject.toml's ranges (a deliberate upgrade;
+# rebuild the book afterwards and commit both). Written to a temporary file, then renamed.
+lock:
+	rm -rf .venv-lock
+	$(PYTHON) -m venv .venv-lock
+	.venv-lock/bin/python -m pip install --quiet --upgrade pip
+	.venv-lock/bin/python -m pip install --quiet -e ".[book,test]"
+	{ sed -n '/^#/p;/^#/!q' $(LOCK); .venv-lock/bin/python -m pip freeze --all --exclude-editable | grep -v '^setuptools=='; } > $(LOCK).tmp
+	mv $(LOCK).tmp $(LOCK)
+	rm -rf .venv-lock
 
 # Every kernel, worker and CLI run of a build or a test session imports the package: its bytecode
 # is written once here (where PYTHONDONTWRITEBYTECODE is set, each process would compile it again)
@@ -46,9 +61,12 @@ pdf: $(STAMP)
 	ESHPC_BOOK_BUILD=1 $(VENV)/bin/jupyter-book build . --all --builder pdflatex
 	@test -s _build/latex/eshpc.pdf && echo "PDF: _build/latex/eshpc.pdf"
 
+# The second run: the experiment claims again with the condensing kernel compiled for this CPU
+# (-march=native, FMA), the numeric path another machine takes: a claim must not depend on it.
 test: $(STAMP)
 	@$(BYTECODE)
 	$(PY) -m pytest -n auto --dist loadgroup --durations=25
+	ESHPC_NUMERICS=native $(PY) -m pytest -n auto -m claim -p no:cacheprovider -q
 
 clean:
 	rm -rf _build book/_static/anim

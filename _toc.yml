@@ -24,6 +24,7 @@ parts:
   - caption: Trust
     chapters:
       - file: book/robustness
+      - file: book/rounding
   - caption: Using eshpc
     chapters:
       - file: book/using_eshpc

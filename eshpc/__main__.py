@@ -107,6 +107,26 @@ def _cmd_info(args) -> int:
     return 0
 
 
+def _cmd_check_lock(args) -> int:
+    from pathlib import Path
+
+    from eshpc.sim.provenance import lock_differences, read_lock
+
+    lock = Path(args.lock)
+    if not lock.is_file():
+        raise _UsageError(f"{lock}: no such lock file")
+    try:
+        diff = lock_differences(lock)
+    except ValueError as exc:
+        raise _UsageError(str(exc)) from None
+    if diff:
+        print(f"eshpc check-lock: the installed packages differ from {lock}:\n  " + "\n  ".join(diff)
+              + f"\nreinstall them: rm -rf .venv && make test (or pip install -c {lock} ...)", file=sys.stderr)
+        return 1
+    print(f"installed packages match {lock} ({len(read_lock(lock))} pins)")
+    return 0
+
+
 def _cmd_show(args) -> int:
     import numpy as np
 
@@ -154,11 +174,16 @@ def _cmd_fly(args) -> int:
     from eshpc.study.metrics import flight_summary
 
     _out_file(args.out)
-    rec, ref = fly(args.controller, args.trajectory, speed=args.speed, disturbance=args.disturbance,
-                   magnitude=args.magnitude, disturbance_duration=args.disturbance_duration,
-                   disturbance_start=args.disturbance_start, mass_factor=args.mass_factor,
-                   duration=args.duration, seed=args.seed, progress=not args.json, state=args.state)
+    kw = dict(speed=args.speed, disturbance=args.disturbance, magnitude=args.magnitude,
+              disturbance_duration=args.disturbance_duration, disturbance_start=args.disturbance_start,
+              mass_factor=args.mass_factor, duration=args.duration, seed=args.seed, state=args.state)
+    rec, ref = fly(args.controller, args.trajectory, progress=not args.json, twin=args.twin, **kw)
     summary = flight_summary(rec, ref)
+    if args.sensitivity:  # the next twin: how far the flight's outcome is decided by rounding
+        from eshpc.study.twins import twin_gap
+
+        summary.update(twin_gap(rec, fly(args.controller, args.trajectory, progress=False,
+                                         twin=rec.metadata["twin"] + 1, **kw)[0]))
     if args.out:
         rec.metadata["summary"] = summary
         summary["saved"] = str(rec.save(args.out))
@@ -406,6 +431,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
     s = sub.add_parser("info", help="parameters and package versions as JSON")
     s.set_defaults(func=_cmd_info)
+    s = sub.add_parser("check-lock", help="check the installed packages against a lock file (constraints.txt)")
+    s.add_argument("lock", help="the lock file: one name==version per line")
+    s.set_defaults(func=_cmd_check_lock)
     s = sub.add_parser("show", help="summarise a saved flight record (.npz)")
     s.add_argument("file", help="a record written by eshpc (Record.save / --out)")
     s.set_defaults(func=_cmd_show)
@@ -433,6 +461,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=_seed, default=0, help="seeds the sensors' noise (the plant is deterministic)")
     s.add_argument("--state", choices=("ideal", "estimated"), default="ideal",
                    help="fly on the true state or on the onboard estimator (IMU+VIO UKF, camera EKF, detector)")
+    s.add_argument("--twin", type=_seed, default=None,
+                   help="fly rounding twin K: vehicle and payload start 1e-9 m away (default $ESHPC_TWIN, 0: none)")
+    s.add_argument("--sensitivity", action="store_true",
+                   help="also fly the next twin and report how far the two end apart and when they part")
     s.add_argument("--out", help="save the record (.npz; an existing file is replaced atomically)")
     s.add_argument("--json", action="store_true", help="print the summary as JSON")
     s.set_defaults(func=_cmd_fly)

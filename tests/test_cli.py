@@ -41,6 +41,23 @@ def test_simulate_save_and_show(tmp_path):
     assert shown["samples"] == 501 and shown["impacts"] == 1 and shown["max_taut_length_error_m"] < 1e-12
 
 
+def test_check_lock_passes_on_the_locked_environment_and_names_each_difference(tmp_path):
+    from tests.helpers import ROOT
+
+    r = run("check-lock", str(ROOT / "constraints.txt"))
+    assert r.returncode == 0 and "match" in r.stdout, r.stdout + r.stderr
+    bad = tmp_path / "lock.txt"
+    bad.write_text("numpy==0.0.1\nno-such-package-eshpc==1.0\n")
+    r = run("check-lock", str(bad))
+    assert r.returncode == 1 and "numpy: locked at 0.0.1, installed" in r.stderr
+    assert "no-such-package-eshpc: locked at 1.0, not installed" in r.stderr and "Traceback" not in r.stderr
+    bad.write_text("numpy>=2\n")
+    r = run("check-lock", str(bad))
+    assert r.returncode == 2 and "not a 'name==version' pin" in r.stderr
+    r = run("check-lock", str(tmp_path / "missing.txt"))
+    assert r.returncode == 2 and "no such lock file" in r.stderr
+
+
 def test_show_rejects_foreign_files(tmp_path):
     bad = tmp_path / "bad.npz"
     bad.write_text("not a record")
@@ -52,11 +69,13 @@ def test_show_rejects_foreign_files(tmp_path):
 def test_fly_cli_json_and_usage_errors(tmp_path):
     out = tmp_path / "f.npz"
     r = subprocess.run([sys.executable, "-m", "eshpc", "fly", "--controller", "baseline", "--trajectory", "hover",
-                        "--duration", "1.0", "--json", "--out", str(out)], capture_output=True, text=True, timeout=600)
+                        "--duration", "1.0", "--json", "--sensitivity", "--out", str(out)], capture_output=True,
+                       text=True, timeout=600)
     assert r.returncode == 0, r.stderr
     s = json.loads(r.stdout)
     for key in ("payload_rmse_m", "min_h", "violation", "max_step_ms", "median_step_ms", "fallbacks"):
         assert key in s
+    assert s["twin_gap_m"] < 1e-7 and not s["chaotic"]  # the baseline at hover forgets a 1e-9 m start
     assert eshpc.Record.load(out).metadata["summary"]["fallbacks"] == 0
     r = subprocess.run([sys.executable, "-m", "eshpc", "fly", "--disturbance", "gust"], capture_output=True, text=True)
     assert r.returncode == 2 and "force" in r.stderr and "Traceback" not in r.stderr

@@ -72,6 +72,7 @@ def current_key(root: Path = ROOT) -> dict:
 
     if str(ROOT) not in sys.path:  # run as a script: the repository's eshpc
         sys.path.insert(0, str(ROOT))
+    from eshpc.numerics import numerics_key
     from eshpc.runmode import fast_mode
     from eshpc.sim.trial_store import code_hash
 
@@ -97,7 +98,8 @@ def current_key(root: Path = ROOT) -> dict:
         "format": FORMAT,
         "package": code_hash(),
         "versions": {"python": platform.python_version(), **{n: ver(n) for n in VERSIONS}},
-        "mode": {"fast": bool(fast_mode()), "book_build": os.environ.get("ESHPC_BOOK_BUILD", "")},
+        "mode": {"fast": bool(fast_mode()), "book_build": os.environ.get("ESHPC_BOOK_BUILD", ""),
+                 "numerics": numerics_key()},
         "pages": pages,
         "inputs": inputs,
         "page_inputs": page_inputs,

@@ -76,7 +76,7 @@ def api_missing(html: Path) -> list[str]:
 TYPED_NUMBERS_STRICT = ("book/intro", "book/stability", "book/mpc", "book/baseline", "book/estimation",
                         "book/robot_experiments", "book/robustness", "book/using_eshpc", "book/notation",
                         "book/findings", "book/hybrid_dynamics", "book/perception", "book/paper_map",
-                        "book/simulation_study")
+                        "book/simulation_study", "book/rounding")
 #: pages that are not prose: the API reference (signatures and docstrings) and the bibliography
 TYPED_NUMBERS_EXEMPT = ("book/api", "book/references")
 ALLOWED_NUMBERS = ROOT / "tools" / "book_numbers_allowed.txt"

@@ -46,7 +46,9 @@ from kernels import IpcKernelManager, run_with_start_retry  # noqa: E402
 from page_times import RUN_LOG, RUN_LOG_FORMAT  # noqa: E402  (the log's reader owns its name and format)
 
 #: page -> pages whose output it reads while it executes (it starts after they finished)
-DEPENDS = {"book/using_eshpc": ("book/simulation_study",)}
+DEPENDS = {"book/using_eshpc": ("book/simulation_study",),
+           # flies every experiment with the store: after the pages that fly them first, so it reads them
+           "book/rounding": ("book/simulation_study", "book/robot_experiments")}
 #: how MyST-NB names the reader of a MyST Markdown notebook in its cache records
 READ_DATA = {"type": "plugin", "name": "myst_nb_md"}
 

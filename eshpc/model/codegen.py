@@ -15,7 +15,6 @@ import atexit
 import ctypes
 import errno
 import fcntl
-import functools
 import hashlib
 import json
 import os
@@ -31,15 +30,17 @@ from pathlib import Path
 
 import casadi as ca
 
+from eshpc.numerics import casadi_cflags, cpu_identity, kernel_cflags, numerics_mode
+
 __all__ = ["cache_dir", "compiled", "compiled_once", "compiled_kernel", "forget_compiled"]
 
 # -Og, not -O2: CasADi's generated code is straight-line arithmetic, which -Og already schedules
 # as well (a 21-node stage map 0.103 ms at -Og, 0.102 at -O1, 0.099 at -O2; bench flights and
 # steps the same), while -O2 takes about four times as long to compile (a stage library ~2 s
 # instead of ~8), and a sweep or a test session compiles dozens. No level used reorders
-# floating-point operations (no -ffast-math): the records of flights are bit for bit the same.
-# No -march=native: a cached library must run on any x86-64.
-CFLAGS = ["-Og", "-fPIC", "-shared"]
+# floating-point operations (no -ffast-math), and -ffp-contract=off forbids fused multiply-adds,
+# so a library gives the same bits on any CPU (eshpc.numerics, the one home of the flags).
+CFLAGS = casadi_cflags()
 RECORD = ".sha256"  # the hash record of NAME.so is NAME.so.sha256
 _INTERPRETED = "using the slower interpreted CasADi Function"
 _mkdtemp_dir: Path | None = None  # the last-resort private directory of this process
@@ -322,44 +323,25 @@ def _load_named(fname: str, so: Path) -> ca.Function | None:
         return None
 
 
-#: flags of the hand-written kernels (condense.c): vectorised for this CPU (the library's name
-#: carries a hash of the CPU's identity, :func:`_cpu_identity`); without -march=native if the
-#: compiler refuses it
-KERNEL_CFLAGS = ["-O3", "-march=native", "-fPIC", "-shared"]
-
-
-@functools.lru_cache(maxsize=1)
-def _cpu_identity() -> str:
-    """What -march=native compiles for: the CPU's model and feature flags (Linux), else the
-    platform's machine and processor names."""
-    import platform
-
-    try:
-        with open("/proc/cpuinfo") as f:
-            lines = [ln for ln in f.read().split("\n\n")[0].splitlines()
-                     if ln.split(":")[0].strip() in ("vendor_id", "model name", "flags", "Features", "CPU part")]
-        if lines:
-            return "\n".join(lines)
-    except OSError:
-        pass
-    return f"{platform.machine()} {platform.processor()}"
-
-
 def compiled_kernel(source: Path, *, verbose: bool = False) -> tuple[ctypes.CDLL | None, dict]:
     """The C source file ``source`` (part of the package) compiled and cached like a CasADi
     Function (named by a hash of the source and flags, its SHA-256 checked before each load),
     loaded with ctypes; ``(None, info)`` with ``info['why']`` when it cannot be had (no compiler,
     no private cache), for the caller to fall back to its numpy code. Loaded once per process."""
     source = Path(source)
-    hit = _KERNELS.get(source)
+    mode = numerics_mode()
+    hit = _KERNELS.get((source, mode))
     if hit is not None:
-        return hit, {"cached": True, "build_s": 0.0, "path": str(hit._name)}
+        return hit, {"cached": True, "build_s": 0.0, "path": str(hit._name), "cflags": kernel_cflags(mode)}
     text = source.read_bytes()
-    for flags in (KERNEL_CFLAGS, [f for f in KERNEL_CFLAGS if not f.startswith("-march")]):
-        key = hashlib.sha256(text + " ".join(flags).encode() + _cpu_identity().encode()).hexdigest()[:16]
+    # native: -march=native first, then the portable flags if the compiler refuses it
+    for flags in ([kernel_cflags("native"), kernel_cflags("portable")] if mode == "native" else [kernel_cflags()]):
+        cpu = cpu_identity().encode() if "-march=native" in flags else b""
+        key = hashlib.sha256(text + " ".join(flags).encode() + cpu).hexdigest()[:16]
         lib, info = _kernel_library(source, text, f"{source.stem}_{key}.so", flags, verbose)
+        info["cflags"] = flags
         if lib is not None:
-            _KERNELS[source] = lib
+            _KERNELS[(source, mode)] = lib
             break
         if not info["why"].startswith(f"compiling {source.name} failed"):
             break  # no compiler, no usable cache: other flags would not help
@@ -386,7 +368,7 @@ def _kernel_library(source: Path, text: bytes, name: str, flags: list, verbose: 
     return lib, info
 
 
-_KERNELS: dict = {}  # source path -> ctypes.CDLL, this process's loaded kernels
+_KERNELS: dict = {}  # (source path, numerics mode) -> ctypes.CDLL, this process's loaded kernels
 
 
 class BoundedDict(dict):

@@ -15,12 +15,13 @@ from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 import numpy as np
 
 from eshpc.model.dynamics import hover_input
+from eshpc.numerics import twin_index, twin_perturbation
 from eshpc.params import SystemParams
 from eshpc.sim.plant import Plant, SimulationDiverged
 from eshpc.sim.provenance import environment_info
 from eshpc.sim.record import Record
 from eshpc.validate import finite_number
-from eshpc.state import NU
+from eshpc.state import NU, X, check_state
 
 if TYPE_CHECKING:
     from collections.abc import Callable
@@ -72,7 +73,7 @@ def _rate(name: str, value: Any) -> int:
 def simulate(controller: Controller | Callable[[float, np.ndarray, int], ArrayLike], x0: ArrayLike, duration: float,
              *, plant: Plant | None = None, params: SystemParams = SystemParams(), control_rate_hz: int = 150,
              s0: int | None = None, seed: int | None = None, progress: bool = False,
-             metadata: dict | None = None, estimator: Estimator | None = None) -> Record:
+             metadata: dict | None = None, estimator: Estimator | None = None, twin: int | None = None) -> Record:
     """Fly ``controller`` on ``plant`` (default: a 500 Hz plant with ``params``) from
     ``x0`` for ``duration`` seconds and return the :class:`~eshpc.sim.record.Record`.
 
@@ -84,9 +85,13 @@ def simulate(controller: Controller | Callable[[float, np.ndarray, int], ArrayLi
     command is held, the failure is counted in ``metadata['controller_failures']`` and
     logged as an event. A plant that diverges ends the flight early, flagged in
     ``metadata['diverged']``.
+
+    ``twin``: fly the rounding twin ``twin`` of this flight instead (vehicle and payload start
+    :data:`eshpc.numerics.TWIN_SHIFT_M` away, :func:`eshpc.numerics.twin_perturbation`); None
+    takes ``$ESHPC_TWIN`` (0: the flight itself). Recorded in ``metadata['twin']``.
     """
     return Flight(controller, x0, duration, plant=plant, params=params, control_rate_hz=control_rate_hz, s0=s0,
-                  seed=seed, progress=progress, metadata=metadata, estimator=estimator).run().record()
+                  seed=seed, progress=progress, metadata=metadata, estimator=estimator, twin=twin).run().record()
 
 
 class Flight:
@@ -102,7 +107,7 @@ class Flight:
 
     def __init__(self, controller, x0, duration, *, plant: Plant | None = None, params: SystemParams = SystemParams(),
                  control_rate_hz: int = 150, s0: int | None = None, seed: int | None = None, progress: bool = False,
-                 metadata: dict | None = None, estimator: Estimator | None = None):
+                 metadata: dict | None = None, estimator: Estimator | None = None, twin: int | None = None):
         if not callable(controller):
             raise ValueError(f"controller must be callable as controller(t, x, s), got {type(controller).__name__}")
         self.duration = finite_number("duration [s]", duration, positive=True)
@@ -114,6 +119,12 @@ class Flight:
         self.n_ticks = int(round(self.duration * self.base))
         self.controller, self.plant, self.estimator = controller, plant, estimator
         self.seed, self.metadata = seed, metadata
+        self.twin = twin_index() if twin is None else int(twin)
+        if self.twin:  # a translation of the whole system: the cable's length and mode stay exact
+            x0 = check_state(x0, "x0").copy()  # the caller's state is not moved
+            shift = twin_perturbation(self.twin)
+            x0[X.xL] += shift
+            x0[X.xQ] += shift
         plant.reset(x0, 0.0, s0)
         if hasattr(controller, "reset"):
             controller.reset()
@@ -336,6 +347,7 @@ class Flight:
                                                          "sensors": getattr(getattr(estimator, "sensors", None), "config", None)
                                                          and estimator.sensors.config.to_dict()},
             "diverged": self.diverged,
+            "twin": self.twin,
             "environment": environment_info(),
             "timing_s": timing,
         }

@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from eshpc.atomic import write_text
+from eshpc.numerics import NUMERIC_PACKAGES, numerics_key
 from eshpc.sim.provenance import package_versions
 
 if TYPE_CHECKING:
@@ -45,8 +46,8 @@ CLAIM_MAX_AGE_S = 6 * 3600.0
 
 _PROCESS_CLAIMS: set[str] = set()  # claim files held by any TrialStore of this process
 
-#: packages whose versions enter every trial's key (they change the numbers)
-DEPENDENCIES = ("casadi", "numpy", "scipy", "filterpy", "daqp")
+#: packages whose versions enter every trial's key (they change the numbers; one list, in eshpc.numerics)
+DEPENDENCIES = NUMERIC_PACKAGES
 
 
 @functools.lru_cache(maxsize=1)
@@ -88,8 +89,10 @@ def _canonical(obj: Any) -> Any:
 
 
 def trial_key(config: Any, kind: str = "trial") -> str:
-    """The key of one trial: SHA-256 of (kind, configuration, code hash, dependency versions)."""
-    blob = json.dumps({"kind": kind, "config": _canonical(config), "code": code_hash(), "versions": package_versions(DEPENDENCIES)},
+    """The key of one trial: SHA-256 of (kind, configuration, code hash, dependency versions, and
+    how the numbers are made: :func:`eshpc.numerics.numerics_key`, the flags and the rounding twin)."""
+    blob = json.dumps({"kind": kind, "config": _canonical(config), "code": code_hash(),
+                       "versions": package_versions(DEPENDENCIES), "numerics": numerics_key()},
                       sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(blob.encode()).hexdigest()
 

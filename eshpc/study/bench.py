@@ -17,12 +17,13 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from eshpc.numerics import numerics
 from eshpc.sim.provenance import environment_info
 
 if TYPE_CHECKING:
     from typing import Any
 
-__all__ = ["run_bench", "format_bench"]
+__all__ = ["run_bench", "format_bench", "numerics_ab"]
 
 BUDGET_MS = 1000.0 / 150.0
 
@@ -47,6 +48,22 @@ def _flight_timing(controller: str, N: int, duration: float, condensing: str = "
     out["qp_iterations_median"] = float(np.nanmedian(c["qp_iterations"]))
     out["failures"] = int(np.nansum(np.asarray(c["fallback"]) > 0))
     return out
+
+
+def numerics_ab(duration: float = 3.0, N: int = 20, rounds: int = 2) -> dict:
+    """The cost of portable numerics: ES-HPC-MPC's step time on the same flight with the
+    condensing kernel compiled portable and with ``-march=native`` (:mod:`eshpc.numerics`),
+    interleaved ``rounds`` times (portable, native, portable, ...: this machine's speed drifts
+    within minutes). Per mode: the step statistics of each run (median, p95, p99 [ms]) and the
+    median of the condensing part. The native kernel is compiled on its first use."""
+    runs = {"portable": [], "native": []}
+    for _ in range(int(rounds)):
+        for mode in runs:
+            with numerics(mode):
+                runs[mode].append(_flight_timing("es-hpc-mpc", N, duration, "c"))
+    keys = ("median_ms", "p95_ms", "p99_ms", "condense_median_ms")
+    return {"N": N, "duration_s": duration, "rounds": int(rounds),
+            **{mode: {k: [r[k] for r in rs] for k in keys} for mode, rs in runs.items()}}
 
 
 def _estimated_flight(duration: float) -> dict:
@@ -195,6 +212,8 @@ def run_bench(quick: bool = False, progress: bool = True) -> dict:
             result["condensing_ab"][str(N)] = {
                 path: {"step_median_ms": [r["median_ms"] for r in rs], "condense_median_ms": [r["condense_median_ms"] for r in rs]}
                 for path, rs in runs.items()}
+        log("bench: portable against -march=native kernel, interleaved ...")
+        result["numerics_ab"] = numerics_ab(min(duration, 3.0))
     return result
 
 
@@ -230,4 +249,12 @@ def format_bench(r: dict) -> str:
         def runs(path):
             return ", ".join(f"{a:.2f} / {b:.2f}" for a, b in zip(s[path]["step_median_ms"], s[path]["condense_median_ms"]))
         lines.append(f"  N = {N:>3s}: C kernel {runs('c')}; numpy {runs('numpy')}")
+    na = r.get("numerics_ab")
+    if na:
+        lines += ["", f"Portable numerics against -march=native (condensing kernel), ES-HPC-MPC N = {na['N']}, "
+                  "interleaved runs (step median / p99 / condensing median, ms):"]
+        for mode in ("portable", "native"):
+            m = na[mode]
+            lines.append(f"  {mode:8s}: " + ", ".join(f"{a:.2f} / {b:.2f} / {c:.2f}" for a, b, c in
+                                                    zip(m["median_ms"], m["p99_ms"], m["condense_median_ms"])))
     return "\n".join(lines)

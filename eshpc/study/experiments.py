@@ -16,6 +16,12 @@ The choices the paper does not state (push strength and timing, gripper path, st
 direction) are the documented defaults of each function. With ``store`` (a
 :class:`~eshpc.sim.trial_store.TrialStore`) each flight's record is kept under a key of everything
 the flight is given and the package's code hash, and read back instead of flown again.
+
+Every function flies rounding twin ``twin`` of its flights (default ``$ESHPC_TWIN``, 0: the
+flights themselves) and, with ``sensitivity`` (the default), the next twin as well: each flight's
+summary then says how far the two end apart (``twin_gap_m``) and when they part
+(``twin_parted_s``), and ``chaotic`` marks a flight whose outcome rounding can change
+(:mod:`eshpc.study.twins`).
 """
 
 from __future__ import annotations
@@ -35,6 +41,8 @@ from eshpc.runmode import fast_or_full
 from eshpc.sim.disturbances import PayloadMotion, StepForce
 from eshpc.reference.flatness import FlatReference, flat_reference
 from eshpc.study.flights import fly
+from eshpc.study.twins import TwinOutcome, twin_gap, twins_of
+from eshpc.numerics import twin_index
 from eshpc.control.mpc import MpcConfig
 from eshpc.model.so3 import quat_to_rot_np
 from eshpc.params import SystemParams
@@ -52,7 +60,8 @@ if TYPE_CHECKING:
 
 __all__ = ["Flight", "Experiment", "lissajous_disturbance", "line_with_pushes", "infeasible_step",
            "payload_manipulation", "symmetric_barrier", "camera_images", "heading_deg",
-           "robot_verdicts", "hover_push", "swing_angle_deg", "EXPERIMENTS"]
+           "robot_verdicts", "step_numbers", "yaw_verdict", "tilt_deg", "hover_push", "hover_push_over_twins", "swing_angle_deg", "late_swing_deg",
+           "EXPERIMENTS"]
 
 LABELS = {"es-hpc-mpc": "ES-HPC-MPC", "baseline": "baseline (HPA-MPC)", "geometric": "geometric"}
 
@@ -67,6 +76,7 @@ class Flight:
     reference: FlatReference
     barrier: PerceptionBarrier
     summary: dict = field(default_factory=dict)
+    twin: Record | None = None  #: the record of the flight's next rounding twin (None: not flown)
 
     def clf(self) -> dict:
         """ES-CLF series along the flight (:func:`eshpc.study.metrics.clf_series`) with the MPC's
@@ -105,8 +115,20 @@ class Experiment:
             rows.append({"flight": key, "controller": f.label, "payload RMSE [m]": round(s["payload_rmse_m"], 4),
                          "min h [m^2]": round(s["min_h"], 4), "h < 0 at some time": s["violation"],
                          "slack share": round(s["slack_share"], 3), "impacts": s["impacts"],
-                         "QP fallbacks": s["fallbacks"], "median step [ms]": round(s["median_step_ms"], 2)})
+                         "QP fallbacks": s["fallbacks"], "median step [ms]": round(s["median_step_ms"], 2),
+                         **({"twin gap [m]": float(f"{s['twin_gap_m']:.2g}"), "chaotic": s["chaotic"]}
+                            if "twin_gap_m" in s else {})})
         return rows
+
+    def twin_experiment(self) -> Experiment | None:
+        """The same experiment made of every flight's rounding twin (None if any was not flown):
+        what a machine that rounds differently could have shown. Its flights have no twins."""
+        if any(f.twin is None for f in self.flights.values()):
+            return None
+        flights = {k: Flight(f.label, f.controller, f.twin, f.reference, f.barrier,
+                             flight_summary(f.twin, f.reference, f.reference.params, f.barrier))
+                   for k, f in self.flights.items()}
+        return Experiment(self.name, self.title, flights, {**self.settings, "twin_of": True}, list(self.windows))
 
     def save(self, directory: Path | str) -> Path:
         """Write each flight's record (``<name>_<flight>.npz``) and a JSON summary with the
@@ -139,30 +161,44 @@ def camera_images(record: Record, times: ArrayLike, intrinsics: CameraIntrinsics
 
 def _flight(key, controller, trajectory, *, barrier=None, cfg: MpcConfig | None = None, label: str | None = None,
             state="estimated", seed=0, params=SystemParams(), progress=False, store: TrialStore | None = None,
-            **kw) -> tuple[str, Flight]:
+            twin: int | None = None, sensitivity: bool = True, **kw) -> tuple[str, Flight]:
     """One flight judged against its own barrier (``cfg.barrier`` or ``barrier``, else the default).
     With ``store``, its record is read back if this flight (everything :func:`fly` is given) was
-    flown by this code before, else flown and kept (:meth:`TrialStore.put_record`)."""
+    flown by this code before, else flown and kept (:meth:`TrialStore.put_record`).
+
+    The flight is rounding twin ``twin`` (default ``$ESHPC_TWIN``); with ``sensitivity`` its next
+    twin is flown too and the summary says how far the two end apart and when they part
+    (:func:`eshpc.study.twins.twin_gap`: ``twin_gap_m``, ``twin_parted_s``, ``chaotic``)."""
     cfg = cfg or MpcConfig(barrier=barrier)
     barrier = cfg.resolved_barrier(params)
-    config = {"controller": controller, "trajectory": trajectory, "cfg": cfg, "state": state, "seed": seed,
-              "params": params, **kw}
-    rec = store.get_record(config) if store is not None else None
-    if rec is None:
-        rec, ref = fly(controller, trajectory, state=state, seed=seed, params=params, progress=progress,
-                       controller_options={"verbose": False, "cfg": cfg}, **kw)
-        if store is not None:
-            store.put_record(config, rec)
-    else:
-        ref = flat_reference(params, trajectory)  # what fly() builds for a Trajectory
+    base = twin_index() if twin is None else int(twin)
+
+    def flown(k: int):
+        config = {"controller": controller, "trajectory": trajectory, "cfg": cfg, "state": state, "seed": seed,
+                  "params": params, "twin": k, **kw}
+        rec = store.get_record(config) if store is not None else None
+        if rec is None:
+            rec, ref = fly(controller, trajectory, state=state, seed=seed, params=params, progress=progress,
+                           controller_options={"verbose": False, "cfg": cfg}, twin=k, **kw)
+            if store is not None:
+                store.put_record(config, rec)
+        else:
+            ref = flat_reference(params, trajectory)  # what fly() builds for a Trajectory
+        return rec, ref
+
+    rec, ref = flown(base)
     summ = flight_summary(rec, ref, params, barrier)
-    return key, Flight(label or LABELS.get(controller, controller), controller, rec, ref, barrier, summ)
+    twin = flown(base + 1)[0] if sensitivity else None
+    if twin is not None:
+        summ.update(twin_gap(rec, twin))
+    return key, Flight(label or LABELS.get(controller, controller), controller, rec, ref, barrier, summ, twin)
 
 
 def lissajous_disturbance(*, speed: float = 2.4, magnitude: float = 0.6, push_duration: float = 0.5,
                           duration: float | None = None, start: float | None = None, state: str = "estimated",
                           controllers: Sequence[str] = ("es-hpc-mpc", "baseline"), seed: int = 0,
-                          progress: bool = False, store: TrialStore | None = None) -> Experiment:
+                          progress: bool = False, store: TrialStore | None = None,
+        twin: int | None = None, sensitivity: bool = True) -> Experiment:
     """Section VI-B's figure: both controllers on a Lissajous with peak speed ``speed`` and a
     ``magnitude`` N step force on the payload along world +x from ``start`` for
     ``push_duration`` s (defaults: a 12 s flight, force at 6 s; FAST: 7 s, force at 3 s)."""
@@ -171,7 +207,8 @@ def lissajous_disturbance(*, speed: float = 2.4, magnitude: float = 0.6, push_du
     start = fast_or_full(3.0, 6.0) if start is None else start
     traj = Lissajous(peak_speed=speed, duration=duration)
     push = [StepForce(magnitude, (1.0, 0.0, 0.0), start=start, duration=push_duration)]
-    flights = dict(_flight(c, c, traj, disturbance=push, state=state, seed=seed, progress=progress, store=store)
+    flights = dict(_flight(c, c, traj, disturbance=push, state=state, seed=seed, progress=progress,
+                           store=store, twin=twin, sensitivity=sensitivity)
                    for c in controllers)
     return Experiment("lissajous_disturbance", f"Lissajous up to {speed} m/s, {magnitude} N step force for "
                       f"{push_duration} s", flights,
@@ -183,7 +220,8 @@ def lissajous_disturbance(*, speed: float = 2.4, magnitude: float = 0.6, push_du
 def line_with_pushes(*, max_speed: float = 2.0, push_times: Iterable[float] | None = None, push_force: float = 1.6,
                      push_duration: float = 0.15, state: str = "estimated",
                      controllers: Sequence[str] = ("es-hpc-mpc", "baseline"), seed: int = 0,
-                     progress: bool = False, store: TrialStore | None = None) -> Experiment:
+                     progress: bool = False, store: TrialStore | None = None,
+        twin: int | None = None, sensitivity: bool = True) -> Experiment:
     """Section VI-C1: a straight line along world x accelerating to ``max_speed`` m/s, with
     upward pushes of ``push_force`` N on the payload for ``push_duration`` s at ``push_times``
     (default 2.0 and 4.0 s: during the acceleration and the cruise). The payload weighs
@@ -193,7 +231,8 @@ def line_with_pushes(*, max_speed: float = 2.0, push_times: Iterable[float] | No
     push_times = (2.0, 4.0) if push_times is None else tuple(push_times)
     traj = StraightLine(max_speed=max_speed, length=max(6.0, 3.2 * max_speed), duration=7.0)
     pushes = [StepForce(push_force, (0.0, 0.0, 1.0), start=t0, duration=push_duration) for t0 in push_times]
-    flights = dict(_flight(c, c, traj, disturbance=pushes, state=state, seed=seed, progress=progress, store=store)
+    flights = dict(_flight(c, c, traj, disturbance=pushes, state=state, seed=seed, progress=progress,
+                           store=store, twin=twin, sensitivity=sensitivity)
                    for c in controllers)
     return Experiment("line_with_pushes", f"Straight line up to {max_speed} m/s with upward pushes on the payload",
                       flights, {"max_speed": max_speed, "push_times": list(push_times), "push_force": push_force,
@@ -203,7 +242,8 @@ def line_with_pushes(*, max_speed: float = 2.0, push_times: Iterable[float] | No
 
 
 def infeasible_step(*, distance: float = 1.5, move_time: float = 1.5, state: str = "estimated", seed: int = 0,
-                    include_baseline: bool = True, progress: bool = False, store: TrialStore | None = None) -> Experiment:
+                    include_baseline: bool = True, progress: bool = False, store: TrialStore | None = None,
+        twin: int | None = None, sensitivity: bool = True) -> Experiment:
     """Section VI-C2: a rest-to-rest move of ``distance`` m in ``move_time`` s along world x
     with the yaw reference fixed at 0, so the payload swings along the body x axis, which
     the downward camera sees along its *short* image axis (camera y = -body x). Flights:
@@ -216,7 +256,8 @@ def infeasible_step(*, distance: float = 1.5, move_time: float = 1.5, state: str
              ("symmetric_K", "es-hpc-mpc", symmetric_barrier(p), "ES-HPC-MPC, symmetric K")]
     if include_baseline:
         specs.append(("baseline", "baseline", default_barrier(p), LABELS["baseline"]))
-    flights = dict(_flight(key, c, traj, barrier=b, label=label, state=state, seed=seed, progress=progress, store=store)
+    flights = dict(_flight(key, c, traj, barrier=b, label=label, state=state, seed=seed, progress=progress,
+                           store=store, twin=twin, sensitivity=sensitivity)
                    for key, c, b, label in specs)
     return Experiment("infeasible_step", f"{distance} m in {move_time} s", flights,
                       {"distance": distance, "move_time": move_time, "state": state, "seed": seed,
@@ -226,7 +267,8 @@ def infeasible_step(*, distance: float = 1.5, move_time: float = 1.5, state: str
 
 def payload_manipulation(*, offsets: Sequence[Sequence[float]] | None = None, state: str = "estimated",
                          controllers: Sequence[str] = ("es-hpc-mpc", "baseline"), seed: int = 0,
-                         progress: bool = False, store: TrialStore | None = None) -> Experiment:
+                         progress: bool = False, store: TrialStore | None = None,
+        twin: int | None = None, sensitivity: bool = True) -> Experiment:
     """Section VI-C3: hover at (0, 0, 1) m while a gripper grasps the payload at t = 1 s and
     moves it (minimum-jerk segments of 1.5 s, 1 s pauses) up by 0.25 m (the cable goes
     slack), then +0.3 m in x, +0.3 m in y, and back, and releases it."""
@@ -235,7 +277,8 @@ def payload_manipulation(*, offsets: Sequence[Sequence[float]] | None = None, st
     motion = PayloadMotion(offsets=offsets, grasp_time=1.0, segment_time=1.5, hold_time=1.0)
     duration = motion.release_time + 2.0
     traj = Hover(position=(0.0, 0.0, 1.0), duration=duration)
-    flights = dict(_flight(c, c, traj, payload_motion=motion, state=state, seed=seed, progress=progress, store=store)
+    flights = dict(_flight(c, c, traj, payload_motion=motion, state=state, seed=seed, progress=progress,
+                           store=store, twin=twin, sensitivity=sensitivity)
                    for c in controllers)
     return Experiment("payload_manipulation", "Hover while a gripper moves the payload", flights,
                       {"motion": motion.to_dict(), "state": state, "seed": seed, "controllers": list(controllers)},
@@ -243,7 +286,8 @@ def payload_manipulation(*, offsets: Sequence[Sequence[float]] | None = None, st
 
 
 def hover_push(*, magnitude: float = 0.6, duration: float | None = None, state: str = "ideal", seed: int = 0,
-               progress: bool = False, store: TrialStore | None = None) -> Experiment:
+               progress: bool = False, store: TrialStore | None = None,
+        twin: int | None = None, sensitivity: bool = True) -> Experiment:
     """A diagnostic, not a paper experiment: the Table I push (0.6 N on the payload along +x
     for 0.5 s, at t = 1 s) while hovering, for ES-HPC-MPC, ES-HPC-MPC without its barrier
     (CBF slack penalties ~0) and the baseline. Separates what the barrier does to the swing
@@ -253,7 +297,8 @@ def hover_push(*, magnitude: float = 0.6, duration: float | None = None, state: 
     traj = Hover(position=(0.0, 0.0, 1.0), duration=duration)
     push = [StepForce(magnitude, (1.0, 0.0, 0.0), start=1.0, duration=0.5)]
     flights = dict(_flight(key, c, traj, cfg=cfg, label=label, disturbance=push, state=state, seed=seed,
-                           progress=progress, store=store)
+                           progress=progress,
+                           store=store, twin=twin, sensitivity=sensitivity)
                    for key, c, cfg, label in (("es-hpc-mpc", "es-hpc-mpc", MpcConfig(), "ES-HPC-MPC"),
                                               ("es-no-cbf", "es-hpc-mpc", MpcConfig(cbf_slack=(1e-6, 1e-6)),
                                                "ES-HPC-MPC without CBF"),
@@ -267,6 +312,27 @@ def swing_angle_deg(record: Record) -> np.ndarray:
     """Angle between the cable and the vertical [deg] at each sample."""
     d = record.x[:, X.xL] - record.x[:, X.xQ]
     return np.degrees(np.arctan2(np.linalg.norm(d[:, :2], axis=1), -d[:, 2]))
+
+
+def late_swing_deg(record: Record, last_s: float = 2.0) -> float:
+    """The largest cable angle [deg] in the last ``last_s`` seconds of the flight: whether a swing
+    has died out."""
+    return float(swing_angle_deg(record)[record.t > record.t[-1] - last_s].max())
+
+
+def hover_push_over_twins(n_twins: int = 8, *, last_s: float = 2.0, store: TrialStore | None = None,
+                          **kwargs) -> tuple[Experiment, dict[str, TwinOutcome]]:
+    """:func:`hover_push` flown as ``n_twins`` rounding twins (:func:`eshpc.study.twins.twins_of`):
+    the first twin's experiment (with its sensitivity figures) and, per flight, the late swing
+    (:func:`late_swing_deg`) over all twins. A claim about the swing is made of these
+    distributions, since one ES-HPC-MPC flight's late swing is decided by rounding."""
+    twins = twins_of(n_twins)
+    first = hover_push(twin=twins[0], store=store, **kwargs)
+    runs = [first, *(hover_push(twin=k, sensitivity=False, store=store, **kwargs) for k in twins[1:])]
+    late = {key: TwinOutcome.of(f"late swing, {f.label} [deg]", twins,
+                                [late_swing_deg(r.flights[key].record, last_s) for r in runs])
+            for key, f in first.flights.items()}
+    return first, late
 
 
 #: experiment name -> the function that runs it (``python -m eshpc experiment NAME``)
@@ -292,10 +358,61 @@ def _v(ok: bool, partly: bool = False) -> str:
     return "reproduced" if ok else ("partly" if partly else "not reproduced")
 
 
+#: the infeasible-step yaw claim's rule [deg]: the vehicle must stay within TILT_UPRIGHT of upright
+#: (body z from vertical) for "reproduced", within TILT_INVERTED (thrust above the horizon) for
+#: "partly"; the heading must turn by HEADING_MIN at least, and by HEADING_MAX at most (more is a
+#: spin, not a turn of the image's wide axis into the motion)
+TILT_UPRIGHT, TILT_INVERTED, HEADING_MIN, HEADING_MAX = 60.0, 90.0, 30.0, 180.0
+
+
+def tilt_deg(record: Record) -> np.ndarray:
+    """Angle between the body z axis and the vertical [deg] at each sample."""
+    q = record.x[:, X.q]
+    return np.degrees(np.arccos(np.clip(1 - 2 * (q[:, 1] ** 2 + q[:, 2] ** 2), -1, 1)))
+
+
+def step_numbers(f: Flight) -> dict:
+    """What the infeasible-step claims are judged by: largest tilt and heading change [deg], peak
+    yaw rate [rad/s], least h, payload RMSE [m]."""
+    return {"tilt": float(tilt_deg(f.record).max()), "heading": float(np.abs(heading_deg(f.record)).max()),
+            "yaw_rate": float(np.abs(f.record.x[:, X.omega][:, 2]).max()), "min_h": float(f.cbf()["h"].min()),
+            "rmse": float(f.summary["payload_rmse_m"]), "label": f.label}
+
+
+def yaw_verdict(n: dict) -> str:
+    """The infeasible-step yaw claim on :func:`step_numbers`: the heading turns (but does not spin)
+    AND the vehicle stays upright."""
+    if HEADING_MIN <= n["heading"] <= HEADING_MAX and n["tilt"] <= TILT_UPRIGHT:
+        return "reproduced"
+    if 10.0 <= n["heading"] <= HEADING_MAX and n["tilt"] <= TILT_INVERTED:
+        return "partly"
+    return "not reproduced"
+
+
 def robot_verdicts(line: Experiment | None = None, step: Experiment | None = None,
                    manip: Experiment | None = None) -> list[dict]:
     """The claims of Section VI-C, each with a verdict computed from the flights by a fixed
-    rule (stated in the claim's ``test`` column)."""
+    rule (stated in the claim's ``test`` column), and checked on the flights' rounding twins
+    (:meth:`Experiment.twin_experiment`, where they were flown): a verdict the twins do not
+    share is reported as ``chaotic`` with both outcomes (``twin_verdict``), never as the outcome
+    of one flight. ``twin_checked`` says whether the twins were there to check it."""
+    rows = _verdict_rows(line, step, manip)
+    twins = [e.twin_experiment() if e is not None else None for e in (line, step, manip)]
+    if any(e is not None and t is None for e, t in zip((line, step, manip), twins)):
+        return [{**r, "twin_checked": False} for r in rows]
+    twin_rows = _verdict_rows(*twins)
+    out = []
+    for r, tr in zip(rows, twin_rows):
+        row = {**r, "twin_checked": True, "twin_verdict": tr["verdict"]}
+        if tr["verdict"] != r["verdict"]:
+            row["verdict"] = f"chaotic ({r['verdict']} / {tr['verdict']} in two rounding twins)"
+            row["result"] = f"{r['result']}; its twin: {tr['result']}"
+        out.append(row)
+    return out
+
+
+def _verdict_rows(line: Experiment | None, step: Experiment | None, manip: Experiment | None) -> list[dict]:
+    """:func:`robot_verdicts` of one set of flights."""
     out = []
     if line is not None:
         f = line.flights["es-hpc-mpc"]
@@ -320,13 +437,16 @@ def robot_verdicts(line: Experiment | None = None, step: Experiment | None = Non
                     "test": "payload projects inside the 1280 x 720 image at every sample",
                     "result": f"{100 * vis:.1f} % of samples", "verdict": _v(vis == 1.0, vis > 0.95)})
     if step is not None:
-        a, s = step.flights["aspect_K"], step.flights["symmetric_K"]
-        ya, ys = np.abs(heading_deg(a.record)).max(), np.abs(heading_deg(s.record)).max()
-        wa = np.abs(a.record.x[:, X.omega][:, 2]).max()
+        a, s = step_numbers(step.flights["aspect_K"]), step_numbers(step.flights["symmetric_K"])
         out.append({"experiment": "infeasible step", "claim": "the controller raises omega_z to turn the camera's "
-                    "wide axis into the motion", "test": "heading change >= 30 deg with the aspect-ratio K",
-                    "result": f"peak yaw rate {wa:.2f} rad/s, heading change {ya:.0f} deg (symmetric K: {ys:.0f} deg)",
-                    "verdict": _v(ya >= 30.0, ya >= 10.0)})
+                    "wide axis into the motion",
+                    "test": f"heading change in [{HEADING_MIN:g}, {HEADING_MAX:g}] deg with the aspect-ratio K AND "
+                            f"largest tilt <= {TILT_UPRIGHT:g} deg (partly: [10, {HEADING_MAX:g}] deg, tilt <= "
+                            f"{TILT_INVERTED:g} deg)",
+                    "result": f"peak yaw rate {a['yaw_rate']:.2f} rad/s, heading change {a['heading']:.0f} deg "
+                              f"(symmetric K: {s['heading']:.0f} deg), largest tilt {a['tilt']:.0f} deg",
+                    "verdict": yaw_verdict(a)})
+        a = step.flights["aspect_K"]
         h = a.cbf()["h"]
         below = (h < 0).sum() / a.record.metadata["plant_rate_hz"]
         out.append({"experiment": "infeasible step", "claim": "the perception constraint is met during the move",

@@ -119,8 +119,8 @@ def fly(controller: str = "es-hpc-mpc", trajectory: str | Trajectory = "lissajou
         duration: float | None = None, seed: int = 0, params: SystemParams = SystemParams(), progress: bool = False,
         controller_options: dict | None = None, state: str = "ideal", payload_motion: PayloadMotion | None = None,
         sensor_config: SensorConfig | None = None, estimator_options: dict | None = None,
-        controller_hook: Callable[[GeometricPayloadController | MpcController], object] | None = None
-        ) -> tuple[Record, FlatReference]:
+        controller_hook: Callable[[GeometricPayloadController | MpcController], object] | None = None,
+        twin: int | None = None) -> tuple[Record, FlatReference]:
     """One closed-loop flight; returns (record, reference).
 
     * trajectory : a name from ``TRAJECTORY_NAMES`` (with ``speed``, ``duration``) or a
@@ -135,19 +135,21 @@ def fly(controller: str = "es-hpc-mpc", trajectory: str | Trajectory = "lissajou
     :class:`~eshpc.estimation.StateEstimator`), ``'ideal'`` on the truth.
 
     * controller_hook : called with the controller before the flight (e.g. to inject solver
-      faults, :mod:`eshpc.study.robustness`)."""
+      faults, :mod:`eshpc.study.robustness`).
+    * twin : fly this flight's rounding twin ``twin`` (:func:`eshpc.numerics.twin_perturbation`:
+      vehicle and payload start 1e-9 m away); None takes ``$ESHPC_TWIN`` (0: the flight itself)."""
     flight, ref = _flight(controller, trajectory, speed=speed, disturbance=disturbance, magnitude=magnitude,
                           disturbance_duration=disturbance_duration, disturbance_start=disturbance_start,
                           mass_factor=mass_factor, duration=duration, seed=seed, params=params, progress=progress,
                           controller_options=controller_options, state=state, payload_motion=payload_motion,
                           sensor_config=sensor_config, estimator_options=estimator_options,
-                          controller_hook=controller_hook)
+                          controller_hook=controller_hook, twin=twin)
     return flight.run().record(), ref
 
 
 def _flight(controller, trajectory, *, speed, disturbance, magnitude, disturbance_duration, disturbance_start,
             mass_factor, duration, seed, params, progress, controller_options, state, payload_motion, sensor_config,
-            estimator_options, controller_hook) -> tuple[Flight, FlatReference]:
+            estimator_options, controller_hook, twin=None) -> tuple[Flight, FlatReference]:
     """:func:`fly`'s flight, set up and not yet flown (:class:`~eshpc.sim.runner.Flight`), and its reference."""
     state_kind(state)
     seed = check_seed(seed)
@@ -171,7 +173,7 @@ def _flight(controller, trajectory, *, speed, disturbance, magnitude, disturbanc
         sensors = Sensors(params, seed=seed) if sensor_config is None else Sensors(params, sensor_config, seed=seed)
         estimator = StateEstimator(params, sensors, **(estimator_options or {}))
     flight = Flight(ctrl, ref.state(0.0), traj.duration, plant=plant, seed=seed, progress=progress, metadata=meta,
-                    estimator=estimator)
+                    estimator=estimator, twin=twin)
     return flight, ref
 
 
@@ -200,7 +202,7 @@ def fly_branches(controller: str = "es-hpc-mpc", trajectory: str | Trajectory = 
                 "disturbance_start": DEFAULT_PUSH_START_S}
     args = {"speed": None, "mass_factor": 1.0, "duration": None, "seed": 0, "params": SystemParams(), "progress": False,
             "controller_options": None, "state": "ideal", "payload_motion": None, "sensor_config": None,
-            "estimator_options": None, "controller_hook": None}
+            "estimator_options": None, "controller_hook": None, "twin": None}
     unknown = set(common) - set(args)
     if unknown:
         raise TypeError(f"fly_branches got unexpected arguments {sorted(unknown)}")

@@ -47,29 +47,39 @@ def test_manipulation_holds_the_payload_with_a_slack_cable():
 
 
 @pytest.mark.slow
+@pytest.mark.claim
 def test_the_barrier_is_not_what_keeps_the_payload_swinging_after_a_push():
     """The book's explanation of ES-HPC-MPC's poor recovery (chapters Simulation study and
-    Findings): switching its CBF off does not damp the swing, while the baseline's cost does."""
-    from eshpc.study.experiments import hover_push, swing_angle_deg
+    Findings), in every rounding twin: without its CBF the swing does not decay, while the
+    baseline's cost damps it; with the CBF the flight is chaotic (its twins part), so the
+    book states that flight's swing as a distribution and asserts nothing about one twin."""
+    from eshpc.study.experiments import hover_push_over_twins
 
-    exp = hover_push(duration=6.0)
-    late = {k: swing_angle_deg(f.record)[f.record.t > 4.0].max() for k, f in exp.flights.items()}
-    assert late["es-no-cbf"] > 0.7 * late["es-hpc-mpc"], late
-    assert min(late["es-hpc-mpc"], late["es-no-cbf"]) > 3 * late["baseline"], late
-    assert late["baseline"] < 5.0, late  # the baseline's cost damps it to a few degrees
+    exp, late = hover_push_over_twins(3, duration=6.0)
+    es, nocbf, base = late["es-hpc-mpc"], late["es-no-cbf"], late["baseline"]
+    assert es.paired_share(base, lambda a, b: a > 3 * b).always, late
+    assert nocbf.paired_share(base, lambda a, b: a > 3 * b).always, late
+    assert base.high < 5.0, late  # the baseline's cost damps it to a few degrees
+    assert nocbf.low > 20.0 and nocbf.spread() < 1.0, late  # undamped, and not chaotic
+    assert exp.flights["es-hpc-mpc"].summary["chaotic"], exp.flights["es-hpc-mpc"].summary
+    assert not exp.flights["baseline"].summary["chaotic"] and exp.flights["baseline"].summary["twin_gap_m"] < 1e-6
     for f in exp.flights.values():
         assert f.summary["fallbacks"] == 0 and not f.record.metadata["diverged"]
 
 
 @pytest.mark.slow
+@pytest.mark.claim
 def test_the_aspect_ratio_barrier_turns_the_vehicle_during_the_fast_move():
     """Section VI-C2's mechanism: the aspect-ratio K makes the MPC yaw (tens of degrees) so
-    the swing falls on the image's wide axis; the swing is along the short axis at zero yaw."""
+    the swing falls on the image's wide axis; the swing is along the short axis at zero yaw.
+    Checked on the flight and on its rounding twin."""
     from eshpc.study.experiments import heading_deg
 
     exp = infeasible_step(state="ideal", include_baseline=False)
-    turn = np.abs(heading_deg(exp.flights["aspect_K"].record)).max()
-    assert turn >= 30.0, turn
+    f = exp.flights["aspect_K"]
+    for rec in (f.record, f.twin):
+        turn = np.abs(heading_deg(rec)).max()
+        assert turn >= 30.0, (turn, rec.metadata["twin"])
 
 
 def test_stored_experiment_flights_are_the_flown_ones_and_a_changed_one_is_flown_again(tmp_path, monkeypatch):
@@ -82,14 +92,14 @@ def test_stored_experiment_flights_are_the_flown_ones_and_a_changed_one_is_flown
     store = TrialStore(tmp_path / "experiments", "experiments")
     plain = ex.hover_push(duration=1.2, state="ideal")
     first = ex.hover_push(duration=1.2, state="ideal", store=store)
-    assert store.saved == 3 and store.reused == 0
+    assert store.saved == 6 and store.reused == 0  # three flights and their sensitivity twins
 
     def no_flying(*a, **k):
         raise AssertionError("flown although stored")
 
     monkeypatch.setattr(ex, "fly", no_flying)
     again = ex.hover_push(duration=1.2, state="ideal", store=store)
-    assert store.reused == 3
+    assert store.reused == 6
     for exp in (first, again):
         assert list(exp.flights) == list(plain.flights)
         for key, f in exp.flights.items():
