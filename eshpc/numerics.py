@@ -5,7 +5,9 @@ compiles, the rounding twin of a flight, and the packages whose versions change 
 (or the machine's baseline elsewhere) with ``-ffp-contract=off``: no ``-march=native``, and no
 fused multiply-add contracted by the compiler, which GCC does by default wherever the target has
 FMA (``-ffp-contract=fast`` outside ISO mode). Every operation then rounds as the C source says,
-so a library gives the same bits on any CPU that runs it. ``ESHPC_NUMERICS=native`` opts into
+so a library gives the same bits on any CPU that runs it. Where the CPU has AVX2 the kernel is
+built with ``-mavx2`` too, which vectorises wider without FMA or reordering and so rounds exactly
+as the plain build (tested bit for bit). ``ESHPC_NUMERICS=native`` opts into
 ``-O3 -march=native`` for the kernel (vectorised, with FMA where the CPU has it): faster, and
 CPU-dependent in its last bits. The mode, its flags and, for ``native``, the CPU's identity are
 part of every library name, trial-store key and book-cache key (:func:`numerics_key`), and of the
@@ -31,7 +33,8 @@ import platform
 
 import numpy as np
 
-__all__ = ["numerics_mode", "numerics", "casadi_cflags", "kernel_cflags", "cpu_identity", "numerics_key",
+__all__ = ["numerics_mode", "numerics", "casadi_cflags", "kernel_cflags", "kernel_flag_candidates", "has_avx2",
+           "cpu_identity", "numerics_key",
            "twin_index", "twin_perturbation", "TWIN_SHIFT_M", "NUMERIC_PACKAGES", "MODES"]
 
 #: ``ESHPC_NUMERICS`` values: 'portable' (the default: the same bits on any CPU) or 'native'
@@ -49,6 +52,12 @@ _PORTABLE = ["-ffp-contract=off"]
 _CASADI_FLAGS = ["-Og", *_PORTABLE, "-fPIC", "-shared"]
 _KERNEL_FLAGS = {"portable": ["-O3", *_PORTABLE, "-fPIC", "-shared"],
                  "native": ["-O3", "-march=native", "-fPIC", "-shared"]}
+# On an x86-64 CPU with AVX2 the portable kernel is built with -mavx2 too: four doubles per
+# instruction instead of two, and still no FMA (-mavx2 does not imply -mfma) and no reordering, so
+# it rounds exactly as the baseline build (tests/test_numerics.py flies both and compares the bits).
+# It gives back most of what -march=native was faster by (the condensing median 0.19 ms against
+# 0.28 ms for the baseline build and 0.19-0.21 ms native, measured interleaved on an AMD EPYC).
+_PORTABLE_AVX2 = ["-O3", "-mavx2", *_PORTABLE, "-fPIC", "-shared"]
 
 
 def numerics_mode() -> str:
@@ -84,8 +93,30 @@ def casadi_cflags() -> list[str]:
 
 
 def kernel_cflags(mode: str | None = None) -> list[str]:
-    """Flags of the hand-written C kernels (``condense.c``) in ``mode`` (default: the current one)."""
-    return list(_KERNEL_FLAGS[numerics_mode() if mode is None else mode])
+    """Flags of the hand-written C kernels (``condense.c``) in ``mode`` (default: the current one):
+    in 'portable' mode the AVX2 build where the CPU has AVX2 (:func:`has_avx2`), which rounds as the
+    baseline build does; :func:`kernel_flag_candidates` lists what is tried, in order."""
+    return list(kernel_flag_candidates(mode)[0])
+
+
+def kernel_flag_candidates(mode: str | None = None) -> list[list[str]]:
+    """The kernel's flags to try in ``mode``, best first; the next is used if the compiler refuses
+    one (-march=native or -mavx2 on a compiler that does not know them)."""
+    mode = numerics_mode() if mode is None else mode
+    if mode not in MODES:
+        raise ValueError(f"numerics mode must be one of {', '.join(MODES)}, got {mode!r}")
+    base = list(_KERNEL_FLAGS["portable"])
+    if mode == "native":
+        return [list(_KERNEL_FLAGS["native"]), base]
+    return [list(_PORTABLE_AVX2), base] if has_avx2() else [base]
+
+
+def has_avx2() -> bool:
+    """Whether this is an x86-64 CPU that reports AVX2 (Linux's /proc/cpuinfo flags)."""
+    if platform.machine().lower() not in ("x86_64", "amd64"):
+        return False
+    flags = next((ln for ln in cpu_identity().splitlines() if ln.split(":")[0].strip() == "flags"), "")
+    return "avx2" in flags.split(":", 1)[-1].split()
 
 
 @functools.lru_cache(maxsize=1)
@@ -133,7 +164,9 @@ def numerics_key() -> dict:
     """What, beyond the code and the package versions, decides a result's bits: the mode, both
     sets of flags, the CPU for 'native', the twin. Part of every store and cache key."""
     mode = numerics_mode()
-    key = {"mode": mode, "casadi_cflags": casadi_cflags(), "kernel_cflags": kernel_cflags(mode)}
+    # portable: the baseline flags name the numbers on every CPU (the AVX2 build rounds the same)
+    kernel = _KERNEL_FLAGS["portable"] if mode == "portable" else kernel_cflags(mode)
+    key = {"mode": mode, "casadi_cflags": casadi_cflags(), "kernel_cflags": list(kernel)}
     if mode == "native":
         key["cpu"] = hashlib.sha256(cpu_identity().encode()).hexdigest()[:16]
     if twin_index():

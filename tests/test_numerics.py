@@ -19,9 +19,10 @@ from eshpc.state import X
 def test_portable_flags_forbid_contraction_and_cpu_specific_code(monkeypatch):
     monkeypatch.delenv("ESHPC_NUMERICS", raising=False)
     assert numerics.numerics_mode() == "portable"
-    for flags in (numerics.casadi_cflags(), numerics.kernel_cflags()):
+    for flags in (numerics.casadi_cflags(), *numerics.kernel_flag_candidates("portable")):
         assert "-ffp-contract=off" in flags
-        assert not any(f.startswith(("-march", "-mtune", "-mfma", "-mavx")) or "fast-math" in f for f in flags)
+        assert not any(f.startswith(("-march", "-mtune", "-mfma")) or "fast-math" in f for f in flags)
+        assert set(f for f in flags if f.startswith("-mavx")) <= {"-mavx2"}  # no FMA, no AVX-512
     assert "-march=native" in numerics.kernel_cflags("native")
 
 
@@ -52,8 +53,9 @@ def test_the_mode_and_the_twin_are_part_of_every_store_key(monkeypatch):
     assert len({base, native, twin}) == 3
     monkeypatch.setenv("ESHPC_TWIN", "0")
     assert trial_key({"a": 1}) == base
+    # portable: one key on every CPU (the AVX2 build rounds as the baseline one, tested below)
     assert numerics.numerics_key() == {"mode": "portable", "casadi_cflags": numerics.casadi_cflags(),
-                                       "kernel_cflags": numerics.kernel_cflags()}
+                                       "kernel_cflags": numerics.kernel_flag_candidates("portable")[-1]}
 
 
 def test_the_provenance_names_the_numerics_and_the_blas_kernel():
@@ -66,28 +68,31 @@ def test_the_provenance_names_the_numerics_and_the_blas_kernel():
 
 
 @pytest.mark.slow
-def test_the_optimised_portable_kernel_rounds_as_the_unoptimised_c_source(params, monkeypatch):
-    """A pushed ES-HPC-MPC flight with the condensing kernel built at the portable flags (-O3,
-    vectorised) and at -O0 (every operation as written, in order): the records are equal bit for
-    bit, so the optimiser changed no rounding and the library gives the C source's numbers on any
-    CPU that runs it. Fails if the flags let GCC contract or reorder floating-point operations."""
+def test_every_portable_kernel_build_rounds_as_the_unoptimised_c_source(monkeypatch):
+    """A pushed ES-HPC-MPC flight with the condensing kernel built at each portable set of flags
+    (-O3; -O3 -mavx2 where the CPU has AVX2, the build portable mode loads there) and at -O0
+    (every operation as written, in order): the records are equal bit for bit, so neither the
+    optimiser nor the wider vectors changed a rounding, and the kernel gives the C source's numbers
+    on any CPU. Fails if the flags let GCC contract (FMA) or reorder floating-point operations."""
     from eshpc.model import codegen
     from eshpc.study.flights import fly
 
-    def flight():
+    def flight(flags):
         monkeypatch.setattr(codegen, "_KERNELS", {})
-        rec, _ = fly("es-hpc-mpc", "hover", duration=1.5, disturbance="force", disturbance_start=0.5,
+        monkeypatch.setattr(codegen, "kernel_flag_candidates", lambda mode=None: [list(flags)])
+        rec, _ = fly("es-hpc-mpc", "lissajous", duration=2.5, disturbance="force", disturbance_start=0.5,
                      controller_options={"verbose": False, "condensing": "c"})
         return rec
 
     monkeypatch.delenv("ESHPC_NUMERICS", raising=False)
-    optimised = flight()
-    flags = dict(numerics._KERNEL_FLAGS)
-    monkeypatch.setitem(numerics._KERNEL_FLAGS, "portable", ["-O0", "-ffp-contract=off", "-fPIC", "-shared"])
-    plain = flight()
-    assert flags["portable"] != numerics.kernel_cflags()
-    for name in ("x", "u"):
-        assert getattr(optimised, name).tobytes() == getattr(plain, name).tobytes(), name
+    builds = numerics.kernel_flag_candidates("portable")
+    assert builds[-1] == ["-O3", "-ffp-contract=off", "-fPIC", "-shared"]
+    assert numerics.has_avx2() == (len(builds) == 2)
+    plain = flight(["-O0", "-ffp-contract=off", "-fPIC", "-shared"])
+    for flags in builds:
+        rec = flight(flags)
+        for name in ("x", "u"):
+            assert getattr(rec, name).tobytes() == getattr(plain, name).tobytes(), (flags, name)
 
 
 # -- the twins -----------------------------------------------------------------------------

@@ -5,11 +5,16 @@ the same conclusions when the two outputs are equal::
 
     python tools/verdict_tables.py _build/html > a.json
     python tools/verdict_tables.py other/_build/html > b.json && diff a.json b.json
+
+``--words BUILD`` (the build directory, ``_build``) lists instead every text the pages glue into
+their prose, each number in it replaced by ``#``: the words a page chose from its results ("larger",
+"reproduced", "is chaotic"). Two builds whose lists differ worded a conclusion differently.
 """
 
 from __future__ import annotations
 
 import json
+import re
 import sys
 from pathlib import Path
 
@@ -40,7 +45,30 @@ def verdict_rows(html_dir: Path) -> dict[str, list[dict]]:
     return out
 
 
+_NUMBER = re.compile(r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?")
+
+
+def glued_words(build: Path) -> dict[str, str]:
+    """Glue name -> its text with every number replaced by '#', over the executed pages of the
+    build's execution cache (``BUILD/.jupyter_cache``), for the glued values that are text."""
+    out = {}
+    pages = sorted(Path(build).glob(".jupyter_cache/executed/*/base.ipynb"))
+    if not pages:
+        raise FileNotFoundError(f"{build}: no executed pages in .jupyter_cache (run make book first)")
+    for nb in pages:
+        for cell in json.loads(nb.read_text(encoding="utf-8")).get("cells", []):
+            for o in cell.get("outputs", []):
+                book = o.get("metadata", {}).get("scrapbook")
+                text = o.get("data", {}).get("application/papermill.record/text/plain")
+                if book and isinstance(text, str) and re.search(r"[A-Za-z]{3}", text):
+                    out[book["name"]] = _NUMBER.sub("#", text)
+    return dict(sorted(out.items()))
+
+
 def main(argv: list[str]) -> int:
+    if len(argv) == 2 and argv[0] == "--words":
+        print(json.dumps(glued_words(Path(argv[1])), indent=1, ensure_ascii=False))
+        return 0
     if len(argv) != 1:
         print(__doc__, file=sys.stderr)
         return 2

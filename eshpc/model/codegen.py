@@ -30,7 +30,7 @@ from pathlib import Path
 
 import casadi as ca
 
-from eshpc.numerics import casadi_cflags, cpu_identity, kernel_cflags, numerics_mode
+from eshpc.numerics import casadi_cflags, cpu_identity, kernel_flag_candidates, numerics_mode
 
 __all__ = ["cache_dir", "compiled", "compiled_once", "compiled_kernel", "forget_compiled"]
 
@@ -332,16 +332,17 @@ def compiled_kernel(source: Path, *, verbose: bool = False) -> tuple[ctypes.CDLL
     mode = numerics_mode()
     hit = _KERNELS.get((source, mode))
     if hit is not None:
-        return hit, {"cached": True, "build_s": 0.0, "path": str(hit._name), "cflags": kernel_cflags(mode)}
+        return hit[0], {"cached": True, "build_s": 0.0, "path": str(hit[0]._name), "cflags": hit[1]}
     text = source.read_bytes()
-    # native: -march=native first, then the portable flags if the compiler refuses it
-    for flags in ([kernel_cflags("native"), kernel_cflags("portable")] if mode == "native" else [kernel_cflags()]):
+    # the best flags first (native: -march=native; portable: -mavx2 where the CPU has it), then
+    # the plain portable ones if the compiler refuses them
+    for flags in kernel_flag_candidates(mode):
         cpu = cpu_identity().encode() if "-march=native" in flags else b""
         key = hashlib.sha256(text + " ".join(flags).encode() + cpu).hexdigest()[:16]
         lib, info = _kernel_library(source, text, f"{source.stem}_{key}.so", flags, verbose)
         info["cflags"] = flags
         if lib is not None:
-            _KERNELS[(source, mode)] = lib
+            _KERNELS[(source, mode)] = (lib, flags)
             break
         if not info["why"].startswith(f"compiling {source.name} failed"):
             break  # no compiler, no usable cache: other flags would not help
@@ -368,7 +369,7 @@ def _kernel_library(source: Path, text: bytes, name: str, flags: list, verbose: 
     return lib, info
 
 
-_KERNELS: dict = {}  # (source path, numerics mode) -> ctypes.CDLL, this process's loaded kernels
+_KERNELS: dict = {}  # (source path, numerics mode) -> (ctypes.CDLL, its flags), this process's loaded kernels
 
 
 class BoundedDict(dict):

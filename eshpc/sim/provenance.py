@@ -10,7 +10,7 @@ import subprocess
 from importlib import metadata
 from pathlib import Path
 
-from eshpc.numerics import NUMERIC_PACKAGES, numerics_key
+from eshpc.numerics import NUMERIC_PACKAGES, kernel_cflags, numerics_key
 
 __all__ = ["environment_info", "package_versions", "blas_info", "read_lock", "lock_differences", "PACKAGES"]
 
@@ -61,7 +61,7 @@ def environment_info() -> dict:
     return {
         "python": platform.python_version(),
         "packages": package_versions(),
-        "numerics": {**numerics_key(), "blas": blas_info(),
+        "numerics": {**numerics_key(), "kernel_cflags_built": kernel_cflags(), "blas": blas_info(),
                      "openblas_coretype": os.environ.get("OPENBLAS_CORETYPE")},
         "machine": {"platform": platform.platform(), "processor": platform.machine(),
                     "cpus": os.cpu_count()},
