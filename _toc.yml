@@ -29,8 +29,10 @@ parts:
     chapters:
       - file: book/using_eshpc
       - file: book/api
+      - file: book/benchmarks
   - caption: Appendix
     chapters:
       - file: book/paper_map
       - file: book/notation
+      - file: book/notes
       - file: book/references

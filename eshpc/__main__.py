@@ -45,24 +45,11 @@ _seed = _number(int, lambda v: v >= 0, "a seed: a whole number >= 0")
 _count = _number(int, lambda v: v >= 1, "a whole number >= 1")
 
 
-def _strict(obj):
-    """``obj`` with NaN and infinities as None, so that ``--json`` prints strict JSON."""
-    import math
-
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: _strict(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_strict(v) for v in obj]
-    if hasattr(obj, "item") and hasattr(obj, "dtype"):  # numpy scalars
-        return _strict(obj.item())
-    return obj
-
-
 def _json(obj, **kw) -> str:
     """Strict JSON (no NaN, no Infinity): what ``--json`` prints."""
-    return json.dumps(_strict(obj), allow_nan=False, default=str, **kw)
+    from eshpc.atomic import strict_json
+
+    return json.dumps(strict_json(obj), allow_nan=False, default=str, **kw)
 
 
 class _UsageError(Exception):

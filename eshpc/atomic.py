@@ -14,7 +14,7 @@ if TYPE_CHECKING:
     from collections.abc import Callable, Iterator, Mapping
     from typing import IO
 
-__all__ = ["atomic_write", "write_text", "write_bytes", "atomic_files", "check_output_dir"]
+__all__ = ["atomic_write", "write_text", "write_bytes", "atomic_files", "check_output_dir", "strict_json"]
 
 
 def _umask_mode() -> int:
@@ -101,3 +101,19 @@ def check_output_dir(path: Path | str) -> Path:
     except OSError as exc:
         raise ValueError(f"cannot write results to {path}: {exc.strerror or exc}") from None
     return path
+
+
+def strict_json(obj):
+    """``obj`` made writable as strict JSON: NaN and infinities as None, numpy scalars as Python
+    numbers, tuples as lists, dict keys as strings (every ``--json`` output and saved study)."""
+    import math
+
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k if isinstance(k, str) else str(k): strict_json(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [strict_json(v) for v in obj]
+    if hasattr(obj, "item") and hasattr(obj, "dtype"):  # numpy scalars and 0-d arrays
+        return strict_json(obj.item())
+    return obj

@@ -100,3 +100,66 @@ def test_the_checker_sees_a_violation(tmp_path, monkeypatch):
     monkeypatch.setattr(me, "SOURCES", [bad / "planted.py"])
     layer, verify, private = _violations()
     assert len(layer) == 1 and len(verify) == 1 and len(private) == 1
+
+
+def _import_graph() -> dict[str, set[str]]:
+    """module -> the package modules it imports at run time (function-local imports included)."""
+    names = {_module_name(p) for p in SOURCES}
+    graph: dict[str, set[str]] = {}
+    for path in SOURCES:
+        me = _module_name(path)
+        out = graph.setdefault(me, set())
+        for _, target, imported in _runtime_imports(path):
+            # "from eshpc.study import table1" imports the module eshpc.study.table1
+            subs = {f"{target}.{n}" for n in imported if f"{target}.{n}" in names}
+            out |= subs or ({target} if target in names else set())
+        out.discard(me)
+    return graph
+
+
+def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """Every strongly connected group of more than one module (Tarjan), as a sorted list."""
+    index, low, stack, on, out = {}, {}, [], set(), []
+
+    def visit(v):
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on.add(v)
+        for w in graph.get(v, ()):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            group = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                group.append(w)
+                if w == v:
+                    break
+            if len(group) > 1:
+                out.append(sorted(group))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return sorted(out)
+
+
+def test_no_module_imports_itself_through_others():
+    """No circle of imports anywhere, inside a layer too (the layer rule cannot see those); a
+    package's __init__ that re-exports its own submodules is not a circle of its submodules."""
+    graph = _import_graph()
+    for pkg in [m for m in graph if any(k.startswith(m + ".") for k in graph)]:
+        for m, deps in graph.items():  # a submodule importing its package's __init__ is fine
+            if m.startswith(pkg + "."):
+                deps.discard(pkg)
+    cycles = _cycles(graph)
+    assert not cycles, "import circles: " + "; ".join(" <-> ".join(c) for c in cycles)
+
+
+def test_the_circle_check_sees_a_circle():
+    assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+    assert _cycles({"a": {"b"}, "b": set()}) == []

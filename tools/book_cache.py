@@ -47,8 +47,9 @@ FORMAT = "eshpc-book-cache/1"
 KEY_FILE = "eshpc-key.json"
 #: files a single page reads at execution time (written by tools, not by other pages)
 PAGE_INPUTS = {"book/intro": ("book/_static/page_times.json",)}
-VERSIONS = ("casadi", "numpy", "scipy", "filterpy", "daqp", "matplotlib", "meshcat", "control", "optuna",
-            "jupyter-book", "myst-nb", "sphinx", "ipykernel")
+#: packages whose versions the outputs depend on beyond those that change the numbers
+#: (``eshpc.numerics.NUMERIC_PACKAGES``, the one list of those): what draws and renders them
+RENDERING = ("matplotlib", "meshcat", "control", "optuna", "jupyter-book", "myst-nb", "sphinx", "ipykernel")
 
 
 def _sha(data: bytes) -> str:
@@ -72,7 +73,7 @@ def current_key(root: Path = ROOT) -> dict:
 
     if str(ROOT) not in sys.path:  # run as a script: the repository's eshpc
         sys.path.insert(0, str(ROOT))
-    from eshpc.numerics import numerics_key
+    from eshpc.numerics import NUMERIC_PACKAGES, numerics_key
     from eshpc.runmode import fast_mode
     from eshpc.sim.trial_store import code_hash
 
@@ -97,7 +98,7 @@ def current_key(root: Path = ROOT) -> dict:
     return {
         "format": FORMAT,
         "package": code_hash(),
-        "versions": {"python": platform.python_version(), **{n: ver(n) for n in VERSIONS}},
+        "versions": {"python": platform.python_version(), **{n: ver(n) for n in (*NUMERIC_PACKAGES, *RENDERING)}},
         "mode": {"fast": bool(fast_mode()), "book_build": os.environ.get("ESHPC_BOOK_BUILD", ""),
                  "numerics": numerics_key()},
         "pages": pages,

@@ -1,7 +1,7 @@
 """Rotor limits, as the MPC's input constraints.
 
 The paper gives no input bounds. We use four rotors, each producing 0.2 to 5.5 N (the
-limits of the same group's acados payload MPC, see REFERENCE), in an X configuration
+limits of the same group's acados payload MPC, see the book's *Sources and notes*), in an X configuration
 with arm length 0.12 m and a drag-to-thrust ratio of 0.013 m for the yaw torque. Those two
 geometric numbers are assumptions typical of a 0.7 kg quadrotor (the paper's vehicle is
 not specified further); the bounds act on u = [f, tau] through the mixer.

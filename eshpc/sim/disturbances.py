@@ -33,7 +33,7 @@ PAPER_PUSH_MOMENT_NM = 0.04
 #: how long each push lasts [s]
 PAPER_PUSH_DURATION_S = 0.5
 #: when a named push starts by default [s]: the paper does not say; this is after the reference's
-#: ramp-in (Table I starts its pushes later, at ``eshpc.study.table1.TABLE1_PUSH_START_S``)
+#: ramp-in (Table I starts its pushes later, at ``eshpc.study.scenarios.TABLE1_PUSH_START_S``)
 DEFAULT_PUSH_START_S = 4.0
 
 

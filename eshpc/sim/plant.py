@@ -7,7 +7,7 @@ RK4 on the paper's hybrid model (:mod:`eshpc.model.dynamics`) with real mode swi
 * slack -> taut when the payload reaches the cable length; the instant is located
   inside the step by bisection, and a perfectly inelastic impulse along the cable
   removes the relative velocity along xi while conserving linear momentum
-  (the collision model of the group's simulator RotorTM, see REFERENCE).
+  (the collision model of the group's simulator RotorTM, see the book's *Sources and notes*).
 
 After every step the quaternion is renormalised and, in taut mode, positions and
 velocities are projected back onto ``|x_L - x_Q| = l`` and xi . (v_L - v_Q) = 0 with

@@ -14,14 +14,16 @@ import csv
 import json
 import math
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from eshpc.atomic import atomic_files
-from eshpc.study.statistics import BOOTSTRAP_RESAMPLES, mean_interval, reduction_interval, wilson_interval
+from eshpc.study.scenarios import (BRANCHING_SCENARIOS, SCENARIOS, TABLE1_PUSH_START_S, Trial,
+                                    push_magnitude, scenario_fly_kwargs)
+from eshpc.study.statistics import BOOTSTRAP_RESAMPLES, mean_interval, reduction_interval, wilson_interval  # noqa: F401
 from eshpc.sim.provenance import environment_info
 from eshpc.validate import jobs as check_jobs
 
@@ -33,8 +35,12 @@ if TYPE_CHECKING:
 
     from numpy.typing import ArrayLike
 
-__all__ = ["PAPER_TABLE1", "SCENARIOS", "PROTOCOL_SEEDS", "PROTOCOL_CONTROLLERS", "PROTOCOL_VARIANT", "protocol_trials", "TABLE1_PUSH_START_S", "Trial", "LADDER", "tuned_config", "tuned_config_path", "trials", "flown_trial", "push_magnitude", "run_trials", "branch_groups", "BRANCHING_SCENARIOS", "scenario_fly_kwargs", "reduction_interval", "mean_interval", "wilson_interval", "run_trial", "compile_trial_controllers", "run_table1", "aggregate", "table1_markdown", "write_results",
-           "load_results", "load_rows"]
+# Trial, SCENARIOS, scenario_fly_kwargs and the intervals are imported from their homes
+# (eshpc.study.scenarios, eshpc.study.statistics) and may still be imported from here.
+__all__ = ["PAPER_TABLE1", "PROTOCOL_SEEDS", "PROTOCOL_CONTROLLERS", "PROTOCOL_VARIANT", "protocol_trials",
+           "LADDER", "tuned_config", "tuned_config_path", "trials", "flown_trial", "run_trials",
+           "branch_groups", "run_trial", "compile_trial_controllers", "run_table1", "aggregate",
+           "table1_markdown", "write_results", "load_results", "load_rows"]
 
 #: the Table I protocol (the fair study of the chapter *Simulation study*): seeds per speed
 PROTOCOL_SEEDS = 5
@@ -43,15 +49,9 @@ PROTOCOL_CONTROLLERS = ("es-hpc-mpc", "baseline")
 #: the configurations the protocol flies: the committed equal-budget tuning (``VARIANTS``)
 PROTOCOL_VARIANT = "tuned"
 
-#: when Table I's pushes start [s]: the paper does not say; after the 12 s flight's ramp-in
-TABLE1_PUSH_START_S = 6.0
-
 #: the slack variant's push: straight up on the payload, above its weight m_L g = 1.01 N
 SLACK_PUSH_N, SLACK_PUSH_S = 1.5, 0.2
 
-
-#: the four scenarios of Table I: nominal, +50 % payload mass, 0.6 N force on the payload, 0.04 N m moment
-SCENARIOS = ("ideal", "mass", "force", "moment")
 
 #: the paper's Table I: (ES-HPC-MPC mean, std, baseline mean, std, reduction %, violations ES, baseline)
 PAPER_TABLE1 = {
@@ -60,21 +60,6 @@ PAPER_TABLE1 = {
     "force": {"es-hpc-mpc": (0.052, 0.001, 0.0), "baseline": (0.120, 0.040, 0.10), "reduction": 56.7},
     "moment": {"es-hpc-mpc": (0.049, 0.001, 0.0), "baseline": (0.0855, 0.013, 0.10), "reduction": 42.7},
 }
-
-
-@dataclass(frozen=True)
-class Trial:
-    """One flight of the Table I grid: scenario, controller, peak speed, seed and settings."""
-
-    scenario: str
-    controller: str
-    speed: float
-    index: int
-    seed: int
-    duration: float
-    state: str
-    disturbance_start: float
-    variant: str = "default"
 
 
 #: Departures from the settings of record, for investigating where the reproduction and the
@@ -207,27 +192,6 @@ def protocol_trials(n_trials: int = 20, seeds: int = PROTOCOL_SEEDS, **kw) -> li
     return trials(n_trials, seeds=seeds, **kw)
 
 
-def push_magnitude(trial: Trial) -> float:
-    """The force scenario's push [N] of a trial: uniform over the paper's 0.5-0.7 N (Section
-    VI-B), drawn from the trial's seed, so both controllers of a pair get the same push."""
-    from eshpc.sim.disturbances import PAPER_PUSH_FORCE_RANGE_N
-
-    lo, hi = PAPER_PUSH_FORCE_RANGE_N
-    return float(np.random.default_rng([trial.seed, 7]).uniform(lo, hi))
-
-
-def scenario_fly_kwargs(trial: Trial) -> dict:
-    """The arguments of :func:`eshpc.study.flights.fly` that make a flight ``trial.scenario``
-    of Table I (disturbance, plant mass, state, push start and, for ``force``, the push drawn
-    by :func:`push_magnitude`); shared by Table I and the tuning set."""
-    kw = {"disturbance": {"force": "force", "moment": "moment"}.get(trial.scenario, "none"),
-          "mass_factor": 1.5 if trial.scenario == "mass" else 1.0, "state": trial.state,
-          "disturbance_start": trial.disturbance_start}
-    if trial.scenario == "force":
-        kw["magnitude"] = push_magnitude(trial)
-    return kw
-
-
 def _trial_flight_args(trial: Trial) -> dict:
     """The arguments of :func:`eshpc.study.flights.fly` (after the controller and trajectory) of a trial."""
     from eshpc.sim.disturbances import PAPER_PUSH_DURATION_S, StepForce
@@ -284,11 +248,6 @@ def run_trial(trial: Trial) -> dict:
     except Exception as exc:  # noqa: BLE001 - reported by _trial_result
         flown = exc
     return _trial_result(trial, flown, kw, time.perf_counter() - start)
-
-
-#: the scenarios whose flights of one (controller, speed, seed, settings) are the same flight until
-#: the push: same plant, same sensor noise (:func:`run_trials` flies that part once)
-BRANCHING_SCENARIOS = ("ideal", "force", "moment")
 
 
 def _common_args(kw: dict) -> dict:

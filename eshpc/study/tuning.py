@@ -61,7 +61,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from eshpc.atomic import check_output_dir, write_text
+from eshpc.atomic import check_output_dir, strict_json, write_text
 from eshpc.control.mpc import BaselineWeights, MpcConfig
 from eshpc.control.perception import default_barrier
 from eshpc.params import SystemParams
@@ -69,7 +69,7 @@ from eshpc.sim.disturbances import PAPER_PUSH_DURATION_S
 from eshpc.sim.provenance import environment_info, package_versions
 from eshpc.study.flights import DISTURBANCE_ARGS, compile_controllers, fly, fly_branches
 from eshpc.study.metrics import flight_summary
-from eshpc.study.table1 import BRANCHING_SCENARIOS, SCENARIOS, TABLE1_PUSH_START_S, Trial, scenario_fly_kwargs
+from eshpc.study.scenarios import BRANCHING_SCENARIOS, SCENARIOS, TABLE1_PUSH_START_S, Trial, scenario_fly_kwargs
 from eshpc.validate import finite_number, state_kind
 from eshpc.validate import jobs as check_jobs
 from eshpc.validate import seed as check_seed
@@ -241,7 +241,7 @@ class TuningFlight:
 class TuningSet:
     """The flights every trial flies: each scenario at each (speed, seed) pair, as Table I flies
     them (:func:`eshpc.study.table1.run_trial`: ``mass`` is the payload mass x1.5, ``force`` a
-    0.5 s push on the payload of a size drawn from the seed (:func:`eshpc.study.table1.push_magnitude`),
+    0.5 s push on the payload of a size drawn from the seed (:func:`eshpc.study.scenarios.push_magnitude`),
     ``moment`` the paper's 0.5 s moment, both from ``disturbance_start``), Lissajous of ``duration``
     seconds on the ``state`` (the onboard estimator by default, as Table I)."""
 
@@ -547,22 +547,9 @@ def tune(controller: str, budget: int, *, study: Path | str, seed: int = 0, jobs
         optuna.logging.set_verbosity(verbosity)
     doc["new_trials"] = new
     doc["run_wall_s"] = time.perf_counter() - start
-    write_text(out, json.dumps(_strict(doc), indent=1, allow_nan=False) + "\n")
+    write_text(out, json.dumps(strict_json(doc), indent=1, allow_nan=False) + "\n")
     doc["saved"] = str(out)
     return doc
-
-
-def _strict(obj):
-    """``obj`` with NaN and infinities as None (strict JSON)."""
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {str(k): _strict(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_strict(v) for v in obj]
-    if isinstance(obj, np.generic):
-        return _strict(obj.item())
-    return obj
 
 
 def pareto_front(trials: Iterable) -> list:

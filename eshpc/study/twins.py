@@ -27,7 +27,7 @@ from eshpc.state import X
 from eshpc.study.statistics import wilson_interval
 
 if TYPE_CHECKING:
-    from collections.abc import Callable, Iterable, Sequence
+    from collections.abc import Callable, Iterable
 
     from eshpc.reference.flatness import FlatReference
     from eshpc.sim.record import Record
