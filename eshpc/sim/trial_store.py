@@ -124,9 +124,18 @@ class TrialStore:
         return st.st_uid == os.geteuid() and not st.st_mode & (stat.S_IWGRP | stat.S_IWOTH)
 
     def get(self, config: Any) -> dict | None:
-        """The stored result of ``config`` for this code and these dependencies, or None. A
-        damaged or foreign file, or a directory others can write, counts as absent (the trial is
-        recomputed and its file overwritten)."""
+        """The stored result of ``config`` for this code and these dependencies, or None, counted
+        in ``reused`` when found (:meth:`peek` looks without counting). A damaged or foreign
+        file, or a directory others can write, counts as absent (the trial is recomputed and its
+        file overwritten)."""
+        result = self.peek(config)
+        if result is not None:
+            self.reused += 1
+        return result
+
+    def peek(self, config: Any) -> dict | None:
+        """:meth:`get` without counting the result as reused (for a caller that reuses it only
+        if other parts are stored too, and counts then with :meth:`count_reused`)."""
         if not self.trusted():
             return None
         path = self.directory / f"{self.key(config)}.json"
@@ -136,8 +145,11 @@ class TrialStore:
             return None
         if not (isinstance(doc, dict) and doc.get("key") == path.stem and isinstance(doc.get("result"), dict)):
             return None
-        self.reused += 1
         return _decode(doc["result"])
+
+    def count_reused(self, n: int = 1) -> None:
+        """Count ``n`` results read with :meth:`peek` as reused."""
+        self.reused += int(n)
 
     def put(self, config: Any, result: dict) -> None:
         """Save ``result`` (JSON-serialisable; NaN and infinities allowed) of ``config``, atomically."""
@@ -233,6 +245,13 @@ class TrialStore:
                 pass
 
     def get_record(self, config: Any) -> Record | None:
+        """The stored flight record of ``config`` (:meth:`peek_record`), counted in ``reused`` when found."""
+        rec = self.peek_record(config)
+        if rec is not None:
+            self.reused += 1
+        return rec
+
+    def peek_record(self, config: Any) -> Record | None:
         """The stored flight record of ``config`` (``<key>.npz``, written by :meth:`put_record`),
         or None: absent, damaged (:meth:`Record.load` refuses it), or in a directory others can
         write, as :meth:`get`."""
@@ -247,7 +266,6 @@ class TrialStore:
             rec = Record.load(path)
         except (OSError, RecordFormatError):
             return None
-        self.reused += 1
         return rec
 
     def put_record(self, config: Any, record: Record) -> None:
@@ -288,10 +306,10 @@ class GroupedStore:
         self.store = store
 
     def get(self, group) -> list | None:
-        hits = [self.store.get(t) for t in group]
+        hits = [self.store.peek(t) for t in group]
         if any(h is None for h in hits):
-            self.store.reused -= sum(h is not None for h in hits)  # flown again with the others
-            return None
+            return None  # flown again with the others
+        self.store.count_reused(len(hits))
         return hits
 
     def put(self, group, results) -> None:
@@ -302,8 +320,7 @@ class GroupedStore:
         """Claim every trial of the group not yet stored, or none (see :meth:`TrialStore.claim`)."""
         taken = []
         for t in group:
-            if self.store.get(t) is not None:
-                self.store.reused -= 1  # looked at, not reused: the group is read when complete
+            if self.store.peek(t) is not None:  # looked at, not reused: the group is read when complete
                 continue
             if not self.store.claim(t):
                 for u in taken:

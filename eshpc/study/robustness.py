@@ -235,11 +235,11 @@ def _stored_fault_flight(store: TrialStore, spec: dict) -> dict | None:
     :func:`eshpc.study.flights.fly` builds for it, or None if either part is missing."""
     from eshpc.reference.flatness import flat_reference
 
-    result = store.get(spec)
-    rec = store.get_record(spec) if result is not None else None
+    result = store.peek(spec)
+    rec = store.peek_record(spec) if result is not None else None
     if rec is None:
-        store.reused -= result is not None  # not reused after all: flown again
-        return None
+        return None  # flown again
+    store.count_reused(2)  # its result and its record, as get() and get_record() count them
     result["record"] = rec
     result["reference"] = flat_reference(SystemParams(), _spec_args(spec)["trajectory"])
     return result
