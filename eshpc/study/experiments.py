@@ -58,7 +58,7 @@ if TYPE_CHECKING:
 
     from numpy.typing import ArrayLike
 
-__all__ = ["Flight", "Experiment", "lissajous_disturbance", "line_with_pushes", "infeasible_step",
+__all__ = ["ExperimentFlight", "Experiment", "lissajous_disturbance", "line_with_pushes", "infeasible_step",
            "payload_manipulation", "symmetric_barrier", "camera_images", "heading_deg",
            "robot_verdicts", "step_numbers", "yaw_verdict", "tilt_deg", "hover_push", "hover_push_over_twins", "swing_angle_deg", "late_swing_deg",
            "EXPERIMENTS"]
@@ -67,8 +67,9 @@ LABELS = {"es-hpc-mpc": "ES-HPC-MPC", "baseline": "baseline (HPA-MPC)", "geometr
 
 
 @dataclass
-class Flight:
-    """One flight of an experiment with what it is judged by."""
+class ExperimentFlight:
+    """One flight of an experiment with what it is judged by (the closed loop in progress is
+    :class:`eshpc.sim.runner.Flight`; this is its finished record, reference, barrier, summary)."""
 
     label: str
     controller: str
@@ -125,7 +126,7 @@ class Experiment:
         what a machine that rounds differently could have shown. Its flights have no twins."""
         if any(f.twin is None for f in self.flights.values()):
             return None
-        flights = {k: Flight(f.label, f.controller, f.twin, f.reference, f.barrier,
+        flights = {k: ExperimentFlight(f.label, f.controller, f.twin, f.reference, f.barrier,
                              flight_summary(f.twin, f.reference, f.reference.params, f.barrier))
                    for k, f in self.flights.items()}
         return Experiment(self.name, self.title, flights, {**self.settings, "twin_of": True}, list(self.windows))
@@ -161,7 +162,7 @@ def camera_images(record: Record, times: ArrayLike, intrinsics: CameraIntrinsics
 
 def _flight(key, controller, trajectory, *, barrier=None, cfg: MpcConfig | None = None, label: str | None = None,
             state="estimated", seed=0, params=SystemParams(), progress=False, store: TrialStore | None = None,
-            twin: int | None = None, sensitivity: bool = True, **kw) -> tuple[str, Flight]:
+            twin: int | None = None, sensitivity: bool = True, **kw) -> tuple[str, ExperimentFlight]:
     """One flight judged against its own barrier (``cfg.barrier`` or ``barrier``, else the default).
     With ``store``, its record is read back if this flight (everything :func:`fly` is given) was
     flown by this code before, else flown and kept (:meth:`TrialStore.put_record`).
@@ -191,7 +192,7 @@ def _flight(key, controller, trajectory, *, barrier=None, cfg: MpcConfig | None 
     twin = flown(base + 1)[0] if sensitivity else None
     if twin is not None:
         summ.update(twin_gap(rec, twin))
-    return key, Flight(label or LABELS.get(controller, controller), controller, rec, ref, barrier, summ, twin)
+    return key, ExperimentFlight(label or LABELS.get(controller, controller), controller, rec, ref, barrier, summ, twin)
 
 
 def lissajous_disturbance(*, speed: float = 2.4, magnitude: float = 0.6, push_duration: float = 0.5,
@@ -341,7 +342,7 @@ EXPERIMENTS = {"lissajous_disturbance": lissajous_disturbance, "line_with_pushes
                "hover_push": hover_push}
 
 
-def _visible_share(f: Flight, intrinsics: CameraIntrinsics = CameraIntrinsics()) -> float:
+def _visible_share(f: ExperimentFlight, intrinsics: CameraIntrinsics = CameraIntrinsics()) -> float:
     """Share of samples at which the payload projects inside the image (true state)."""
     from eshpc.model.camera import project
 
@@ -371,7 +372,7 @@ def tilt_deg(record: Record) -> np.ndarray:
     return np.degrees(np.arccos(np.clip(1 - 2 * (q[:, 1] ** 2 + q[:, 2] ** 2), -1, 1)))
 
 
-def step_numbers(f: Flight) -> dict:
+def step_numbers(f: ExperimentFlight) -> dict:
     """What the infeasible-step claims are judged by: largest tilt and heading change [deg], peak
     yaw rate [rad/s], least h, payload RMSE [m]."""
     return {"tilt": float(tilt_deg(f.record).max()), "heading": float(np.abs(heading_deg(f.record)).max()),
@@ -460,7 +461,7 @@ def _verdict_rows(line: Experiment | None, step: Experiment | None, manip: Exper
                     "test": "min h >= 0 while the payload is moved", "result": f"min h = {h.min():.4f}",
                     "verdict": _v(h.min() >= 0, _visible_share(es) == 1.0)})
         if "baseline" in manip.flights:
-            def follow(f: Flight) -> float:
+            def follow(f: ExperimentFlight) -> float:
                 held = (f.record.t > manip.windows[0][0]) & (f.record.t < manip.windows[0][1])
                 off = np.linalg.norm((f.record.x[:, X.xQ] - f.record.x[:, X.xL])[:, :2], axis=1)
                 return float(np.sqrt(np.mean(off[held] ** 2)))

@@ -8,7 +8,7 @@ apart, ten million times the initial shift, a difference a plot of the flight sh
 distribution over twins, with an interval, never as the outcome of one flight.
 
 * :func:`twin_gap` - how far two twin flights end apart and when they part (the sensitivity
-  figure of :class:`eshpc.study.experiments.Flight` summaries).
+  figure of :class:`eshpc.study.experiments.ExperimentFlight` summaries).
 * :func:`fly_twins` - one flight of :func:`eshpc.study.flights.fly` flown as several twins.
 * :class:`TwinOutcome` - a scalar outcome over twins: its spread, its median, and the share of
   twins for which a claim holds, with its Wilson interval (:meth:`TwinOutcome.share`).
