@@ -225,7 +225,7 @@ def _cluster(address: str | None, timeout: float = 10.0):
 def _cmd_table1(args) -> int:
     from pathlib import Path
 
-    from eshpc.sim.trial_store import TrialStore
+    from eshpc.study.trial_store import TrialStore
     from eshpc.study.table1 import aggregate, run_table1, table1_markdown, trials, write_results
 
     _out_dir(args.out)

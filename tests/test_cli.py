@@ -199,6 +199,7 @@ def test_an_interrupted_table1_resumes_and_a_failed_one_exits_nonzero(tmp_path):
 
 def test_a_table1_in_which_every_trial_failed_exits_nonzero(tmp_path, monkeypatch, capsys):
     """Every trial failing is an error with its reasons, not a table of NaNs and exit 0."""
+    import eshpc.study.sweep as sweep
     import eshpc.study.table1 as table1
     from eshpc.__main__ import main
 
@@ -206,7 +207,7 @@ def test_a_table1_in_which_every_trial_failed_exits_nonzero(tmp_path, monkeypatc
         return {"payload_rmse_m": float("nan"), "min_h": float("nan"), "violation": None,
                 "error": "RuntimeError: the solver is broken", **table1.asdict(trial)}
 
-    monkeypatch.setattr(table1, "run_trials", lambda group: [broken(t) for t in group])
+    monkeypatch.setattr(sweep, "fly_group", lambda adapter, group: [broken(t) for t in group])
     monkeypatch.setattr(table1, "compile_trial_controllers", lambda trial_list=(): None)
     code = main(["table1", "--trials", "1", "--jobs", "1", "--out", str(tmp_path / "bad"), "--json"])
     out, err = capsys.readouterr()
@@ -219,6 +220,7 @@ def test_a_table1_in_which_every_trial_failed_exits_nonzero(tmp_path, monkeypatc
 def test_tune_usage_errors_and_a_tuning_run(tmp_path, monkeypatch, capsys):
     """tune: settings that cannot fly exit 2 with one line; a run (flights faked) prints its
     summary and saves the result beside the study; a rerun with the same budget runs nothing."""
+    import eshpc.study.sweep as sweep
     import eshpc.study.tuning as tuning
     from eshpc.__main__ import main
 
@@ -233,7 +235,7 @@ def test_tune_usage_errors_and_a_tuning_run(tmp_path, monkeypatch, capsys):
         return {"scenario": flight.scenario, "speed": flight.speed, "seed": flight.seed, "payload_rmse_m": 0.05,
                 "min_h": 0.01, "violation": False, "diverged": False, "fallbacks": 0, "error": None, "wall_s": 0.0}
 
-    monkeypatch.setattr(tuning, "run_flights", lambda group: [fake(f) for f in group])
+    monkeypatch.setattr(sweep, "fly_group", lambda adapter, group: [fake(f) for f in group])
     monkeypatch.setattr(tuning, "compile_controllers", lambda configs: None)
     args = ["tune", "--controller", "es-hpc-mpc", "--budget", "2", "--jobs", "1", "--study", str(tmp_path / "s.db"),
             "--json"]

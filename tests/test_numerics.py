@@ -41,7 +41,7 @@ def test_a_bad_numerics_mode_or_twin_is_an_error_that_says_what_to_use(monkeypat
 
 
 def test_the_mode_and_the_twin_are_part_of_every_store_key(monkeypatch):
-    from eshpc.sim.trial_store import trial_key
+    from eshpc.study.trial_store import trial_key
 
     monkeypatch.delenv("ESHPC_NUMERICS", raising=False)
     monkeypatch.delenv("ESHPC_TWIN", raising=False)

@@ -7,7 +7,7 @@ changed dependency, FAST against full mode, or a page that reads what another pa
 produced -- on its own it would show stale results. This script runs before every build and
 empties the cache unless all of these are exactly as when the cache was filled:
 
-- ``package``: the SHA-256 of eshpc's source and data (``eshpc.sim.trial_store.code_hash``);
+- ``package``: the SHA-256 of eshpc's source and data (``eshpc.study.trial_store.code_hash``);
 - ``versions``: Python and the packages that change the numbers or the rendering;
 - ``mode``: FAST or full (``ESHPC_FAST``), and ``ESHPC_BOOK_BUILD``;
 - ``pages``: the code cells (source and metadata) of every page in ``_toc.yml``, so a code
@@ -75,7 +75,7 @@ def current_key(root: Path = ROOT) -> dict:
         sys.path.insert(0, str(ROOT))
     from eshpc.numerics import NUMERIC_PACKAGES, numerics_key
     from eshpc.runmode import fast_mode
-    from eshpc.sim.trial_store import code_hash
+    from eshpc.study.trial_store import code_hash
 
     def ver(name: str) -> str | None:
         try:

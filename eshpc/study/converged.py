@@ -9,7 +9,7 @@ payload errors compared.
 
 IPOPT takes about a hundred times longer per step than the RTI, so these flights are the
 expensive part of the *ES-HPC-MPC* page; with a ``store`` each finished flight is kept under the
-package's code hash (:mod:`eshpc.sim.trial_store`) and read back instead of flown again.
+package's code hash (:mod:`eshpc.study.trial_store`) and read back instead of flown again.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ import numpy as np
 from eshpc.validate import finite_number, jobs as check_jobs
 
 if TYPE_CHECKING:
-    from eshpc.sim.trial_store import TrialStore
+    from eshpc.study.trial_store import TrialStore
 
 __all__ = ["CONTROLLERS", "SOLVERS", "rti_against_converged"]
 
@@ -87,7 +87,7 @@ def rti_against_converged(duration: float, push_start: float, *, controllers: It
     if len(base["direction"]) != 3:
         raise ValueError(f"direction must have 3 components, got {len(base['direction'])}")
     specs = [{**base, "controller": c, "solver": s} for c in controllers for s in SOLVERS]
-    from eshpc.sim.parallel import map_flights
+    from eshpc.study.parallel import map_flights
 
     results = map_flights(_converged_flight, specs, jobs=check_jobs(jobs), store=store)
     out: dict[str, dict[str, dict]] = {}

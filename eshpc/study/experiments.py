@@ -14,7 +14,7 @@ robot. In FAST mode (``ESHPC_FAST=1``) the flights are shortened where that keep
 experiment's point (the disturbance still happens); the full durations are the defaults.
 The choices the paper does not state (push strength and timing, gripper path, step
 direction) are the documented defaults of each function. With ``store`` (a
-:class:`~eshpc.sim.trial_store.TrialStore`) each flight's record is kept under a key of everything
+:class:`~eshpc.study.trial_store.TrialStore`) each flight's record is kept under a key of everything
 the flight is given and the package's code hash, and read back instead of flown again.
 
 Every function flies rounding twin ``twin`` of its flights (default ``$ESHPC_TWIN``, 0: the
@@ -53,7 +53,7 @@ from eshpc.state import X
 from eshpc.reference.trajectories import Hover, Lissajous, PointToPoint, StraightLine
 
 if TYPE_CHECKING:
-    from eshpc.sim.trial_store import TrialStore
+    from eshpc.study.trial_store import TrialStore
     from collections.abc import Iterable, Sequence
 
     from numpy.typing import ArrayLike

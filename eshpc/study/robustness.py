@@ -17,27 +17,32 @@ from __future__ import annotations
 import math
 import os
 import time
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from eshpc.study.metrics import flight_summary, payload_rmse
+from eshpc.estimation.sensors import SensorConfig
+from eshpc.params import SystemParams
+from eshpc.reference.flatness import flat_reference
+from eshpc.reference.trajectories import Lissajous
 from eshpc.runmode import fast_or_full
 from eshpc.sim.disturbances import StepForce, StepMoment
-from eshpc.params import SystemParams
-from eshpc.estimation.sensors import SensorConfig
 from eshpc.state import X
-from eshpc.reference.trajectories import Lissajous
+from eshpc.study.flights import compile_controllers, fly
+from eshpc.study.metrics import flight_summary, payload_rmse
+from eshpc.study.parallel import map_flights
+from eshpc.study.sweep import FlightPlan, Sweep, run_sweep
+from eshpc.study.trial_store import trial_key
 from eshpc.validate import jobs as check_jobs
 
 if TYPE_CHECKING:
     from concurrent.futures import Executor
 
-    from eshpc.sim.trial_store import TrialStore
+    from eshpc.study.trial_store import TrialStore
     from collections.abc import Iterable, Sequence
 
-__all__ = ["FAULTS", "fault_flights", "OUTCOMES", "limit_map", "classify", "long_flight", "long_flights", "run_specs",
+__all__ = ["FAULTS", "fault_flights", "OUTCOMES", "limit_map", "classify", "long_flight", "long_flights", "run_specs", "RobustnessSweep", "ROBUSTNESS",
            "detector_chatter"]
 
 #: name -> (sensor configuration, estimator options, solver fault) of each injected fault; the
@@ -57,95 +62,64 @@ FAULTS = {
 }
 
 
-def _spec_args(spec: dict) -> dict:
-    """The arguments of :func:`eshpc.study.flights.fly` (after the controller) of a sweep spec."""
-    fault = spec.get("solver_fault")
-    return {"trajectory": Lissajous(peak_speed=spec.get("speed", 2.0), duration=spec["duration"]),
-            "disturbance": spec.get("disturbances", ()), "mass_factor": spec.get("mass_factor", 1.0),
-            "seed": spec.get("seed", 0), "state": spec.get("state", "estimated"),
-            "sensor_config": spec.get("sensor_config"), "estimator_options": spec.get("estimator_options"),
-            "controller_options": {"verbose": False},
-            "controller_hook": (lambda c: c.inject_solver_faults([fault])) if fault else None}
-
-
-def _spec_result(spec: dict, flown, wall_s: float) -> dict:
-    """A spec's result from its flight ``flown`` ((record, reference), or the exception it raised)."""
-    out = {k: v for k, v in spec.items()
-           if k not in ("disturbances", "sensor_config", "estimator_options", "keep_record")}
-    try:
-        if isinstance(flown, BaseException):
-            raise flown
-        rec, ref = flown
-        out.update(flight_summary(rec, ref, SystemParams()))
-        out["error"] = None
-        if spec.get("keep_record"):
-            out["record"] = rec
-            out["reference"] = ref
-    except Exception as exc:  # noqa: BLE001 - a flight that cannot even run is reported
-        out.update({"payload_rmse_m": math.nan, "error": f"{type(exc).__name__}: {exc}", "diverged": True})
-    out["outcome"] = classify(out)
-    out["wall_s"] = wall_s
-    return out
-
-
-def _flight(spec: dict) -> dict:
-    """One flight of a sweep from a picklable spec; never raises."""
-    from eshpc.study.flights import fly
-
-    start = time.perf_counter()
-    try:
-        kw = _spec_args(spec)
-        flown = fly(spec["controller"], kw.pop("trajectory"), **kw)
-    except Exception as exc:  # noqa: BLE001 - reported by _spec_result
-        flown = exc
-    return _spec_result(spec, flown, time.perf_counter() - start)
-
-
 #: spec entries that only describe or make the disturbance (specs equal in all else share their start)
 _DISTURBANCE_KEYS = ("disturbances", "kind", "magnitude", "direction")
+#: spec entries that are inputs, not results (left out of a result)
+_INPUT_ONLY_KEYS = ("disturbances", "sensor_config", "estimator_options", "keep_record")
 
 
-def _flights(group: Sequence[dict]) -> list[dict]:
-    """``[_flight(s) for s in group]``, the same results, specs that differ only in their
-    disturbance (:func:`_spec_groups`) flown as branches of one flight
-    (:func:`eshpc.study.flights.fly_branches`); each result's ``wall_s`` is its own branch plus
-    an equal share of the trunk."""
-    from eshpc.study.flights import fly_branches
+class RobustnessSweep(Sweep):
+    """The robustness sweeps' flights for the sweep runner (:func:`eshpc.study.sweep.run_sweep`).
+    A spec is a dict: controller, duration, disturbances, mass_factor, state, sensor_config,
+    estimator_options, solver_fault, seed, speed (a Lissajous), keep_record, and any labels."""
 
-    group = list(group)
-    if len(group) == 1:
-        return [_flight(group[0])]
-    start = time.perf_counter()
-    try:
-        kw = _spec_args(group[0])
-        kw.pop("disturbance")
-        kw.pop("controller_hook")
-        flown = fly_branches(group[0]["controller"], kw.pop("trajectory"),
-                             branches=[{"disturbance": s.get("disturbances", ())} for s in group], **kw)
-    except Exception:  # noqa: BLE001 - the shared part failed: each flown (and reported) alone
-        return [_flight(s) for s in group]
-    share = (time.perf_counter() - start) / len(group)
-    return [_spec_result(s, f, share) for s, f in zip(group, flown)]
+    def plan(self, spec: dict) -> FlightPlan:
+        fault = spec.get("solver_fault")
+        common = {"mass_factor": spec.get("mass_factor", 1.0), "seed": spec.get("seed", 0),
+                  "state": spec.get("state", "estimated"), "sensor_config": spec.get("sensor_config"),
+                  "estimator_options": spec.get("estimator_options"), "controller_options": {"verbose": False},
+                  "controller_hook": (lambda c: c.inject_solver_faults([fault])) if fault else None}
+        return FlightPlan(spec["controller"], Lissajous(peak_speed=spec.get("speed", 2.0), duration=spec["duration"]),
+                          common, {"disturbance": spec.get("disturbances", ())})
+
+    def result(self, spec: dict, flown, plan: FlightPlan | None, wall_s: float) -> dict:
+        out = {k: v for k, v in spec.items() if k not in _INPUT_ONLY_KEYS}
+        try:
+            if isinstance(flown, BaseException):
+                raise flown
+            rec, ref = flown
+            out.update(flight_summary(rec, ref, SystemParams()))
+            out["error"] = None
+            if spec.get("keep_record"):
+                out["record"] = rec
+                out["reference"] = ref
+        except Exception as exc:  # noqa: BLE001 - a flight that cannot even run is reported
+            out.update({"payload_rmse_m": math.nan, "error": f"{type(exc).__name__}: {exc}", "diverged": True})
+        out["outcome"] = classify(out)
+        out["wall_s"] = wall_s
+        return out
+
+    def failed(self, spec: dict, exc: BaseException) -> dict:
+        out = {k: v for k, v in spec.items() if k not in _INPUT_ONLY_KEYS}
+        out.update({"payload_rmse_m": math.nan, "error": f"WorkerError: {type(exc).__name__}: {exc}", "diverged": True})
+        out["outcome"] = classify(out)
+        out["wall_s"] = math.nan
+        return out
+
+    def branch_key(self, spec: dict, index: int):
+        """Specs equal in everything but the disturbance, without a solver fault, whose
+        disturbances all are steps that start later than 0 s, share their start."""
+        dists = list(spec.get("disturbances", ()))
+        if spec.get("solver_fault") or not dists or any(getattr(d, "start", 0.0) <= 0.0 for d in dists):
+            return None
+        try:
+            return trial_key({k: v for k, v in spec.items() if k not in _DISTURBANCE_KEYS})
+        except TypeError:  # a setting that has no stable form: flown alone
+            return None
 
 
-def _spec_groups(specs: Sequence[dict]) -> list[tuple[dict, ...]]:
-    """``specs`` in groups for :func:`_flights`: specs equal in everything but the disturbance,
-    without a solver fault, whose disturbances all are steps that start later than 0 s, form
-    one group; in first-seen order."""
-    from eshpc.sim.trial_store import trial_key
-
-    groups: dict = {}
-    for i, s in enumerate(specs):
-        dists = list(s.get("disturbances", ()))
-        if s.get("solver_fault") or not dists or any(getattr(d, "start", 0.0) <= 0.0 for d in dists):
-            key = ("alone", i)
-        else:
-            try:
-                key = ("branch", trial_key({k: v for k, v in s.items() if k not in _DISTURBANCE_KEYS}))
-            except TypeError:  # a setting that has no stable form: flown alone
-                key = ("alone", i)
-        groups.setdefault(key, []).append(s)
-    return [tuple(g) for g in groups.values()]
+#: the one robustness adapter
+ROBUSTNESS = RobustnessSweep()
 
 
 #: the outcome classes of a limit-map flight, in order of severity (rules in :func:`classify`)
@@ -165,16 +139,6 @@ def classify(r: dict) -> str:
     return "ok"
 
 
-def _failed_flight(spec: dict, exc: BaseException) -> dict:
-    """The result of a flight whose worker failed twice (as :func:`_flight` reports a failed flight)."""
-    out = {k: v for k, v in spec.items()
-           if k not in ("disturbances", "sensor_config", "estimator_options", "keep_record")}
-    out.update({"payload_rmse_m": math.nan, "error": f"WorkerError: {type(exc).__name__}: {exc}", "diverged": True})
-    out["outcome"] = classify(out)
-    out["wall_s"] = math.nan
-    return out
-
-
 def run_specs(specs: Iterable[dict], jobs: int = 1, progress: bool = False,
               store: TrialStore | None = None, executor: Executor | None = None) -> list[dict]:
     """Fly every spec (a dict: controller, duration, disturbances, mass_factor, state,
@@ -182,24 +146,12 @@ def run_specs(specs: Iterable[dict], jobs: int = 1, progress: bool = False,
     ``store``, finished flights are saved as they finish and reused on a rerun (specs that keep
     their record are never stored: a record is not JSON). With ``executor`` (any
     :class:`concurrent.futures.Executor`) the flights run there and ``jobs`` is ignored."""
-    from eshpc.sim.parallel import map_flights
-    from eshpc.sim.trial_store import GroupedStore
-    from eshpc.study.flights import compile_controllers
-
     jobs = check_jobs(jobs)
     specs = list(specs)
     if store is not None and any(s.get("keep_record") for s in specs):
         raise ValueError("specs with keep_record=True cannot be stored (a record is not JSON); pass store=None")
     compile_controllers()
-    # flights already in the store are reused one by one; the others are grouped (flights that
-    # differ only in a later push share their start) and each stored as it finishes
-    by_id = {id(s): h for s in specs if store is not None and (h := store.get(s)) is not None}
-    groups = _spec_groups([s for s in specs if id(s) not in by_id])
-    done = map_flights(_flights, groups, jobs=jobs, progress=progress, unit="flight group",
-                       store=None if store is None else GroupedStore(store), executor=executor,
-                       on_error=lambda group, exc: [_failed_flight(s, exc) for s in group])
-    by_id.update({id(s): r for g, rs in zip(groups, done) for s, r in zip(g, rs)})
-    return [by_id[id(s)] for s in specs]
+    return run_sweep(ROBUSTNESS, specs, jobs=jobs, progress=progress, store=store, executor=executor)
 
 
 def fault_flights(*, faults: Iterable[str] = tuple(FAULTS), controller: str = "es-hpc-mpc",
@@ -233,15 +185,13 @@ def fault_flights(*, faults: Iterable[str] = tuple(FAULTS), controller: str = "e
 def _stored_fault_flight(store: TrialStore, spec: dict) -> dict | None:
     """A fault flight's result read back from ``store`` with its record and the reference
     :func:`eshpc.study.flights.fly` builds for it, or None if either part is missing."""
-    from eshpc.reference.flatness import flat_reference
-
     result = store.peek(spec)
     rec = store.peek_record(spec) if result is not None else None
     if rec is None:
         return None  # flown again
     store.count_reused(2)  # its result and its record, as get() and get_record() count them
     result["record"] = rec
-    result["reference"] = flat_reference(SystemParams(), _spec_args(spec)["trajectory"])
+    result["reference"] = flat_reference(SystemParams(), ROBUSTNESS.plan(spec).trajectory)
     return result
 
 
@@ -303,8 +253,6 @@ def _rss_mb() -> float:
 def long_flight(controller: str = "es-hpc-mpc", minutes: float | None = None, state: str = "ideal",
                 speed: float = 2.0) -> LongFlightResult:
     """A Lissajous flown for ``minutes`` (default 10; FAST 1): does anything drift or grow?"""
-    from eshpc.study.flights import fly
-
     minutes = fast_or_full(1.0, 10.0) if minutes is None else minutes
     if not (isinstance(minutes, (int, float)) and math.isfinite(minutes) and minutes > 0):
         raise ValueError(f"minutes must be a positive number, got {minutes!r}")
@@ -327,8 +275,6 @@ def long_flight(controller: str = "es-hpc-mpc", minutes: float | None = None, st
 
 def _long_flight_job(spec: dict) -> dict:
     """One :func:`long_flight` as a JSON dict (a worker of :func:`long_flights`)."""
-    from dataclasses import asdict
-
     r = long_flight(spec["controller"], minutes=spec["minutes"], state=spec["state"], speed=spec["speed"])
     return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(r).items()}
 
@@ -338,13 +284,9 @@ def long_flights(controllers: Iterable[str] = ("geometric", "baseline", "es-hpc-
                  store: TrialStore | None = None) -> list[LongFlightResult]:
     """:func:`long_flight` for each controller, over ``jobs`` processes (one flight per core, so
     each one's step times are its own core's); with ``store`` the results are kept and reused
-    while the package's source is unchanged (:mod:`eshpc.sim.trial_store`), so a rebuild after a
+    while the package's source is unchanged (:mod:`eshpc.study.trial_store`), so a rebuild after a
     prose edit does not fly half an hour again. The keys hold the controller, the minutes
     (resolved: FAST and full differ), state and speed."""
-    from eshpc.sim.parallel import map_flights
-    from eshpc.sim.trial_store import GroupedStore
-    from eshpc.study.flights import compile_controllers
-
     minutes = fast_or_full(1.0, 10.0) if minutes is None else minutes
     if not (isinstance(minutes, (int, float)) and math.isfinite(minutes) and minutes > 0):
         raise ValueError(f"minutes must be a positive number, got {minutes!r}")

@@ -14,13 +14,23 @@ import csv
 import json
 import math
 import time
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from eshpc.atomic import atomic_files
+from eshpc.control.lyapunov import LoopBandwidths, clf_gains_for
+from eshpc.control.mpc import MpcConfig
+from eshpc.control.perception import PerceptionBarrier, default_barrier
+from eshpc.params import SystemParams
+from eshpc.sim.disturbances import PAPER_PUSH_DURATION_S, StepForce
+from eshpc.study.flights import DISTURBANCE_ARGS, compile_controllers
+from eshpc.study.metrics import flight_summary
+from eshpc.study.sweep import FlightPlan, Sweep, fly_item, run_sweep
+from eshpc.study.trial_store import TrialStore
+from eshpc.study.tuning import load_tuned_config
 from eshpc.study.scenarios import (BRANCHING_SCENARIOS, SCENARIOS, TABLE1_PUSH_START_S, Trial,
                                     push_magnitude, scenario_fly_kwargs)
 from eshpc.study.statistics import BOOTSTRAP_RESAMPLES, mean_interval, reduction_interval, wilson_interval  # noqa: F401
@@ -30,7 +40,6 @@ from eshpc.validate import jobs as check_jobs
 if TYPE_CHECKING:
     from concurrent.futures import Executor
 
-    from eshpc.sim.trial_store import TrialStore
     from collections.abc import Iterable, Sequence
 
     from numpy.typing import ArrayLike
@@ -38,8 +47,8 @@ if TYPE_CHECKING:
 # Trial, SCENARIOS, scenario_fly_kwargs and the intervals are imported from their homes
 # (eshpc.study.scenarios, eshpc.study.statistics) and may still be imported from here.
 __all__ = ["PAPER_TABLE1", "PROTOCOL_SEEDS", "PROTOCOL_CONTROLLERS", "PROTOCOL_VARIANT", "protocol_trials",
-           "LADDER", "tuned_config", "tuned_config_path", "trials", "flown_trial", "run_trials",
-           "branch_groups", "run_trial", "compile_trial_controllers", "run_table1", "aggregate",
+           "LADDER", "tuned_config", "tuned_config_path", "trials", "flown_trial", "Table1Sweep",
+           "TABLE1", "run_trial", "compile_trial_controllers", "run_table1", "aggregate",
            "table1_markdown", "write_results", "load_results", "load_rows"]
 
 #: the Table I protocol (the fair study of the chapter *Simulation study*): seeds per speed
@@ -92,12 +101,6 @@ def variant_options(variant: str, controller: str) -> tuple[dict, dict]:
     """(extra arguments of :func:`eshpc.study.flights.fly`, controller options) of a variant."""
     if variant not in VARIANTS:
         raise ValueError(f"unknown variant {variant!r}; valid: {', '.join(VARIANTS)}")
-    from dataclasses import replace
-
-    from eshpc.control.lyapunov import LoopBandwidths, clf_gains_for
-    from eshpc.control.mpc import MpcConfig
-    from eshpc.params import SystemParams
-    from eshpc.control.perception import PerceptionBarrier, default_barrier
 
     fly_kw, cfg = {}, None
     if variant == "true-state":
@@ -148,8 +151,6 @@ def tuned_config_path(controller: str) -> Path:
 
 def tuned_config(controller: str):
     """The :class:`~eshpc.control.mpc.MpcConfig` the committed tuning study chose for ``controller``."""
-    from eshpc.study.tuning import load_tuned_config
-
     path = tuned_config_path(controller)
     if not path.is_file():
         raise ValueError(f"no tuned configuration for {controller} at {path}; run "
@@ -192,103 +193,72 @@ def protocol_trials(n_trials: int = 20, seeds: int = PROTOCOL_SEEDS, **kw) -> li
     return trials(n_trials, seeds=seeds, **kw)
 
 
-def _trial_flight_args(trial: Trial) -> dict:
-    """The arguments of :func:`eshpc.study.flights.fly` (after the controller and trajectory) of a trial."""
-    from eshpc.sim.disturbances import PAPER_PUSH_DURATION_S, StepForce
+class Table1Sweep(Sweep):
+    """Table I's trials for the sweep runner (:func:`eshpc.study.sweep.run_sweep`): one
+    Lissajous flight per trial; one pair's ideal, force and moment trials share their start."""
 
-    fly_kw, opts = variant_options(trial.variant, trial.controller)
-    kw = scenario_fly_kwargs(trial)
-    if trial.variant == "force-on-quadrotor" and trial.scenario == "force":
-        kw["disturbance"] = [StepForce(kw["magnitude"], (1.0, 0.0, 0.0), start=trial.disturbance_start,
-                                       duration=PAPER_PUSH_DURATION_S, target="quadrotor")]
-    if trial.variant in ("force-0.5N", "force-0.7N") and trial.scenario == "force":
-        kw["magnitude"] = float(trial.variant[6:9])
-    if trial.variant == "push-up-slack" and trial.scenario == "force":
-        kw["magnitude"] = SLACK_PUSH_N
-        kw["disturbance"] = [StepForce(SLACK_PUSH_N, (0.0, 0.0, 1.0), start=trial.disturbance_start,
-                                       duration=SLACK_PUSH_S, target="payload")]
-    kw.update(fly_kw)
-    if opts:
-        kw["controller_options"] = opts
-    return {"speed": trial.speed, "duration": trial.duration, "seed": trial.seed, **kw}
+    desc = "Table I"
+
+    def plan(self, trial: Trial) -> FlightPlan:
+        fly_kw, opts = variant_options(trial.variant, trial.controller)
+        kw = scenario_fly_kwargs(trial)
+        if trial.variant == "force-on-quadrotor" and trial.scenario == "force":
+            kw["disturbance"] = [StepForce(kw["magnitude"], (1.0, 0.0, 0.0), start=trial.disturbance_start,
+                                           duration=PAPER_PUSH_DURATION_S, target="quadrotor")]
+        if trial.variant in ("force-0.5N", "force-0.7N") and trial.scenario == "force":
+            kw["magnitude"] = float(trial.variant[6:9])
+        if trial.variant == "push-up-slack" and trial.scenario == "force":
+            kw["magnitude"] = SLACK_PUSH_N
+            kw["disturbance"] = [StepForce(SLACK_PUSH_N, (0.0, 0.0, 1.0), start=trial.disturbance_start,
+                                           duration=SLACK_PUSH_S, target="payload")]
+        kw.update(fly_kw)
+        if opts:
+            kw["controller_options"] = opts
+        kw = {"speed": trial.speed, "duration": trial.duration, "seed": trial.seed, **kw}
+        return FlightPlan(trial.controller, "lissajous", {k: v for k, v in kw.items() if k not in DISTURBANCE_ARGS},
+                          {k: v for k, v in kw.items() if k in DISTURBANCE_ARGS})
+
+    def result(self, trial: Trial, flown, plan: FlightPlan | None, wall_s: float) -> dict:
+        try:
+            if isinstance(flown, BaseException):
+                raise flown
+            rec, ref = flown
+            out = flight_summary(rec, ref)
+            after = rec.t >= ref.trajectory.ramp if hasattr(ref.trajectory, "ramp") else np.ones(len(rec), bool)
+            if after.any():
+                err = np.linalg.norm(rec.x[after][:, 0:3] - ref.payload_positions(rec.t[after]), axis=1)
+                out["rmse_after_ramp_m"] = float(np.sqrt(np.mean(err**2)))
+            else:  # a flight shorter than the ramp-in
+                out["rmse_after_ramp_m"] = math.nan
+            out["push_n"] = plan.disturbance.get("magnitude") if trial.scenario == "force" else None
+            out["error"] = None
+        except Exception as exc:  # noqa: BLE001 - a trial that fails is a result, not a crash
+            out = {"payload_rmse_m": math.nan, "min_h": math.nan, "violation": None,
+                   "error": f"{type(exc).__name__}: {exc}"}
+        out.update(asdict(trial))
+        out["wall_s"] = wall_s
+        return out
+
+    def failed(self, trial: Trial, exc: BaseException) -> dict:
+        out = {"payload_rmse_m": math.nan, "min_h": math.nan, "violation": None,
+               "error": f"WorkerError: {type(exc).__name__}: {exc}"}
+        out.update(asdict(trial))
+        out["wall_s"] = math.nan
+        return out
+
+    def branch_key(self, t: Trial, index: int):
+        if t.scenario not in BRANCHING_SCENARIOS:
+            return None
+        return (t.controller, t.speed, t.index, t.seed, t.duration, t.state, t.disturbance_start, t.variant)
 
 
-def _trial_result(trial: Trial, flown, kw: dict, wall_s: float) -> dict:
-    """A trial's result from its flight ``flown`` ((record, reference), or the exception it raised)."""
-    from eshpc.study.metrics import flight_summary
-
-    try:
-        if isinstance(flown, BaseException):
-            raise flown
-        rec, ref = flown
-        out = flight_summary(rec, ref)
-        after = rec.t >= ref.trajectory.ramp if hasattr(ref.trajectory, "ramp") else np.ones(len(rec), bool)
-        if after.any():
-            err = np.linalg.norm(rec.x[after][:, 0:3] - ref.payload_positions(rec.t[after]), axis=1)
-            out["rmse_after_ramp_m"] = float(np.sqrt(np.mean(err**2)))
-        else:  # a flight shorter than the ramp-in
-            out["rmse_after_ramp_m"] = math.nan
-        out["push_n"] = kw.get("magnitude") if trial.scenario == "force" else None
-        out["error"] = None
-    except Exception as exc:  # noqa: BLE001 - a trial that fails is a result, not a crash
-        out = {"payload_rmse_m": math.nan, "min_h": math.nan, "violation": None, "error": f"{type(exc).__name__}: {exc}"}
-    out.update(asdict(trial))
-    out["wall_s"] = wall_s
-    return out
+#: the one Table I adapter
+TABLE1 = Table1Sweep()
 
 
 def run_trial(trial: Trial) -> dict:
-    """One flight; never raises for a flight that goes wrong (it is reported)."""
-    from eshpc.study.flights import fly
-
-    kw = _trial_flight_args(trial)
-    start = time.perf_counter()
-    try:
-        flown = fly(trial.controller, "lissajous", **kw)
-    except Exception as exc:  # noqa: BLE001 - reported by _trial_result
-        flown = exc
-    return _trial_result(trial, flown, kw, time.perf_counter() - start)
-
-
-def _common_args(kw: dict) -> dict:
-    from eshpc.study.flights import DISTURBANCE_ARGS
-
-    return {k: v for k, v in kw.items() if k not in DISTURBANCE_ARGS}
-
-
-def run_trials(group: Sequence[Trial]) -> list[dict]:
-    """``[run_trial(t) for t in group]``, the same results: trials that differ only in their
-    push (one pair's ideal, force and moment scenarios, :func:`branch_groups`) are flown as
-    branches of one flight (:func:`eshpc.study.flights.fly_branches`), their shared first
-    seconds once. Each trial's ``wall_s`` is its own branch plus an equal share of the trunk."""
-    from eshpc.study.flights import DISTURBANCE_ARGS, fly_branches
-
-    group = list(group)
-    kws = [_trial_flight_args(t) for t in group]
-    common = _common_args(kws[0])
-    if len(group) == 1 or any(_common_args(kw) != common or t.controller != group[0].controller
-                              for t, kw in zip(group, kws)):
-        return [run_trial(t) for t in group]
-    start = time.perf_counter()
-    try:
-        flown = fly_branches(group[0].controller, "lissajous",
-                             branches=[{k: kw[k] for k in DISTURBANCE_ARGS if k in kw} for kw in kws], **common)
-    except Exception:  # noqa: BLE001 - the shared part failed: each trial flown (and reported) alone
-        return [run_trial(t) for t in group]
-    share = (time.perf_counter() - start) / len(group)
-    return [_trial_result(t, f, kw, share) for t, f, kw in zip(group, flown, kws)]
-
-
-def branch_groups(trial_list: Sequence[Trial]) -> list[tuple[Trial, ...]]:
-    """``trial_list`` (distinct trials) in groups for :func:`run_trials`: the ideal, force and
-    moment trials that share controller, speed, seed, settings and push start form one group,
-    every other trial is alone; in first-seen order."""
-    groups: dict = {}
-    for t in trial_list:
-        key = (("branch", t.controller, t.speed, t.index, t.seed, t.duration, t.state, t.disturbance_start, t.variant)
-               if t.scenario in BRANCHING_SCENARIOS else ("alone", t))
-        groups.setdefault(key, []).append(t)
-    return [tuple(g) for g in groups.values()]
+    """One trial flown alone; never raises for a flight that goes wrong (it is reported)."""
+    return fly_item(TABLE1, trial)
 
 
 #: variants that change only the force scenario's push: in the other scenarios they fly the default
@@ -301,8 +271,6 @@ def flown_trial(trial: Trial) -> Trial:
     the default flight, and *true-state* is the default flight on the true state. Flying that
     one instead of a copy under another name saves the duplicates (about 90 of the study's
     variant flights); :func:`run_table1` gives the result back under the trial's own name."""
-    from dataclasses import replace
-
     if trial.variant == "default":
         return trial
     if trial.variant in DISTURBANCE_VARIANTS:
@@ -320,33 +288,19 @@ def flown_trial(trial: Trial) -> Trial:
 def compile_trial_controllers(trial_list: Iterable[Trial] = ()) -> None:
     """Compile the MPC functions of every (controller, variant) of ``trial_list`` (and the two
     MPCs' defaults) once, before the workers start."""
-    from eshpc.study.flights import compile_controllers
-
     pairs = {("es-hpc-mpc", "default"), ("baseline", "default")} | {(t.controller, t.variant) for t in trial_list}
     compile_controllers([(c, variant_options(v, c)[1]) for c, v in sorted(pairs)])
-
-
-def failed_trial(trial: Trial, exc: BaseException) -> dict:
-    """The result of a trial whose worker failed twice (as :func:`run_trial` reports a failed flight)."""
-    out = {"payload_rmse_m": math.nan, "min_h": math.nan, "violation": None,
-           "error": f"WorkerError: {type(exc).__name__}: {exc}"}
-    out.update(asdict(trial))
-    out["wall_s"] = math.nan
-    return out
 
 
 def run_table1(trial_list: Sequence[Trial], jobs: int = 1, progress: bool = True,
                store: TrialStore | Path | str | None = None, executor: Executor | None = None) -> list[dict]:
     """Run every trial, in parallel over ``jobs`` processes, with a progress bar; results in
-    the order of ``trial_list``. With ``store`` (a :class:`~eshpc.sim.trial_store.TrialStore`
+    the order of ``trial_list``. With ``store`` (a :class:`~eshpc.study.trial_store.TrialStore`
     or its folder) each finished trial is saved as it finishes and trials already there for
     this code are reused (an interrupted run continues). With ``executor`` (any
     :class:`concurrent.futures.Executor`, e.g. a dask.distributed ``client.get_executor()``)
     the trials run there and ``jobs`` is ignored; a trial whose worker fails twice is
-    reported as failed (:func:`failed_trial`)."""
-    from eshpc.sim.parallel import map_flights
-    from eshpc.sim.trial_store import GroupedStore, TrialStore
-
+    reported as failed (:meth:`Table1Sweep.failed`)."""
     jobs = check_jobs(jobs)
     if store is not None and not isinstance(store, TrialStore):
         store = TrialStore(store, "table1")
@@ -354,15 +308,8 @@ def run_table1(trial_list: Sequence[Trial], jobs: int = 1, progress: bool = True
     flown = [flown_trial(t) for t in trial_list]
     unique = list(dict.fromkeys(flown))  # each distinct flight once, in first-seen order
     compile_trial_controllers(unique)
-    # trials already in the store are reused one by one; the others are grouped (one pair's
-    # ideal, force and moment flights share their start) and each stored as it finishes
-    by_flight = {t: h for t in unique if store is not None and (h := store.get(t)) is not None}
-    groups = branch_groups([t for t in unique if t not in by_flight])
-    done = map_flights(run_trials, groups, jobs=jobs, progress=progress, desc="Table I", unit="flight group",
-                       store=None if store is None else GroupedStore(store), executor=executor,
-                       on_error=lambda group, exc: [failed_trial(t, exc) for t in group])
-    by_flight.update({t: r for group, rs in zip(groups, done) for t, r in zip(group, rs)})
-    return [{**by_flight[f], **asdict(t)} for t, f in zip(trial_list, flown)]
+    done = dict(zip(unique, run_sweep(TABLE1, unique, jobs=jobs, progress=progress, store=store, executor=executor)))
+    return [{**done[f], **asdict(t)} for t, f in zip(trial_list, flown)]
 
 
 def aggregate(results: list[dict]) -> list[dict]:

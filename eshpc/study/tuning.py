@@ -43,7 +43,7 @@ and the sampler (multivariate TPE) is re-seeded before each from (seed, number o
 trials): with the flights deterministic, a trial's proposal depends only on the seed and the
 trials before it, so a fresh study with the same seed, and a study interrupted and resumed,
 propose the same configurations (optuna's own parallel trials would not). ``jobs`` instead
-flies the tuning set's flights of one trial in parallel (:func:`eshpc.sim.parallel.map_flights`).
+flies the tuning set's flights of one trial in parallel (:func:`eshpc.study.parallel.map_flights`).
 
 The MPC weights are compiled into the controller's C code, so every trial builds one library
 (a few seconds, cached in :func:`eshpc.model.codegen.cache_dir`, about 0.2 MB each).
@@ -67,8 +67,9 @@ from eshpc.control.perception import default_barrier
 from eshpc.params import SystemParams
 from eshpc.sim.disturbances import PAPER_PUSH_DURATION_S
 from eshpc.sim.provenance import environment_info, package_versions
-from eshpc.study.flights import DISTURBANCE_ARGS, compile_controllers, fly, fly_branches
+from eshpc.study.flights import DISTURBANCE_ARGS, compile_controllers
 from eshpc.study.metrics import flight_summary
+from eshpc.study.sweep import FlightPlan, Sweep, run_sweep
 from eshpc.study.scenarios import BRANCHING_SCENARIOS, SCENARIOS, TABLE1_PUSH_START_S, Trial, scenario_fly_kwargs
 from eshpc.validate import finite_number, state_kind
 from eshpc.validate import jobs as check_jobs
@@ -81,7 +82,7 @@ if TYPE_CHECKING:
     import optuna
 
 __all__ = ["FORMAT", "CONTROLLERS", "TUNING_SPEEDS", "TUNING_SEEDS", "RMSE_PENALTY_M", "H_PENALTY_M2",
-           "OBJECTIVES", "SELECTION_RULE", "Param", "SEARCH_SPACES", "TuningSet", "TuningFlight", "run_flight", "run_flights", "flight_groups",
+           "OBJECTIVES", "SELECTION_RULE", "Param", "SEARCH_SPACES", "TuningSet", "TuningFlight", "TuningSweep", "TUNING",
            "config_from_params", "default_params", "tune", "finished_trials", "pareto_front", "choose",
            "tuning_document", "load_tuning", "load_tuned_config", "pareto_points", "scenario_pareto_points", "front_relation",
            "same_conditions"]
@@ -294,80 +295,50 @@ def _failure(flight: TuningFlight, reason: str) -> dict:
             "min_h": math.nan, "violation": None, "diverged": None, "fallbacks": None, "error": reason}
 
 
-def _flight_result(flight: TuningFlight, flown, kw: dict, wall_s: float) -> dict:
-    """A tuning flight's summary from ``flown`` ((record, reference), or the exception it raised)."""
-    try:
-        if isinstance(flown, BaseException):
-            raise flown
-        rec, ref = flown
-        s = flight_summary(rec, ref)
-        out = {"scenario": flight.scenario, "speed": flight.speed, "seed": flight.seed,
-               **{k: s[k] for k in ("payload_rmse_m", "min_h", "violation", "diverged", "fallbacks")},
-               "push_n": kw.get("magnitude"), "error": None}
-        if s["diverged"]:
-            out["error"] = "diverged"
-        elif not (math.isfinite(s["payload_rmse_m"]) and math.isfinite(s["min_h"])):
-            out["error"] = "non-finite payload RMSE or barrier value"
-    except Exception as exc:  # noqa: BLE001 - a flight that fails is a bad score, not a crash
-        out = _failure(flight, f"{type(exc).__name__}: {exc}")
-    out["wall_s"] = wall_s
-    return out
+class TuningSweep(Sweep):
+    """The tuning set's flights of one trial for the sweep runner (:func:`eshpc.study.sweep.run_sweep`);
+    a speed's ideal, force and moment flights share their start, as in Table I."""
+
+    def plan(self, flight: TuningFlight) -> FlightPlan:
+        kw = scenario_fly_kwargs(flight.table1_trial())
+        common = {"speed": flight.speed, "duration": flight.duration, "seed": flight.seed,
+                  "controller_options": {"cfg": flight.cfg, "verbose": False},
+                  **{k: v for k, v in kw.items() if k not in DISTURBANCE_ARGS}}
+        return FlightPlan(flight.controller, "lissajous", common, {k: v for k, v in kw.items() if k in DISTURBANCE_ARGS})
+
+    def result(self, flight: TuningFlight, flown, plan: FlightPlan | None, wall_s: float) -> dict:
+        """The flight's summary (:func:`eshpc.study.metrics.flight_summary`); a flight that
+        fails has its reason in ``error`` (it scores a penalty, it does not stop the study)."""
+        try:
+            if isinstance(flown, BaseException):
+                raise flown
+            rec, ref = flown
+            s = flight_summary(rec, ref)
+            out = {"scenario": flight.scenario, "speed": flight.speed, "seed": flight.seed,
+                   **{k: s[k] for k in ("payload_rmse_m", "min_h", "violation", "diverged", "fallbacks")},
+                   "push_n": plan.disturbance.get("magnitude"), "error": None}
+            if s["diverged"]:
+                out["error"] = "diverged"
+            elif not (math.isfinite(s["payload_rmse_m"]) and math.isfinite(s["min_h"])):
+                out["error"] = "non-finite payload RMSE or barrier value"
+        except Exception as exc:  # noqa: BLE001 - a flight that fails is a bad score, not a crash
+            out = _failure(flight, f"{type(exc).__name__}: {exc}")
+        out["wall_s"] = wall_s
+        return out
+
+    def failed(self, flight: TuningFlight, exc: BaseException) -> dict:
+        out = _failure(flight, f"WorkerError: {type(exc).__name__}: {exc}")
+        out["wall_s"] = math.nan
+        return out
+
+    def branch_key(self, f: TuningFlight, index: int):
+        if f.scenario not in BRANCHING_SCENARIOS:
+            return None
+        return (f.controller, f.speed, f.seed, f.index, f.duration, f.state, f.disturbance_start, f.cfg)
 
 
-def _fly_args(flight: TuningFlight) -> tuple[dict, dict]:
-    """(the flight's arguments of :func:`fly` but its disturbance, its disturbance arguments)."""
-    kw = scenario_fly_kwargs(flight.table1_trial())
-    common = {"speed": flight.speed, "duration": flight.duration, "seed": flight.seed,
-              "controller_options": {"cfg": flight.cfg, "verbose": False},
-              **{k: v for k, v in kw.items() if k not in DISTURBANCE_ARGS}}
-    return common, {k: v for k, v in kw.items() if k in DISTURBANCE_ARGS}
-
-
-def run_flight(flight: TuningFlight) -> dict:
-    """Fly one tuning flight and summarise it (:func:`eshpc.study.metrics.flight_summary`);
-    never raises: a flight that fails has its reason in ``error``."""
-    start = time.perf_counter()
-    common, dist = _fly_args(flight)
-    try:
-        flown = fly(flight.controller, "lissajous", **common, **dist)
-    except Exception as exc:  # noqa: BLE001 - reported by _flight_result
-        flown = exc
-    return _flight_result(flight, flown, dist, time.perf_counter() - start)
-
-
-def run_flights(group: Sequence[TuningFlight]) -> list[dict]:
-    """``[run_flight(f) for f in group]``, the same results: the ideal, force and moment flights
-    of one speed (:func:`flight_groups`) are the same flight until the push and are flown as
-    branches of one (:func:`eshpc.study.flights.fly_branches`); each ``wall_s`` is its own
-    branch plus an equal share of the common part."""
-    group = list(group)
-    if len(group) == 1:
-        return [run_flight(group[0])]
-    args = [_fly_args(f) for f in group]
-    start = time.perf_counter()
-    try:
-        flown = fly_branches(group[0].controller, "lissajous", branches=[d for _, d in args], **args[0][0])
-    except Exception:  # noqa: BLE001 - the shared part failed: each flown (and reported) alone
-        return [run_flight(f) for f in group]
-    share = (time.perf_counter() - start) / len(group)
-    return [_flight_result(f, fl, d, share) for f, fl, (_, d) in zip(group, flown, args)]
-
-
-def flight_groups(flights: Sequence[TuningFlight]) -> list[tuple[TuningFlight, ...]]:
-    """``flights`` (one trial's, :meth:`TuningSet.flights`) in groups for :func:`run_flights`: the
-    ideal, force and moment flights of one speed and seed together, each other flight alone."""
-    groups: dict = {}
-    for i, f in enumerate(flights):
-        key = ((f.controller, f.speed, f.seed, f.index, f.duration, f.state, f.disturbance_start, id(f.cfg))
-               if f.scenario in BRANCHING_SCENARIOS else i)
-        groups.setdefault(key, []).append(f)
-    return [tuple(g) for g in groups.values()]
-
-
-def _worker_failed(flight: TuningFlight, exc: BaseException) -> dict:
-    out = _failure(flight, f"WorkerError: {type(exc).__name__}: {exc}")
-    out["wall_s"] = math.nan
-    return out
+#: the one tuning adapter
+TUNING = TuningSweep()
 
 
 def _score(results: Sequence[dict]) -> tuple[tuple[float, float], dict]:
@@ -485,8 +456,6 @@ def tune(controller: str, budget: int, *, study: Path | str, seed: int = 0, jobs
     import optuna
     from optuna.trial import TrialState
 
-    from eshpc.sim.parallel import map_flights
-
     controller = _controller(controller)
     budget = whole_number("budget", budget, 1)
     seed, jobs = check_seed(seed), check_jobs(jobs)
@@ -519,11 +488,7 @@ def tune(controller: str, budget: int, *, study: Path | str, seed: int = 0, jobs
                     flights = tuning_set.flights(controller, cfg)
                     try:
                         compile_controllers([(controller, {"cfg": cfg})])  # once, before the workers load it
-                        groups = flight_groups(flights)  # a speed's ideal, force and moment share their start
-                        done_groups = map_flights(run_flights, groups, jobs=jobs, unit="flight group",
-                                                  on_error=lambda g, exc: [_worker_failed(f, exc) for f in g])
-                        by_flight = {id(f): r for g, rs in zip(groups, done_groups) for f, r in zip(g, rs)}
-                        results = [by_flight[id(f)] for f in flights]
+                        results = run_sweep(TUNING, flights, jobs=jobs)
                     except Exception as exc:  # noqa: BLE001 - a configuration the MPC cannot build
                         results = [_failure(f, f"build: {type(exc).__name__}: {exc}") for f in flights]
                     values, attrs = _score(results)

@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING, Any, Iterable, Mapping, Sequence
 from eshpc.runmode import fast_mode
 
 if TYPE_CHECKING:
-    from eshpc.sim.trial_store import TrialStore
+    from eshpc.study.trial_store import TrialStore
 
 __all__ = ["study_store", "mode_banner", "animation_path", "animation_bundle", "show_animation", "markdown_table", "glue_table", "table_markdown",
            "documented_at"]
@@ -27,8 +27,8 @@ def study_store(kind: str) -> TrialStore | None:
     after a prose change reruns no flight: ``$ESHPC_STUDY_STORE/<kind>`` if set, else during a
     book build ``_build/.eshpc-trials/<kind>`` of the repository, else None (compute everything).
     Each trial's key holds the SHA-256 of the package's source and the dependency versions
-    (:mod:`eshpc.sim.trial_store`): a changed package recomputes, a stale result is never shown."""
-    from eshpc.sim.trial_store import TrialStore
+    (:mod:`eshpc.study.trial_store`): a changed package recomputes, a stale result is never shown."""
+    from eshpc.study.trial_store import TrialStore
 
     root = os.environ.get("ESHPC_STUDY_STORE")
     if root:

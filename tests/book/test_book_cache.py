@@ -55,7 +55,7 @@ def book(tmp_path, monkeypatch):
     pkg = root / "book" / "minipkg.py"
     # the package the page imports stands in for eshpc: its hash is the key's "package"
     import hashlib
-    import eshpc.sim.trial_store as ts
+    import eshpc.study.trial_store as ts
     monkeypatch.setattr(ts, "code_hash", lambda: hashlib.sha256(pkg.read_bytes()).hexdigest())
     monkeypatch.delenv("ESHPC_FAST", raising=False)
     return root

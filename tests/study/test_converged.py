@@ -23,7 +23,7 @@ def _by_hand(solver: str) -> float:
 
 
 def test_flights_match_flying_them_by_hand_and_are_stored(tmp_path):
-    from eshpc.sim.trial_store import TrialStore
+    from eshpc.study.trial_store import TrialStore
 
     store = TrialStore(tmp_path / "conv", "rti-vs-ipopt")
     got = rti_against_converged(0.1, 0.02, controllers=("baseline",), store=store)

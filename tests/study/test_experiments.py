@@ -87,7 +87,7 @@ def test_stored_experiment_flights_are_the_flown_ones_and_a_changed_one_is_flown
     tables and animations then show the same flights); a flight given anything different is
     flown, not read; a damaged file counts as absent."""
     import eshpc.study.experiments as ex
-    from eshpc.sim.trial_store import TrialStore
+    from eshpc.study.trial_store import TrialStore
 
     store = TrialStore(tmp_path / "experiments", "experiments")
     plain = ex.hover_push(duration=1.2, state="ideal")

@@ -105,7 +105,7 @@ def test_ungated_spurious_detections_degrade_the_flight_but_never_end_it():
 
 @pytest.mark.slow
 def test_long_flights_in_parallel_equal_serial_and_are_reused_from_the_store(tmp_path):
-    from eshpc.sim.trial_store import TrialStore
+    from eshpc.study.trial_store import TrialStore
     from eshpc.study.robustness import long_flight, long_flights
 
     store = TrialStore(tmp_path, "long-flights")
@@ -124,7 +124,7 @@ def test_stored_fault_flights_come_back_with_their_records(tmp_path, monkeypatch
     """fault_flights with a store: the second call flies nothing and gives the same numbers,
     records and references; a flight with other settings is flown."""
     import eshpc.study.robustness as rb
-    from eshpc.sim.trial_store import TrialStore
+    from eshpc.study.trial_store import TrialStore
 
     store = TrialStore(tmp_path / "faults", "faults")
     kw = dict(faults=("none", "QP fails for 0.1 s"), duration=3.3)

@@ -130,8 +130,8 @@ def test_mean_interval_covers_the_true_mean_about_95_percent_of_the_time():
 
 
 def _fly_call(trial, monkeypatch):
-    """The arguments run_trial passes to fly for ``trial`` (the flight itself is not flown)."""
-    import eshpc.study.flights as flights
+    """The arguments of fly that fly ``trial`` (the flight itself is not flown)."""
+    import eshpc.study.sweep as sweep
 
     seen = {}
 
@@ -139,7 +139,7 @@ def _fly_call(trial, monkeypatch):
         seen["call"] = (args, kw)
         raise RuntimeError("not flown")
 
-    monkeypatch.setattr(flights, "fly", fake_fly)
+    monkeypatch.setattr(sweep, "fly", fake_fly)
     run_trial(trial)
     args, kw = seen["call"]
     dist = kw.get("disturbance")
@@ -174,15 +174,16 @@ def test_a_variant_flown_as_the_default_flight_is_the_same_flight(monkeypatch):
 
 
 def test_run_table1_gives_each_trial_its_own_name_and_flies_duplicates_once(monkeypatch):
+    import eshpc.study.sweep as sweep
     import eshpc.study.table1 as t1
 
     flown = []
 
-    def fake_run(trial):
-        flown.append(trial)
-        return {"payload_rmse_m": 0.01 * trial.index, "error": None, **t1.asdict(trial)}
+    def fake_run(adapter, group):
+        flown.extend(group)
+        return [{"payload_rmse_m": 0.01 * trial.index, "error": None, **t1.asdict(trial)} for trial in group]
 
-    monkeypatch.setattr(t1, "run_trial", fake_run)
+    monkeypatch.setattr(sweep, "fly_group", fake_run)
     monkeypatch.setattr(t1, "compile_trial_controllers", lambda trial_list=(): None)
     grid = (trials(2, controllers=("baseline",), scenarios=("ideal",), variant="no-cbf")
             + trials(2, controllers=("baseline",), scenarios=("ideal",)))
@@ -214,7 +215,8 @@ def test_shared_starts_give_the_results_of_separate_flights():
 
     from eshpc.study import robustness
     from eshpc.study.flights import fly, fly_branches
-    from eshpc.study.table1 import branch_groups, protocol_trials, run_table1, run_trial
+    from eshpc.study.sweep import branch_groups, fly_item
+    from eshpc.study.table1 import TABLE1, protocol_trials, run_table1, run_trial
 
     timing = ("wall_s", "max_step_ms", "median_step_ms")
 
@@ -224,14 +226,14 @@ def test_shared_starts_give_the_results_of_separate_flights():
                                 for x in b]
 
     grid = protocol_trials(1, seeds=1, duration=3.0, disturbance_start=1.5)
-    groups = branch_groups(grid)
+    groups = branch_groups(TABLE1, grid)
     assert sorted(len(g) for g in groups) == [1, 1, 3, 3]  # mass alone, ideal + force + moment together
     assert same(run_table1(grid, jobs=1, progress=False), [run_trial(t) for t in grid])
     kw = dict(controllers=("baseline",), forces=(1.8,), directions=("+x", "-z"), moments=(0.16,),
               mass_factors=(1.0,), duration=4.0)
-    assert len(robustness._spec_groups([s for s in _limit_specs(robustness, kw)])) == 1
+    assert len(branch_groups(robustness.ROBUSTNESS, _limit_specs(robustness, kw))) == 1
     grouped = robustness.limit_map(**kw)
-    assert same(grouped, [robustness._flight(s) for s in _limit_specs(robustness, kw)])
+    assert same(grouped, [fly_item(robustness.ROBUSTNESS, s) for s in _limit_specs(robustness, kw)])
     with pytest.raises(ValueError, match="may set only"):
         fly_branches("geometric", branches=[{"speed": 2.0}])
     with pytest.raises(ValueError, match="controller_hook"):

@@ -12,7 +12,7 @@ import pytest
 from eshpc.control.mpc import BaselineWeights, MpcConfig
 from eshpc.control.perception import default_barrier
 from eshpc.params import SystemParams
-from eshpc.study import table1, tuning
+from eshpc.study import sweep, table1, tuning
 from eshpc.study.tuning import (FORMAT, H_PENALTY_M2, RMSE_PENALTY_M, SEARCH_SPACES, TUNING_SEEDS, TUNING_SPEEDS,
                                 TuningSet, choose, config_from_params, default_params, load_tuned_config, load_tuning,
                                 pareto_front, tune)
@@ -96,7 +96,7 @@ def test_a_flight_that_raises_is_counted_not_a_crash(tmp_path, monkeypatch):
     def boom(*args, **kwargs):
         raise RuntimeError("solver exploded")
 
-    monkeypatch.setattr(tuning, "fly", boom)
+    monkeypatch.setattr(sweep, "fly", boom)
     tset = TuningSet(speeds=TUNING_SPEEDS[:2], seeds=TUNING_SEEDS[:2], scenarios=("ideal",), duration=2.0)
     doc = tune("baseline", 1, study=tmp_path / "s.db", tuning_set=tset, progress=False)
     assert doc["new_trials"] == 1 and doc["failed_flights"] == 2 and doc["trials_with_failed_flights"] == 1
@@ -113,7 +113,7 @@ def test_seeded_study_is_reproducible_and_resumes(tmp_path, monkeypatch):
     a fresh study and one interrupted after 5 trials propose the same 12 (past TPE's 10
     random start-up trials); a rerun with the same budget runs nothing."""
     _no_compile(monkeypatch)
-    monkeypatch.setattr(tuning, "run_flights", lambda group: [_fake_flight(f) for f in group])
+    monkeypatch.setattr(sweep, "fly_group", lambda adapter, group: [_fake_flight(f) for f in group])
     kw = {"tuning_set": SHORT, "progress": False}
     a = tune("baseline", 12, study=tmp_path / "a.db", seed=7, **kw)
     assert a["new_trials"] == 12 and a["finished_trials"] == 12
@@ -255,14 +255,14 @@ def test_front_relation_on_hand_made_fronts():
 
 def test_a_speeds_scenarios_share_their_start_with_the_same_results():
     """A trial's ideal, force and moment flights of one speed are flown as branches of one flight
-    (run_flights): the summaries are those of flights flown one by one, all but the wall time."""
+    (eshpc.study.sweep.fly_group): the summaries are those of flights flown one by one, all but the wall time."""
     cfg = tuning.config_from_params("baseline", tuning.default_params("baseline"))
     tset = TuningSet(speeds=TUNING_SPEEDS[:1], seeds=TUNING_SEEDS[:1], scenarios=("ideal", "mass", "force", "moment"),
                      duration=2.5, disturbance_start=1.0)
     flights = tset.flights("baseline", cfg)
-    groups = tuning.flight_groups(flights)
+    groups = [tuple(flights[i] for i in g) for g in sweep.branch_groups(tuning.TUNING, flights)]
     assert sorted(len(g) for g in groups) == [1, 3]
-    together = {f: r for g in groups for f, r in zip(g, tuning.run_flights(g))}
+    together = {f: r for g in groups for f, r in zip(g, sweep.fly_group(tuning.TUNING, g))}
     for f in flights:
-        alone = tuning.run_flight(f)
+        alone = sweep.fly_item(tuning.TUNING, f)
         assert {k: v for k, v in together[f].items() if k != "wall_s"} == {k: v for k, v in alone.items() if k != "wall_s"}

@@ -15,9 +15,9 @@ import time
 
 import pytest
 
-from eshpc.sim import parallel
-from eshpc.sim.parallel import map_flights
-from eshpc.sim.trial_store import GroupedStore, TrialStore
+from eshpc.study import parallel
+from eshpc.study.parallel import map_flights
+from eshpc.study.trial_store import GroupedStore, TrialStore
 
 
 def square(x: int) -> dict:
@@ -37,7 +37,7 @@ def _holder(directory, items, *, hold_s: float, store_results: bool) -> subproce
     then stores their results (or not) and releases them; it prints 'claimed' once it holds them."""
     code = textwrap.dedent(f"""
         import time
-        from eshpc.sim.trial_store import TrialStore
+        from eshpc.study.trial_store import TrialStore
         st = TrialStore({str(directory)!r}, "t")
         items = {list(items)!r}
         assert all(st.claim(x) for x in items)

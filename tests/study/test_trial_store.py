@@ -1,4 +1,4 @@
-"""eshpc.sim.trial_store with eshpc.sim.parallel.map_flights: finished trials are kept as they
+"""eshpc.study.trial_store with eshpc.study.parallel.map_flights: finished trials are kept as they
 finish, a rerun reuses exactly those whose configuration and code match, an interrupted sweep
 continues where it stopped, and a damaged or stale entry is recomputed, never shown."""
 
@@ -7,9 +7,9 @@ import math
 
 import pytest
 
-import eshpc.sim.trial_store as ts
-from eshpc.sim.parallel import map_flights
-from eshpc.sim.trial_store import TrialStore
+import eshpc.study.trial_store as ts
+from eshpc.study.parallel import map_flights
+from eshpc.study.trial_store import TrialStore
 
 CALLS = []
 

@@ -11,8 +11,8 @@ import threading
 
 import pytest
 
-from eshpc.sim.parallel import map_flights, quiet_worker_shutdown
-from eshpc.sim.trial_store import TrialStore
+from eshpc.study.parallel import map_flights, quiet_worker_shutdown
+from eshpc.study.trial_store import TrialStore
 
 # helpers at module level: the cluster's worker processes import them from this module
 
@@ -80,7 +80,7 @@ def _worker_log_drops(msg: str) -> bool:
 def test_workers_drop_the_shutdown_heartbeat_error_and_nothing_else(cluster_executor):
     """quiet_worker_shutdown ran on every worker: the heartbeat race's message is dropped there,
     any other error kept (the book's Dask cell treats stderr as an error)."""
-    from eshpc.sim.parallel import SHUTDOWN_HEARTBEAT_ERROR
+    from eshpc.study.parallel import SHUTDOWN_HEARTBEAT_ERROR
 
     client = cluster_executor.client
     dropped = client.run(_worker_log_drops, SHUTDOWN_HEARTBEAT_ERROR + ".")

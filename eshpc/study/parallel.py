@@ -1,7 +1,7 @@
 """One way to run many independent flights: serially, over ``jobs`` local processes, or on any
 :class:`concurrent.futures.Executor` (a :class:`~concurrent.futures.ThreadPoolExecutor`, a
 ``dask.distributed`` cluster's ``client.get_executor()``, ...), with an optional progress bar,
-results returned in the order of the inputs; with a :class:`~eshpc.sim.trial_store.TrialStore`,
+results returned in the order of the inputs; with a :class:`~eshpc.study.trial_store.TrialStore`,
 each finished result is saved as it arrives and a rerun reuses the ones already finished (same
 configuration, same code). A flight whose worker fails is retried once, then reported through
 ``on_error`` (or raised): never silently lost."""
@@ -19,7 +19,7 @@ if TYPE_CHECKING:
     from collections.abc import Callable, Iterable
     from typing import Any, TypeVar
 
-    from eshpc.sim.trial_store import TrialStore
+    from eshpc.study.trial_store import TrialStore
 
     T = TypeVar("T")
     R = TypeVar("R")
@@ -105,7 +105,7 @@ def map_flights(fn: Callable[[T], R], items: Iterable[T], *, jobs: int = 1, prog
     futures are cancelled) keeps its finished trials and the same call continues where it
     stopped. Results must then be JSON dicts. ``unit`` names an item on the progress bar.
 
-    With a store that takes claims (:meth:`~eshpc.sim.trial_store.TrialStore.claim`), each item
+    With a store that takes claims (:meth:`~eshpc.study.trial_store.TrialStore.claim`), each item
     to compute is claimed first; an item another live process has claimed is not computed here
     but waited for (polled every :data:`CLAIM_POLL_S` seconds) and read from the store when it
     arrives, or computed here after all if that claim is released without a result or goes

@@ -12,7 +12,7 @@ experiment's figures and animation) is kept the same way as ``<key>.npz``
 Two sweeps on one store (a book build and a reader's notebook, two ``table1`` runs) do not fly
 the same trial twice at the same time: a sweep takes a *claim* on each trial it is about to fly
 (``<key>.claim``, created atomically, naming the host and process), and a sweep that finds a
-trial claimed waits for its result instead (:func:`eshpc.sim.parallel.map_flights`). A claim whose
+trial claimed waits for its result instead (:func:`eshpc.study.parallel.map_flights`). A claim whose
 process has died (same host), or that is older than :data:`CLAIM_MAX_AGE_S`, is taken over.
 """
 
@@ -297,7 +297,7 @@ def _decode(obj: Any) -> Any:
 
 
 class GroupedStore:
-    """A :class:`TrialStore` seen through groups of trials (what :func:`eshpc.sim.parallel.map_flights`
+    """A :class:`TrialStore` seen through groups of trials (what :func:`eshpc.study.parallel.map_flights`
     gets when a sweep flies several trials per task, e.g. flights that share their start): a
     group is reused when every one of its trials is stored, and its results are stored trial by
     trial, the same entries as trials flown alone."""
