@@ -37,7 +37,7 @@ from eshpc.model.so3 import quat_to_rot, quat_to_rot_np
 from eshpc.params import SystemParams
 from eshpc.estimation.sensors import CameraSample, Sensors
 from eshpc.model.so3 import exp_so3 as expm_so3
-from eshpc.model.so3 import exp_so3_batch, log_so3_batch
+from eshpc.model.so3 import exp_so3_batch, exp_so3_sx, log_so3_batch, log_so3_sx, matmul3_sx
 from eshpc.model.so3 import hat_np as _hat
 from eshpc.model.so3 import log_so3 as _log_so3
 from eshpc.state import NX, X
@@ -71,41 +71,6 @@ def _kernel(key: tuple, build: Callable[[], ca.Function]) -> NumpyFunction:
     return NumpyFunction(compiled_once(("estimator",) + tuple(key), build)[0])
 
 
-def _mat3(A: list, B: list) -> list:
-    """A B of 3 x 3 nested lists, the terms summed in order (as numpy's small matmul)."""
-    return [[A[i][0] * B[0][j] + A[i][1] * B[1][j] + A[i][2] * B[2][j] for j in range(3)] for i in range(3)]
-
-
-def _exp_so3_sx(w: list, tiny_hat: bool) -> list:
-    """exp(hat(w)) (Rodrigues) as nested lists of SX: :func:`eshpc.model.so3.exp_so3_batch`
-    (``tiny_hat=False``: identity below |w| = 1e-14) or :func:`~eshpc.model.so3.exp_so3`
-    (``tiny_hat=True``: I + hat(w) there)."""
-    th = ca.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
-    small = th < 1e-14
-    d = ca.if_else(small, 1.0, th)
-    k = [wi / d for wi in w]
-    K = [[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]]
-    KK = _mat3(K, K)
-    s, c = ca.sin(th), 2.0 * ca.sin(0.5 * th) ** 2
-    if tiny_hat:
-        Wh = [[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]]
-        return [[(1.0 if i == j else 0.0) + ca.if_else(small, Wh[i][j], s * K[i][j] + c * KK[i][j])
-                 for j in range(3)] for i in range(3)]
-    s, c = ca.if_else(small, 0.0, s), ca.if_else(small, 0.0, c)
-    return [[(1.0 if i == j else 0.0) + s * K[i][j] + c * KK[i][j] for j in range(3)] for i in range(3)]
-
-
-def _log_so3_sx(R: list) -> tuple[list, ca.SX]:
-    """Rotation vector of R (nested lists of SX) as :func:`eshpc.model.so3.log_so3_batch` away
-    from pi, and the angle, so that the caller can hand angles near pi to the scalar routine."""
-    c = ca.fmin(ca.fmax((R[0][0] + R[1][1] + R[2][2] - 1) / 2, -1.0), 1.0)
-    th = ca.acos(c)
-    w = [R[2][1] - R[1][2], R[0][2] - R[2][0], R[1][0] - R[0][1]]
-    tiny = th < 1e-9
-    scale = ca.if_else(tiny, 0.5, th / (2 * ca.sin(ca.if_else(tiny, 1.0, th))))
-    return [scale * wi for wi in w], th
-
-
 def _ukf_predict_function(g: float, Wm: np.ndarray, Wc: np.ndarray, n: int = 15) -> ca.Function:
     """``(U, x, imu, dt, Q) -> (sigmas_f, x, P, max_dphi2, max_angle)``: the quadrotor
     UKF's prediction in one call. The sigma points x, x + U[i], x - U[i] of the upper Cholesky
@@ -120,13 +85,13 @@ def _ukf_predict_function(g: float, Wm: np.ndarray, Wc: np.ndarray, n: int = 15)
     S = ca.SX.sym("sigma", n)
     imu = ca.SX.sym("imu", 6)
     dt = ca.SX.sym("dt")
-    R = _exp_so3_sx([S[6], S[7], S[8]], tiny_hat=False)
+    R = exp_so3_sx([S[6], S[7], S[8]], tiny_hat=False)
     w = [imu[i] - S[9 + i] for i in range(3)]
     f = [imu[3 + i] - S[12 + i] for i in range(3)]
     a = [R[i][0] * f[0] + R[i][1] * f[1] + R[i][2] * f[2] - (g if i == 2 else 0.0) for i in range(3)]
     p = [S[i] + S[3 + i] * dt + 0.5 * a[i] * dt * dt for i in range(3)]
     v = [S[3 + i] + a[i] * dt for i in range(3)]
-    phi, th = _log_so3_sx(_mat3(R, _exp_so3_sx([wi * dt for wi in w], tiny_hat=False)))
+    phi, th = log_so3_sx(matmul3_sx(R, exp_so3_sx([wi * dt for wi in w], tiny_hat=False)))
     fx = ca.Function("ukf_fx", [S, imu, dt], [ca.vertcat(*p, *v, *phi, S[9:n]), th])
     m = 2 * n + 1
     U = ca.MX.sym("U", n, n)
@@ -180,7 +145,7 @@ def _attitude_function() -> ca.Function:
     ``rot_to_quat(exp_so3(phi))`` (Shepperd's method, its four branches selected as there; unit
     norm, w >= 0) and R(q) as ``quat_to_rot_np(q)`` (column-major)."""
     phi = ca.SX.sym("phi", 3)
-    R = _exp_so3_sx([phi[0], phi[1], phi[2]], tiny_hat=True)
+    R = exp_so3_sx([phi[0], phi[1], phi[2]], tiny_hat=True)
     tr = R[0][0] + R[1][1] + R[2][2]
     S1 = ca.sqrt(tr + 1.0) * 2
     q1 = [0.25 * S1, (R[2][1] - R[1][2]) / S1, (R[0][2] - R[2][0]) / S1, (R[1][0] - R[0][1]) / S1]

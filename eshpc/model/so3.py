@@ -17,7 +17,7 @@ if TYPE_CHECKING:
 
 __all__ = ["hat", "vee", "quat_to_rot", "attitude_errors", "quat_mul", "hamilton_plus", "quat_from_axis_angle",
            "rot_to_quat", "rot_to_quat_many", "quat_conj", "hat_np", "vee_np", "quat_to_rot_np", "attitude_error_np", "exp_so3",
-           "exp_so3_minus_identity", "exp_so3_batch", "log_so3", "log_so3_batch"]
+           "exp_so3_minus_identity", "exp_so3_batch", "log_so3", "log_so3_batch", "matmul3_sx", "exp_so3_sx", "log_so3_sx"]
 
 
 def hat(v: ca.SX | ca.MX | ca.DM | ArrayLike) -> ca.SX | ca.MX | ca.DM:
@@ -227,3 +227,44 @@ def log_so3(R: np.ndarray) -> np.ndarray:
         k = int(np.argmax(np.diag(A)))
         return A[:, k] / np.sqrt(max(A[k, k], 1e-12)) * th
     return th / (2 * np.sin(th)) * w
+
+
+# -- CasADi scalar (SX) versions of the numpy maps, for compiled kernels ------------------------
+#
+# Written on nested lists of SX scalars rather than SX matrices so that each entry is the same
+# sum, in the same order, as the numpy routine it mirrors: the estimator's compiled kernels are
+# held to the numpy code to round-off (eshpc.estimation.ukf).
+
+def matmul3_sx(A: list, B: list) -> list:
+    """A B of 3 x 3 nested lists, the terms summed in order (as numpy's small matmul)."""
+    return [[A[i][0] * B[0][j] + A[i][1] * B[1][j] + A[i][2] * B[2][j] for j in range(3)] for i in range(3)]
+
+
+def exp_so3_sx(w: list, tiny_hat: bool) -> list:
+    """exp(hat(w)) (Rodrigues) as nested lists of SX: :func:`exp_so3_batch`
+    (``tiny_hat=False``: identity below ``|w| = 1e-14``) or :func:`exp_so3`
+    (``tiny_hat=True``: I + hat(w) there)."""
+    th = ca.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+    small = th < 1e-14
+    d = ca.if_else(small, 1.0, th)
+    k = [wi / d for wi in w]
+    K = [[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]]
+    KK = matmul3_sx(K, K)
+    s, c = ca.sin(th), 2.0 * ca.sin(0.5 * th) ** 2
+    if tiny_hat:
+        Wh = [[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]]
+        return [[(1.0 if i == j else 0.0) + ca.if_else(small, Wh[i][j], s * K[i][j] + c * KK[i][j])
+                 for j in range(3)] for i in range(3)]
+    s, c = ca.if_else(small, 0.0, s), ca.if_else(small, 0.0, c)
+    return [[(1.0 if i == j else 0.0) + s * K[i][j] + c * KK[i][j] for j in range(3)] for i in range(3)]
+
+
+def log_so3_sx(R: list) -> tuple[list, ca.SX]:
+    """Rotation vector of R (nested lists of SX) as :func:`log_so3_batch` away from pi, and the
+    angle, so that the caller can hand angles near pi to the scalar routine (:func:`log_so3`)."""
+    c = ca.fmin(ca.fmax((R[0][0] + R[1][1] + R[2][2] - 1) / 2, -1.0), 1.0)
+    th = ca.acos(c)
+    w = [R[2][1] - R[1][2], R[0][2] - R[2][0], R[1][0] - R[0][1]]
+    tiny = th < 1e-9
+    scale = ca.if_else(tiny, 0.5, th / (2 * ca.sin(ca.if_else(tiny, 1.0, th))))
+    return [scale * wi for wi in w], th
