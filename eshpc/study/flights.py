@@ -168,7 +168,7 @@ def _flight(controller, trajectory, *, speed, disturbance, magnitude, disturbanc
                         disturbance_start, mass_factor, params, state)
     estimator = None
     if state == "estimated":
-        from eshpc.estimation.filters import StateEstimator
+        from eshpc.estimation.estimator import StateEstimator
         from eshpc.estimation.sensors import Sensors
         sensors = Sensors(params, seed=seed) if sensor_config is None else Sensors(params, sensor_config, seed=seed)
         estimator = StateEstimator(params, sensors, **(estimator_options or {}))

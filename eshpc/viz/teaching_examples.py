@@ -17,10 +17,11 @@ meeting it on the 22-state model:
   chapter *State estimation and mode detection*.
 
 The didactic filters (:func:`ekf_payload_predict`, :func:`ekf_payload_update`,
-:func:`merwe_sigma_points`, :func:`ukf_predict_strapdown`) write the payload EKF's and the
-quadrotor UKF's steps of :mod:`eshpc.estimation.filters` as plain equations, without the
-package's caching, vectorisation and failure handling. The book shows their source and
-asserts that they give the package's numbers on the same inputs (and so do the tests).
+:func:`merwe_sigma_points`, :func:`ukf_predict_strapdown`) write the steps of the payload EKF
+(:mod:`eshpc.estimation.ekf`) and the quadrotor UKF (:mod:`eshpc.estimation.ukf`) as plain
+equations, without the package's caching, vectorisation and failure handling. The book shows
+their source and asserts that they give the package's numbers on the same inputs (and so do the
+tests).
 """
 
 from __future__ import annotations
@@ -282,7 +283,7 @@ def kalman_cv_runs(runs: int = 50, T: float = 10.0, dt: float = 0.1, q_true: flo
 
 
 # --------------------------------------------------------------------------------------------
-# The payload EKF, step by step (eshpc.estimation.filters.PayloadEKF)
+# The payload EKF, step by step (eshpc.estimation.ekf.PayloadEKF)
 # --------------------------------------------------------------------------------------------
 
 def cable_acceleration(x: np.ndarray, f: float, R: np.ndarray, s: int, params: SystemParams = SystemParams()):
@@ -365,7 +366,7 @@ def ekf_payload_update(x: np.ndarray, P: np.ndarray, z: np.ndarray, y: np.ndarra
 
 
 # --------------------------------------------------------------------------------------------
-# The quadrotor UKF's sigma-point step (eshpc.estimation.filters.QuadrotorUKF)
+# The quadrotor UKF's sigma-point step (eshpc.estimation.ukf.QuadrotorUKF)
 # --------------------------------------------------------------------------------------------
 
 def merwe_sigma_points(x: np.ndarray, P: np.ndarray, alpha: float = 0.1, beta: float = 2.0, kappa: float = 0.0):

@@ -161,7 +161,7 @@ def _ukf_against_filterpy(params, rng, fused):
     filterpy's stock loops on the same filter; yields both after every predict and update."""
     from filterpy.kalman import UnscentedKalmanFilter
 
-    from eshpc.estimation.filters import QuadrotorUKF
+    from eshpc.estimation.ukf import QuadrotorUKF
     from eshpc.estimation.sensors import VioSample
 
     cfg = SensorConfig()
@@ -209,7 +209,7 @@ def test_compiled_ukf_falls_back_to_numpy_near_pi_and_across_the_wrap(params):
     """Attitudes whose sigma points reach the rotation angle pi (the log map's scalar routine)
     or spread across the rotation-vector wrap (the SO(3) residual) are redone with the numpy
     methods: the compiled path gives the numpy path's numbers there too."""
-    from eshpc.estimation.filters import QuadrotorUKF
+    from eshpc.estimation.ukf import QuadrotorUKF
 
     # at rest 2e-7 from pi (the scalar log routine; exactly numpy's numbers); spread beyond the
     # 0.01 rad^2 residual threshold (the SO(3) residual); an ordinary attitude
@@ -232,7 +232,7 @@ def test_compiled_ukf_falls_back_to_numpy_near_pi_and_across_the_wrap(params):
 def test_compiled_attitude_is_rot_to_quat_of_exp(params, rng):
     """QuadrotorUKF.attitude (compiled) against rot_to_quat(exp_so3(phi)) and quat_to_rot_np, over
     every branch of Shepperd's method, tiny angles and angles near pi."""
-    from eshpc.estimation.filters import QuadrotorUKF
+    from eshpc.estimation.ukf import QuadrotorUKF
     from eshpc.model.so3 import exp_so3, quat_to_rot_np, rot_to_quat
 
     f = QuadrotorUKF(params, SensorConfig())
@@ -289,7 +289,7 @@ def test_runaway_ekf_prediction_is_held_and_counted(params):
 
 
 def test_indefinite_ukf_covariance_is_repaired_and_counted(params):
-    from eshpc.estimation.filters import QuadrotorUKF
+    from eshpc.estimation.ukf import QuadrotorUKF
 
     f = QuadrotorUKF(params, SensorConfig())
     f.reset(np.zeros(3), np.zeros(3), np.array([1.0, 0, 0, 0]))

@@ -10,7 +10,8 @@ from scipy.optimize import minimize
 from scipy.stats import chi2
 
 import eshpc
-from eshpc.estimation.filters import PayloadEKF, QuadrotorUKF
+from eshpc.estimation.ekf import PayloadEKF
+from eshpc.estimation.ukf import QuadrotorUKF
 from eshpc.estimation.sensors import CameraSample, SensorConfig
 from eshpc.model.so3 import quat_to_rot_np
 from eshpc.viz import teaching_examples as te
