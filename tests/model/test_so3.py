@@ -168,3 +168,11 @@ def test_attitude_error_of_a_rotation_about_an_axis(rng):
         e_R, e_w = f(R, Rd, om, om_d)
         np.testing.assert_allclose(np.array(e_R).ravel(), np.sin(theta) * k, atol=1e-14)
         np.testing.assert_allclose(np.array(e_w).ravel(), om - R.T @ Rd @ om_d, atol=1e-14)
+
+
+def test_single_quaternion_rotation_is_bitwise_the_batch_one(rng):
+    """so3.quat_to_rot_np's fast path for one quaternion (Python floats) gives the same bits as its
+    batch path (numpy arrays), so the estimator's speed-up changes no number."""
+    for _ in range(2000):
+        q = rng.normal(size=4) * rng.uniform(0.1, 3.0)
+        assert np.array_equal(quat_to_rot_np(q), quat_to_rot_np(q[None])[0])

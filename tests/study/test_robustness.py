@@ -93,7 +93,7 @@ def test_ungated_spurious_detections_degrade_the_flight_but_never_end_it():
     """10 % wild detections wreck the ungated payload EKF's estimate; the flight runs to its end
     and reports the filter's numerical failures (how many depends on the flight: the compiled
     prediction keeps P well conditioned here; dropping and counting a failed update is tested in
-    tests/estimation/test_filters.py)."""
+    tests/estimation/test_ekf.py)."""
     from eshpc.study.robustness import fault_flights
 
     (r,) = fault_flights(faults=("10 % spurious detections",), duration=4.0)
