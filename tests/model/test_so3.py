@@ -7,8 +7,9 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from eshpc.model.so3 import (attitude_error_np, attitude_errors, exp_so3, exp_so3_batch, exp_so3_minus_identity,
-                             hat, hat_np, log_so3, log_so3_batch, quat_conj, quat_from_axis_angle, quat_mul,
-                             quat_to_rot, quat_to_rot_np, rot_to_quat, rot_to_quat_many, vee, vee_np)
+                             exp_so3_sx, hat, hat_np, log_so3, log_so3_batch, log_so3_sx, matmul3_sx, quat_conj,
+                             quat_from_axis_angle, quat_mul, quat_to_rot, quat_to_rot_np, rot_to_quat,
+                             rot_to_quat_many, vee, vee_np)
 
 from tests.helpers import random_unit
 
@@ -176,3 +177,24 @@ def test_single_quaternion_rotation_is_bitwise_the_batch_one(rng):
     for _ in range(2000):
         q = rng.normal(size=4) * rng.uniform(0.1, 3.0)
         assert np.array_equal(quat_to_rot_np(q), quat_to_rot_np(q[None])[0])
+
+
+def test_sx_exp_and_log_are_the_numpy_maps(rng):
+    """exp_so3_sx and log_so3_sx (the estimator's compiled kernels are built from them) against
+    exp_so3_batch, exp_so3 and log_so3_batch, tiny angles included."""
+    w = ca.SX.sym("w", 3)
+    exp_fns = {tiny: ca.Function("e", [w], [ca.vertcat(*[ca.horzcat(*row) for row in exp_so3_sx([w[0], w[1], w[2]], tiny)])])
+               for tiny in (False, True)}
+    R = ca.SX.sym("R", 3, 3)
+    phi, th = log_so3_sx([[R[i, j] for j in range(3)] for i in range(3)])
+    log_fn = ca.Function("l", [R], [ca.vertcat(*phi), th])
+    W = np.vstack([random_unit(rng) * s for s in (0.0, 1e-16, 1e-12, 1e-6, 0.1, 1.0, 3.0) for _ in range(20)])
+    for wi in W:
+        np.testing.assert_allclose(np.array(exp_fns[False](wi)), exp_so3_batch(wi[None])[0], rtol=0, atol=1e-15)
+        np.testing.assert_allclose(np.array(exp_fns[True](wi)), exp_so3(wi), rtol=0, atol=1e-15)
+        Ri = exp_so3(wi)
+        v, angle = log_fn(Ri)
+        np.testing.assert_allclose(np.array(v).ravel(), log_so3_batch(Ri[None])[0], rtol=0, atol=1e-12)
+        assert abs(float(angle) - np.linalg.norm(wi)) < 1e-7
+    A, B = rng.normal(size=(3, 3)), rng.normal(size=(3, 3))
+    np.testing.assert_allclose(np.array(matmul3_sx(A.tolist(), B.tolist())), A @ B, rtol=1e-15, atol=1e-15)
