@@ -48,6 +48,7 @@ from eshpc.model.dynamics import dynamics_expr
 from eshpc.params import SystemParams
 from eshpc.state import NU, NX, X
 from eshpc.validate import positive_fields
+from eshpc.state import NR
 
 if TYPE_CHECKING:
     from collections.abc import Sequence
@@ -198,8 +199,6 @@ def reference_margins(barrier: PerceptionBarrier, reference: FlatReference, time
     * alpha_needed : the least alpha with h-dot + alpha h >= 0 at every time (inf if h <= 0
       somewhere h falls: no rate admits it).
     """
-    from eshpc.state import NR
-
     times = np.asarray(times, float).reshape(-1)
     tab = reference.table(times)
     x = np.zeros((len(times), NX))

@@ -27,6 +27,7 @@ from eshpc.params import SystemParams
 from eshpc.model.so3 import rot_to_quat, rot_to_quat_many, vee
 from eshpc.state import NR, NX, X
 from eshpc.reference.trajectories import Trajectory
+from eshpc.model.dynamics import payload_in_camera
 
 if TYPE_CHECKING:
     from numpy.typing import ArrayLike
@@ -85,8 +86,6 @@ class FlatReference:
     def table(self, times: ArrayLike) -> dict:
         """The reference at many times in one vectorised call: arrays r (K, 19) laid out like
         the state's first 19 entries, r_dot (K, 19), u (K, 4) and x_LC (K, 3)."""
-        from eshpc.model.dynamics import payload_in_camera
-
         times = np.asarray(times, dtype=float).reshape(-1)
         K = len(times)
         fn, rows, numbers = self._compiled()
@@ -119,8 +118,6 @@ class FlatReference:
 
     def state(self, t: float, r: dict | None = None) -> np.ndarray:
         """The 22-dimensional reference state at ``t`` (``r``: a result of :meth:`at` to reuse)."""
-        from eshpc.model.dynamics import payload_in_camera
-
         r = self.at(t) if r is None else r
         x = np.zeros(NX)
         x[X.xL], x[X.vL], x[X.xQ], x[X.vQ] = r["x_L"], r["v_L"], r["x_Q"], r["v_Q"]

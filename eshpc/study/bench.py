@@ -19,6 +19,15 @@ import numpy as np
 
 from eshpc.numerics import numerics
 from eshpc.sim.provenance import environment_info
+from eshpc.control.mpc import EsHpcMpc, MpcConfig
+from eshpc.control.mpc.rti import condensing_path
+from eshpc.params import SystemParams
+from eshpc.reference.flatness import flat_reference
+from eshpc.reference.trajectories import Lissajous
+from eshpc.sim.disturbances import StepForce
+from eshpc.sim.plant import Plant
+from eshpc.sim.runner import simulate
+from eshpc.study.flights import fly
 
 if TYPE_CHECKING:
     from typing import Any
@@ -36,9 +45,6 @@ def _stats(ms) -> dict:
 
 
 def _flight_timing(controller: str, N: int, duration: float, condensing: str = "auto") -> dict:
-    from eshpc.study.flights import fly
-    from eshpc.control.mpc import MpcConfig
-
     rec, _ = fly(controller, "lissajous", disturbance="force", duration=duration,
                  controller_options={"cfg": MpcConfig(N=N), "verbose": False, "condensing": condensing})
     c = rec.controller
@@ -74,8 +80,6 @@ def _estimated_flight(duration: float) -> dict:
     flight of a sweep but a worker's first is: the compiled functions are loaded and the
     symbolic model built. What a process's first flight adds is ``first_flight_extra_s``
     (loading the compiled libraries from the disk cache, building the CasADi expressions)."""
-    from eshpc.study.flights import fly
-
     t0 = time.perf_counter()
     fly("es-hpc-mpc", "lissajous", speed=2.5, disturbance="force", duration=0.2, state="estimated",
         controller_options={"verbose": False})
@@ -94,8 +98,6 @@ def _estimated_flight(duration: float) -> dict:
 
 
 def _converged_timing(duration: float) -> dict:
-    from eshpc.study.flights import fly
-
     rec, _ = fly("es-hpc-mpc", "lissajous", disturbance="force", disturbance_start=0.5, duration=duration,
                  controller_options={"solver": "ipopt", "verbose": False})
     return _stats(np.asarray(rec.controller["solve_ms"])[1:])
@@ -104,14 +106,6 @@ def _converged_timing(duration: float) -> dict:
 def _qp_solvers(n: int) -> dict:
     """DAQP against Clarabel (interior point) on QPs captured from a disturbed flight."""
     import daqp
-
-    from eshpc.reference.flatness import flat_reference
-    from eshpc.control.mpc import EsHpcMpc
-    from eshpc.params import SystemParams
-    from eshpc.sim.plant import Plant
-    from eshpc.sim.disturbances import StepForce
-    from eshpc.sim.runner import simulate
-    from eshpc.reference.trajectories import Lissajous
 
     p = SystemParams()
     ref = flat_reference(p, Lissajous(duration=4.0))
@@ -178,7 +172,6 @@ def run_bench(quick: bool = False, progress: bool = True) -> dict:
                                                   "processor": platform.processor() or platform.machine()},
               "environment": environment_info(), "flight": "Lissajous 2.4 m/s, 0.6 N payload push, "
                                                             f"{duration:.0f} s at 150 Hz"}
-    from eshpc.control.mpc.rti import condensing_path
 
     result["condensing"] = condensing_path()
     with tempfile.TemporaryDirectory() as cache:

@@ -19,6 +19,15 @@ from typing import TYPE_CHECKING, Iterable
 import numpy as np
 
 from eshpc.validate import finite_number, jobs as check_jobs
+from eshpc.params import SystemParams
+from eshpc.reference.flatness import flat_reference
+from eshpc.reference.trajectories import Lissajous
+from eshpc.sim.disturbances import StepForce
+from eshpc.sim.plant import Plant
+from eshpc.sim.runner import simulate
+from eshpc.study.flights import make_controller
+from eshpc.study.metrics import payload_rmse
+from eshpc.study.parallel import map_flights
 
 if TYPE_CHECKING:
     from eshpc.study.trial_store import TrialStore
@@ -33,15 +42,6 @@ SOLVERS = ("rti", "ipopt")
 
 def _converged_flight(spec: dict) -> dict:
     """One flight of :func:`rti_against_converged` (module level: it runs in worker processes)."""
-    from eshpc.params import SystemParams
-    from eshpc.reference.flatness import flat_reference
-    from eshpc.reference.trajectories import Lissajous
-    from eshpc.sim.disturbances import StepForce
-    from eshpc.sim.plant import Plant
-    from eshpc.sim.runner import simulate
-    from eshpc.study.flights import make_controller
-    from eshpc.study.metrics import payload_rmse
-
     params = SystemParams()
     ref = flat_reference(params, Lissajous(peak_speed=spec["speed"], duration=spec["reference_duration"]))
     push = [StepForce(spec["magnitude"], tuple(spec["direction"]), start=spec["push_start"],
@@ -87,7 +87,6 @@ def rti_against_converged(duration: float, push_start: float, *, controllers: It
     if len(base["direction"]) != 3:
         raise ValueError(f"direction must have 3 components, got {len(base['direction'])}")
     specs = [{**base, "controller": c, "solver": s} for c in controllers for s in SOLVERS]
-    from eshpc.study.parallel import map_flights
 
     results = map_flights(_converged_flight, specs, jobs=check_jobs(jobs), store=store)
     out: dict[str, dict[str, dict]] = {}

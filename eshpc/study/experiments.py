@@ -51,6 +51,7 @@ from eshpc.sim.provenance import environment_info
 from eshpc.sim.record import Record
 from eshpc.state import X
 from eshpc.reference.trajectories import Hover, Lissajous, PointToPoint, StraightLine
+from eshpc.model.camera import project
 
 if TYPE_CHECKING:
     from eshpc.study.trial_store import TrialStore
@@ -344,8 +345,6 @@ EXPERIMENTS = {"lissajous_disturbance": lissajous_disturbance, "line_with_pushes
 
 def _visible_share(f: ExperimentFlight, intrinsics: CameraIntrinsics = CameraIntrinsics()) -> float:
     """Share of samples at which the payload projects inside the image (true state)."""
-    from eshpc.model.camera import project
-
     return float(np.mean([project(intrinsics, p)[1] for p in f.record.x[:, X.xLC]]))
 
 

@@ -21,6 +21,9 @@ from eshpc.sim.runner import Flight
 from eshpc.reference.trajectories import Hover, Lissajous, PointToPoint, StraightLine, Trajectory
 from eshpc.validate import finite_number, state_kind
 from eshpc.validate import seed as check_seed
+from eshpc.control.mpc import BaselineMpc, EsHpcMpc
+from eshpc.estimation.estimator import StateEstimator
+from eshpc.estimation.sensors import Sensors
 
 if TYPE_CHECKING:
     from collections.abc import Callable, Iterable, Sequence
@@ -65,7 +68,6 @@ def make_controller(name: str, params: SystemParams, reference: FlatReference,
         raise ValueError(f"unknown controller {name!r}; valid: {', '.join(CONTROLLERS)}")
     if name == "geometric":
         return GeometricPayloadController(params, reference)
-    from eshpc.control.mpc import BaselineMpc, EsHpcMpc
 
     return (EsHpcMpc if name == "es-hpc-mpc" else BaselineMpc)(params, reference, **mpc_options)
 
@@ -74,8 +76,6 @@ def compile_controllers(configs: Iterable[tuple[str, dict]] = (("es-hpc-mpc", {}
                         params: SystemParams = SystemParams()) -> None:
     """Build each (controller name, MPC options) once, so that its CasADi functions are compiled
     and cached before a parallel sweep starts (its workers then only load them)."""
-    from eshpc.reference.trajectories import Lissajous
-
     ref = flat_reference(params, Lissajous(duration=1.0))
     for name, options in configs:
         make_controller(name, params, ref, **{"verbose": False, **options})
@@ -168,8 +168,6 @@ def _flight(controller, trajectory, *, speed, disturbance, magnitude, disturbanc
                         disturbance_start, mass_factor, params, state)
     estimator = None
     if state == "estimated":
-        from eshpc.estimation.estimator import StateEstimator
-        from eshpc.estimation.sensors import Sensors
         sensors = Sensors(params, seed=seed) if sensor_config is None else Sensors(params, sensor_config, seed=seed)
         estimator = StateEstimator(params, sensors, **(estimator_options or {}))
     flight = Flight(ctrl, ref.state(0.0), traj.duration, plant=plant, seed=seed, progress=progress, metadata=meta,

@@ -35,6 +35,7 @@ from eshpc.study.parallel import map_flights
 from eshpc.study.sweep import FlightPlan, Sweep, run_sweep
 from eshpc.study.trial_store import trial_key
 from eshpc.validate import jobs as check_jobs
+from eshpc.estimation.detector import ModeDetector
 
 if TYPE_CHECKING:
     from concurrent.futures import Executor
@@ -303,8 +304,6 @@ def detector_chatter(*, amplitude: float = 0.01, frequency: float = 1.0, noise: 
     amplitude sin(2 pi frequency t) + white noise of ``noise`` m at the estimator's 150 Hz.
     Counts the switches of a bare threshold (the paper's condition without the filter),
     of the threshold after the low-pass filter, and of the detector (filter + hysteresis)."""
-    from eshpc.estimation.detector import ModeDetector
-
     duration = fast_or_full(5.0, 20.0) if duration is None else duration
     rng = np.random.default_rng(seed)
     det = ModeDetector(l)

@@ -32,6 +32,7 @@ from typing import TYPE_CHECKING
 from eshpc.atomic import write_text
 from eshpc.numerics import NUMERIC_PACKAGES, numerics_key
 from eshpc.sim.provenance import package_versions
+from eshpc.sim.record import Record, RecordFormatError
 
 if TYPE_CHECKING:
     from typing import Any
@@ -255,8 +256,6 @@ class TrialStore:
         """The stored flight record of ``config`` (``<key>.npz``, written by :meth:`put_record`),
         or None: absent, damaged (:meth:`Record.load` refuses it), or in a directory others can
         write, as :meth:`get`."""
-        from eshpc.sim.record import Record, RecordFormatError
-
         if not self.trusted():
             return None
         path = self.directory / f"{self.key(config)}.npz"

@@ -73,7 +73,7 @@ def twins_of(n: int, base: int | None = None) -> list[int]:
 
 def fly_twins(n: int, *args, base: int | None = None, **kwargs) -> list[tuple[Record, FlatReference]]:
     """``[fly(*args, twin=k, **kwargs) for k in twins_of(n, base)]``: the flight and its twins."""
-    from eshpc.study.flights import fly  # flights -> controllers is the heavy import; twin_gap needs none
+    from eshpc.study.flights import fly  # local: flights imports the MPCs (casadi); twin_gap needs none
 
     return [fly(*args, twin=k, **kwargs) for k in twins_of(n, base)]
 

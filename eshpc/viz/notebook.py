@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Iterable, Mapping, Sequence
 
 from eshpc.runmode import fast_mode
+from eshpc.study.trial_store import TrialStore
 
 if TYPE_CHECKING:
     from eshpc.study.trial_store import TrialStore
@@ -28,8 +29,6 @@ def study_store(kind: str) -> TrialStore | None:
     book build ``_build/.eshpc-trials/<kind>`` of the repository, else None (compute everything).
     Each trial's key holds the SHA-256 of the package's source and the dependency versions
     (:mod:`eshpc.study.trial_store`): a changed package recomputes, a stale result is never shown."""
-    from eshpc.study.trial_store import TrialStore
-
     root = os.environ.get("ESHPC_STUDY_STORE")
     if root:
         return TrialStore(Path(root) / kind, kind)

@@ -10,6 +10,7 @@ import numpy as np
 from eshpc.params import SystemParams
 from eshpc.sim.record import Record
 from eshpc.state import X
+from eshpc.atomic import atomic_files
 
 if TYPE_CHECKING:
     from pathlib import Path
@@ -71,8 +72,6 @@ def save_figure(fig: Figure, name: str, directory: Path | str | None = None) -> 
     root = Path(directory) if directory is not None else Path(__file__).resolve().parents[2] / "figures"
     root.mkdir(parents=True, exist_ok=True)
     import matplotlib
-
-    from eshpc.atomic import atomic_files
 
     with matplotlib.rc_context({"svg.hashsalt": "eshpc"}):  # stable element ids: same figure, same file
         atomic_files({root / f"{name}.png": lambda fh: fig.savefig(fh, format="png", dpi=150, metadata={"Software": None}),

@@ -20,6 +20,7 @@ from eshpc.state import NR, NU, NX, X
 from eshpc.control.mpc.ocp import MpcConfig
 from eshpc.control.mpc.rti import QpFailure, RtiSolver
 from eshpc.model.dynamics import hover_input
+from eshpc.control.mpc.ipopt import IpoptSolver
 
 if TYPE_CHECKING:
     from collections.abc import Iterable
@@ -55,7 +56,6 @@ class MpcController:
         if solver == "rti":
             self.solver = RtiSolver(params, cfg, self.kind, verbose=verbose, **solver_options)
         else:
-            from eshpc.control.mpc.ipopt import IpoptSolver
             self.solver = IpoptSolver(params, cfg, self.kind, verbose=verbose, **solver_options)
         self.solver_name = solver
         horizon = reference.trajectory.duration + (cfg.N + 2) * cfg.dt + 1.0

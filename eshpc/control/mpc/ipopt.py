@@ -17,6 +17,7 @@ import numpy as np
 from eshpc.params import SystemParams
 from eshpc.state import NR, NU, NX, X
 from eshpc.control.mpc.ocp import MpcConfig, stage_parts
+from eshpc.control.mpc.rti import RtiSolver
 
 if TYPE_CHECKING:
     from typing import Any
@@ -105,7 +106,6 @@ class IpoptSolver:
 
     def shift(self, fraction: float) -> None:
         """Move the plan forward by ``fraction`` of a stage, as :meth:`RtiSolver.shift`."""
-        from eshpc.control.mpc.rti import RtiSolver
         RtiSolver.shift(self, fraction)
 
     def solve(self, x0: np.ndarray, s: int, R: np.ndarray, RD: np.ndarray, UREF: np.ndarray) -> np.ndarray:
