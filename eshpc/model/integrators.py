@@ -5,18 +5,25 @@ dominates the arithmetic of a 22-state model)."""
 
 from __future__ import annotations
 
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 import casadi as ca
+
+if TYPE_CHECKING:
+    import numpy as np
 
 __all__ = ["rk4", "rk4_step"]
 
 
-def rk4(f: Callable, x: ca.SX, dt: float | ca.SX, f_mid: Callable | None = None, f_end: Callable | None = None) -> ca.SX:
+def rk4(f: Callable, x: ca.SX | np.ndarray, dt: float | ca.SX, f_mid: Callable | None = None,
+        f_end: Callable | None = None) -> ca.SX | np.ndarray:
     """One classical Runge-Kutta step x + dt/6 (k1 + 2 k2 + 2 k3 + k4) of x' = f(x), the one RK4
-    formula of the package (the plant's step and the MPC's discretisation, paper eq. dynamics).
-    ``f_mid`` and ``f_end`` evaluate the right-hand side at the step's middle and end when it
-    depends on time through an exogenous input (default: ``f``)."""
+    formula of the package (the plant's step and the MPC's discretisation, paper eq. dynamics;
+    the book's worked examples in :mod:`eshpc.teaching`). ``x`` is a CasADi expression or a
+    numpy array: the step uses only sums and products with scalars, so the same formula builds
+    a symbolic step or takes a numeric one. ``f_mid`` and ``f_end`` evaluate the right-hand side
+    at the step's middle and end when it depends on time through an exogenous input (default:
+    ``f``)."""
     f_mid = f if f_mid is None else f_mid
     f_end = f if f_end is None else f_end
     k1 = f(x)

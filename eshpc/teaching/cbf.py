@@ -15,6 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from eshpc.model.integrators import rk4
+
 __all__ = ["disc_cbf_filter", "simulate_disc_cbf", "wall_filters", "simulate_wall", "WallRun"]
 
 
@@ -48,12 +50,7 @@ def simulate_disc_cbf(x0: np.ndarray, goal: np.ndarray, radius: float, alpha: fl
     xs = np.zeros((n, 2))
     xs[0] = x0
     for i in range(n - 1):
-        x = xs[i]
-        k1 = f(x)
-        k2 = f(x + dt / 2 * k1)
-        k3 = f(x + dt / 2 * k2)
-        k4 = f(x + dt * k3)
-        xs[i + 1] = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        xs[i + 1] = rk4(f, xs[i], dt)
     u_des = k * (np.asarray(goal, float) - xs)
     u = np.array([f(x) for x in xs])
     return {"t": np.arange(n) * dt, "x": xs, "u_des": u_des, "u": u, "h": radius**2 - np.sum(xs**2, axis=1)}

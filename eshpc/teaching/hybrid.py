@@ -10,6 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from eshpc.model.integrators import rk4
+
 __all__ = ["ball_on_a_string", "BallOnString"]
 
 
@@ -72,9 +74,7 @@ def ball_on_a_string(omega0: float, *, l: float = 1.0, m: float = 1.0, g: float 
                 t_slack, theta_slack = t, th
                 continue
             ts.append(t); rs.append(r); vs.append(v); ms.append(1); Ts.append(max(T, 0.0))
-            y = np.array([th, w])
-            k1 = f(y); k2 = f(y + dt / 2 * k1); k3 = f(y + dt / 2 * k2); k4 = f(y + dt * k3)
-            th, w = y + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            th, w = rk4(f, np.array([th, w]), dt)
         else:
             tau = t - t0
             r = r0 + v0 * tau + 0.5 * np.array([0.0, -g]) * tau * tau

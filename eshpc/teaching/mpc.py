@@ -20,6 +20,7 @@ import numpy as np
 
 from eshpc.state import NU, NX, X
 from eshpc.control.mpc.ocp import stage_function
+from eshpc.model.integrators import rk4
 
 if TYPE_CHECKING:
     from eshpc.control.mpc.ocp import MpcConfig
@@ -41,11 +42,7 @@ def pendulum_model(dt: float, g_over_l: float = PENDULUM["g_over_l"], damping: f
     def f(y):
         return ca.vertcat(y[1], g_over_l * ca.sin(y[0]) - damping * y[1] + u / inertia)
 
-    k1 = f(x)
-    k2 = f(x + dt / 2 * k1)
-    k3 = f(x + dt / 2 * k2)
-    k4 = f(x + dt * k3)
-    xn = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    xn = rk4(f, x, dt)
     return ca.Function("F", [x, u], [xn, ca.jacobian(xn, x), ca.jacobian(xn, u)], ["x", "u"], ["x_next", "A", "B"])
 
 
