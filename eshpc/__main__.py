@@ -299,42 +299,6 @@ def _cmd_experiment(args) -> int:
     return 0
 
 
-def write_figures(directory: str, names: list[str] | None = None, *, state: str = "estimated",
-                  table1_rows: list[dict] | None = None, records_dir: str | None = None,
-                  progress: bool = True) -> list:
-    """Run the experiments ``names`` (default: all), draw each figure of record
-    (:data:`eshpc.viz.figures.FIGURES`) and save it to ``directory`` as PNG and SVG; with
-    ``table1_rows`` (aggregated Table I rows) also the Table I figure. ``records_dir`` also keeps
-    each experiment's records and JSON summary. Returns the written PNG paths."""
-    import matplotlib.pyplot as plt
-
-    from eshpc.study.experiments import EXPERIMENTS
-    from eshpc.viz.figures import FIGURES, table1_figure
-    from eshpc.viz.plotting import save_figure
-
-    names = list(EXPERIMENTS) if names is None else list(names)
-    for n in names:
-        if n not in EXPERIMENTS:
-            raise ValueError(f"unknown experiment {n!r}; valid: {', '.join(EXPERIMENTS)}")
-    written = []
-    it = names
-    if progress:
-        from tqdm.auto import tqdm
-        it = tqdm(names, desc="experiments", unit="experiment")
-    for n in it:
-        exp = EXPERIMENTS[n](state=state)
-        if records_dir is not None:
-            exp.save(records_dir)
-        fig = FIGURES[n](exp)
-        written.append(save_figure(fig, f"experiment_{n}", directory))
-        plt.close(fig)
-    if table1_rows is not None:
-        fig = table1_figure(table1_rows)
-        written.append(save_figure(fig, "table1", directory))
-        plt.close(fig)
-    return written
-
-
 def _cmd_figures(args) -> int:
     _out_dir(args.out)
     _out_dir(args.records)
@@ -360,6 +324,8 @@ def _cmd_figures(args) -> int:
                                                                 "jobs": None if args.scheduler else args.jobs,
                                                                 "scheduler": args.scheduler, "command": "figures"})
     names = args.only or None
+    from eshpc.viz.figure_files import write_figures
+
     paths = write_figures(args.out, names, state=args.state, table1_rows=rows, records_dir=args.records)
     for p in paths:
         print(f"{p} (+ .svg)")

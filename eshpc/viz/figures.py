@@ -3,7 +3,7 @@
 Each ``*_figure`` takes an :class:`~eshpc.study.experiments.Experiment` (or Table I rows) and
 returns a matplotlib Figure: this module draws what it is given and runs no flight. The chapters
 show them; ``python -m eshpc figures`` runs the experiments and saves them to ``figures/`` as
-PNG and SVG.
+PNG and SVG (:func:`eshpc.viz.figure_files.write_figures`).
 """
 
 from __future__ import annotations
