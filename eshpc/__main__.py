@@ -378,10 +378,8 @@ def _sweep_options(s: argparse.ArgumentParser) -> None:
                    help="with --scheduler: give up reaching the scheduler after this long (default 10 s)")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of ``python -m eshpc`` with its sub-commands."""
-    p = _Parser(prog="eshpc", description="ES-HPC-MPC from first principles: model, simulator and tools.")
-    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+def _add_inspection(sub) -> None:
+    """info, check-lock, show: the installation and saved records, no flying."""
     s = sub.add_parser("info", help="parameters and package versions as JSON")
     s.set_defaults(func=_cmd_info)
     s = sub.add_parser("check-lock", help="check the installed packages against a lock file (constraints.txt)")
@@ -390,6 +388,11 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("show", help="summarise a saved flight record (.npz)")
     s.add_argument("file", help="a record written by eshpc (Record.save / --out)")
     s.set_defaults(func=_cmd_show)
+
+
+def _add_flights(sub) -> None:
+    """simulate and fly: one flight each."""
+    from eshpc.study.flights import CONTROLLERS, DISTURBANCES, TRAJECTORY_NAMES
     s = sub.add_parser("simulate", help="fly one of the first chapter's initial states with the SE(3) controller")
     s.add_argument("--initial", choices=INITIAL_STATE_NAMES, default="drop",
                    help="initial state: hover, swing (30 deg) or drop (slack cable; default)")
@@ -398,7 +401,6 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", help="save the record to this .npz file (an existing file is replaced atomically)")
     s.add_argument("--json", action="store_true", help="print a one-line JSON summary, no progress bar")
     s.set_defaults(func=_cmd_simulate)
-    from eshpc.study.flights import CONTROLLERS, DISTURBANCES, TRAJECTORY_NAMES
     s = sub.add_parser("fly", help="a closed-loop flight: controller, trajectory, disturbance, mismatch",
                        description="Fly a controller on the hybrid plant. force = 0.6 N on the payload along +x "
                                    "from 4.0 s for 0.5 s; moment = 0.04 N m about body x, same window.")
@@ -421,6 +423,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", help="save the record (.npz; an existing file is replaced atomically)")
     s.add_argument("--json", action="store_true", help="print the summary as JSON")
     s.set_defaults(func=_cmd_fly)
+
+
+def _add_table1(sub) -> None:
+    """table1: the simulation study of Table I."""
     from eshpc.study.table1 import PROTOCOL_CONTROLLERS, PROTOCOL_SEEDS, PROTOCOL_VARIANT, VARIANTS
     s = sub.add_parser("table1", help="the simulation study of Table I (parallel, seeded, saved with provenance)",
                        description="Table I's protocol: peak speeds x seeds x the four scenarios, both MPCs in their "
@@ -451,7 +457,12 @@ def build_parser() -> argparse.ArgumentParser:
                         "four files or none")
     s.add_argument("--json", action="store_true", help="print the aggregated rows as JSON")
     s.set_defaults(func=_cmd_table1)
+
+
+def _add_experiments(sub) -> None:
+    """experiment and figures: the paper's experiments, their records and figures."""
     from eshpc.study.experiments import EXPERIMENTS
+    from eshpc.study.table1 import PROTOCOL_SEEDS
     s = sub.add_parser("experiment", help="rerun one of the paper's experiments (Section VI) and save its flights",
                        description="Experiments: " + ", ".join(EXPERIMENTS) + ". Flights run on the onboard "
                                    "estimator by default, as on the robot.")
@@ -481,10 +492,18 @@ def build_parser() -> argparse.ArgumentParser:
                    help="where the flights behind the figures are saved (Table I's finished trials in "
                         "RECORDS/table1/trials are reused on a rerun with the same code)")
     s.set_defaults(func=_cmd_figures)
+
+
+def _add_bench(sub) -> None:
+    """bench: the solvers' timing."""
     s = sub.add_parser("bench", help="solver timing: median, p95, p99, max per step; N sweep; build and start times")
     s.add_argument("--json", action="store_true", help="machine-readable output")
     s.add_argument("--quick", action="store_true", help="shorter flights (for smoke tests)")
     s.set_defaults(func=_cmd_bench)
+
+
+def _add_tune(sub) -> None:
+    """tune: the equal-budget tuning of one MPC."""
     from eshpc.study.table1 import SCENARIOS, TABLE1_PUSH_START_S
     s = sub.add_parser("tune", help="equal-budget tuning of one MPC's weights with optuna (resumable, seeded)",
                        description="Tune ES-HPC-MPC or the baseline on a tuning set disjoint from Table I's flights "
@@ -513,6 +532,18 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", help="the result (.json; default tuned-CONTROLLER.json beside --study; replaced atomically)")
     s.add_argument("--json", action="store_true", help="print the summary as JSON, no progress bar")
     s.set_defaults(func=_cmd_tune)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``python -m eshpc`` with its sub-commands."""
+    p = _Parser(prog="eshpc", description="ES-HPC-MPC from first principles: model, simulator and tools.")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    _add_inspection(sub)
+    _add_flights(sub)
+    _add_table1(sub)
+    _add_experiments(sub)
+    _add_bench(sub)
+    _add_tune(sub)
     return p
 
 
