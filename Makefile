@@ -46,10 +46,10 @@ BYTECODE := $(PY) -m compileall -q eshpc
 
 book: $(STAMP)
 	@$(BYTECODE)
-	ESHPC_BOOK_BUILD=1 $(PY) tools/book_cache.py _build
-	ESHPC_BOOK_BUILD=1 $(PY) tools/pre_execute.py _build
+	ESHPC_BOOK_BUILD=1 $(PY) -m tools.book_cache _build
+	ESHPC_BOOK_BUILD=1 $(PY) -m tools.pre_execute _build
 	ESHPC_BOOK_BUILD=1 $(VENV)/bin/jupyter-book build . --all -W --keep-going
-	$(PY) tools/check_book.py _build/html
+	$(PY) -m tools.check_book _build/html
 
 fast-book:
 	ESHPC_FAST=1 $(MAKE) book

@@ -39,9 +39,9 @@ latex:                     # `make pdf` (optional): the book as one PDF, animati
     targetname: eshpc.tex
 
 sphinx:
-  local_extensions:
-    ipynb_download: tools/     # each notebook page downloadable as .ipynb, generated at build time
-    latex_macros: tools/       # the PDF gets the MathJax macros below as LaTeX \newcommands
+  local_extensions:            # the tools package, found from the book's root
+    tools.ipynb_download: ./   # each notebook page downloadable as .ipynb, generated at build time
+    tools.latex_macros: ./     # the PDF gets the MathJax macros below as LaTeX \newcommands
   extra_extensions:
     - sphinx-mathjax-offline   # MathJax served from _static: the book renders math with no network
     - sphinx.ext.autodoc       # the API reference (book/api.md) is generated from the docstrings

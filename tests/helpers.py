@@ -1,31 +1,11 @@
 """Plain helpers shared by several test modules (fixtures live in the conftest files)."""
 
-import importlib.util
-import sys
-import threading
 from pathlib import Path
 
 import numpy as np
 
 #: the repository root (tools/, book/, _toc.yml)
 ROOT = Path(__file__).resolve().parent.parent
-_TOOL_LOCK = threading.RLock()  # reentrant: a tool may load another while it is being loaded
-
-
-def load_tool(name: str):
-    """Import ``tools/<name>.py`` (a script, not a package) by its path, once per process. Under a
-    lock: a module is in ``sys.modules`` before it has run, so another thread could see it half made."""
-    with _TOOL_LOCK:
-        if name not in sys.modules:
-            spec = importlib.util.spec_from_file_location(name, ROOT / "tools" / f"{name}.py")
-            module = importlib.util.module_from_spec(spec)
-            sys.modules[name] = module
-            try:
-                spec.loader.exec_module(module)
-            except BaseException:
-                del sys.modules[name]
-                raise
-        return sys.modules[name]
 
 
 def random_unit(rng, n=3):

@@ -22,7 +22,7 @@ So a prose-only edit keeps every page's outputs (the rebuild only renders), and 
 re-executes everything, its long studies then coming from the trial stores, which are keyed by
 the same code hash (``eshpc.viz.notebook.study_store``). Usage::
 
-    python tools/book_cache.py _build        # before jupyter-book build (make book does this)
+    python -m tools.book_cache _build        # before jupyter-book build (make book does this)
 
 Prints one line: kept, or emptied and why. The key is written atomically.
 """
@@ -39,10 +39,9 @@ import sys
 import tempfile
 from pathlib import Path
 
+from tools.check_book import is_notebook, toc_files
+
 ROOT = Path(__file__).resolve().parent.parent
-if str(ROOT / "tools") not in sys.path:  # the sibling script that reads the table of contents
-    sys.path.insert(0, str(ROOT / "tools"))
-from check_book import is_notebook, toc_files  # noqa: E402
 FORMAT = "eshpc-book-cache/1"
 KEY_FILE = "eshpc-key.json"
 #: files a single page reads at execution time (written by tools, not by other pages)
@@ -71,8 +70,6 @@ def current_key(root: Path = ROOT) -> dict:
     """What the cached outputs depend on, component by component."""
     from importlib.metadata import PackageNotFoundError, version
 
-    if str(ROOT) not in sys.path:  # run as a script: the repository's eshpc
-        sys.path.insert(0, str(ROOT))
     from eshpc.numerics import NUMERIC_PACKAGES, numerics_key
     from eshpc.runmode import fast_mode
     from eshpc.sim.trial_store import code_hash

@@ -50,8 +50,6 @@ def public_names() -> dict[str, list[str]]:
     import importlib
     import pkgutil
 
-    if str(ROOT) not in sys.path:
-        sys.path.insert(0, str(ROOT))
     import eshpc
     from eshpc.viz.notebook import documented_at
 
@@ -172,7 +170,7 @@ def check(html_dir: Path) -> list[str]:
 
 def main(argv: list[str]) -> int:
     if len(argv) != 2:
-        print("usage: check_book.py BUILD_HTML_DIR", file=sys.stderr)
+        print("usage: python -m tools.check_book BUILD_HTML_DIR", file=sys.stderr)
         return 2
     html_dir = Path(argv[1])
     if not html_dir.is_dir():

@@ -4,8 +4,9 @@ The notebook is generated from the page's MyST source at build time (never commi
 written to ``_sources/<page>.ipynb`` of the HTML output, where sphinx-book-theme's download
 menu links it (the theme adds the ``.ipynb`` entry whenever ``ipynb_source`` is set in the
 page context). The notebook carries no outputs: it is the page as a reader runs it, in a plain
-Jupyter with ``eshpc`` installed. The tests execute these very files, as downloaded from the
-built book, in a fresh kernel (``tests/test_book.py``).
+Jupyter with ``eshpc`` installed. The tests run these notebooks in a fresh kernel
+(``tests/book/test_notebooks.py``) and check that the built book's downloads are exactly them
+(``tests/book/test_book.py``).
 """
 
 from __future__ import annotations

@@ -15,7 +15,7 @@ takes the mode of the build it ran in, if the build's banners agree on one.
 Usage, after a build (``make book`` builds into ``_build``; a build with ``--path-output DIR``
 into ``DIR/_build``)::
 
-    python tools/page_times.py _build              # writes book/_static/page_times.json
+    python -m tools.page_times _build              # writes book/_static/page_times.json
 
 Pages executed several at a time. ``make book`` executes the pages two at a time before the
 build renders them (``tools/pre_execute.py``); a page's time is then its wall time while

@@ -18,7 +18,7 @@ pages have run (``make book`` stops there; the same page would fail the build).
 
 Usage, after ``tools/book_cache.py`` (``make book`` runs both)::
 
-    python tools/pre_execute.py _build [--jobs N]
+    python -m tools.pre_execute _build [--jobs N]
 
 Each page's recorded time is its wall time while sharing the machine with the others, so a
 page's time can be longer than when it runs alone; the build's wall time is shorter. So that
@@ -37,13 +37,11 @@ import time
 from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 from pathlib import Path
 
+from tools.check_book import is_notebook, toc_files
+from tools.kernels import IpcKernelManager, run_with_start_retry
+from tools.page_times import RUN_LOG, RUN_LOG_FORMAT  # the log's reader owns its name and format
+
 ROOT = Path(__file__).resolve().parent.parent
-for _p in (ROOT / "tools", ROOT):  # the sibling tools, and the repository's eshpc when run as a script
-    if str(_p) not in sys.path:
-        sys.path.insert(0, str(_p))
-from check_book import is_notebook, toc_files  # noqa: E402
-from kernels import IpcKernelManager, run_with_start_retry  # noqa: E402
-from page_times import RUN_LOG, RUN_LOG_FORMAT  # noqa: E402  (the log's reader owns its name and format)
 
 #: page -> pages whose output it reads while it executes (it starts after they finished)
 DEPENDS = {"book/using_eshpc": ("book/simulation_study",),

@@ -3,8 +3,8 @@ tables the first page pastes (*What is reproduced*) and of the Findings page, wi
 measured numbers. Two builds (say one with ``ESHPC_TWIN=1`` or ``ESHPC_NUMERICS=native``) reach
 the same conclusions when the two outputs are equal::
 
-    python tools/verdict_tables.py _build/html > a.json
-    python tools/verdict_tables.py other/_build/html > b.json && diff a.json b.json
+    python -m tools.verdict_tables _build/html > a.json
+    python -m tools.verdict_tables other/_build/html > b.json && diff a.json b.json
 
 ``--words BUILD`` (the build directory, ``_build``) lists instead every text the pages glue into
 their prose, each number in it replaced by ``#``: the words a page chose from its results ("larger",

@@ -10,14 +10,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.helpers import ROOT, load_tool
+from tests.helpers import ROOT
+from tools import check_book, ipynb_download, page_times
 
 BUILD = ROOT / "_build" / "test-book"
 HTML = BUILD / "_build" / "html"
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 
-
-check_book = load_tool("check_book")
 
 # one xdist group: with ``pytest -n``, every test of the built book runs on the worker that built it
 pytestmark = [pytest.mark.book, pytest.mark.slow, pytest.mark.xdist_group("built-book")]
@@ -42,11 +41,11 @@ def built_book(book_cache, fresh_study_store):
     if BUILD.exists():
         shutil.rmtree(BUILD)
     jb = Path(sys.executable).parent / "jupyter-book"
-    steps = [[sys.executable, str(ROOT / "tools" / "book_cache.py"), str(BUILD / "_build")],
-             [sys.executable, str(ROOT / "tools" / "pre_execute.py"), str(BUILD / "_build")],
+    steps = [[sys.executable, "-m", "tools.book_cache", str(BUILD / "_build")],
+             [sys.executable, "-m", "tools.pre_execute", str(BUILD / "_build")],
              [str(jb), "build", str(ROOT), "--all", "-W", "--keep-going", "--path-output", str(BUILD)]]
     for cmd in steps:
-        proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=3000)
+        proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=3000)
         log = proc.stdout + proc.stderr
         assert proc.returncode == 0, f"book build failed in {Path(cmd[1 if cmd[0] == sys.executable else 0]).name}:\n" + log[-6000:]
     return HTML
@@ -217,9 +216,6 @@ def test_every_table_fits_its_column(rendered_pages):
     assert not too_wide, "\n".join(too_wide)
 
 
-page_times = load_tool("page_times")
-
-
 def test_page_times_reads_a_build_and_keeps_the_other_mode(tmp_path):
     """tools/page_times.py: per-page times from the pickled Sphinx environment (MyST-NB's
     exec_data), the mode from each page's banner; a FAST build leaves a recorded full run in
@@ -317,7 +313,6 @@ def test_downloaded_notebooks_are_generated_from_the_sources(built_book):
     ``tests/book/test_notebooks.py`` runs in a fresh kernel are the downloads."""
     import nbformat
 
-    ipynb = load_tool("ipynb_download")
     pages = [p for p in check_book.toc_files(ROOT / "_toc.yml") if check_book.is_notebook(p)]
     assert len(pages) >= 12
     for page in pages:
@@ -325,4 +320,4 @@ def test_downloaded_notebooks_are_generated_from_the_sources(built_book):
         assert path.is_file(), path
         nb = nbformat.read(path, as_version=4)
         assert all(not c.get("outputs") for c in nb.cells if c.cell_type == "code")  # clean download
-        assert nb == ipynb.notebook_from_myst(ROOT / f"{page}.md"), page
+        assert nb == ipynb_download.notebook_from_myst(ROOT / f"{page}.md"), page

@@ -9,11 +9,10 @@ from pathlib import Path
 
 import pytest
 
-from tests.helpers import load_tool
+from tools import book_cache
 
 pytestmark = pytest.mark.slow
 
-book_cache = load_tool("book_cache")
 
 PAGE = """\
 ---

@@ -8,9 +8,9 @@ import subprocess
 import sys
 import textwrap
 
-from tests.helpers import ROOT, load_tool
+from tests.helpers import ROOT
+from tools import kernels
 
-kernels = load_tool("kernels")
 
 
 def _sockets_of(info: dict) -> list:
@@ -53,14 +53,13 @@ def test_a_kernel_listens_on_private_unix_sockets_and_removes_them():
 def test_notebooks_run_at_once_in_two_processes_and_the_folders_go():
     # two processes with two kernels each, started together: every notebook runs, and each
     # process's socket folder is gone when it exits
-    script = textwrap.dedent(f"""
-        import sys; sys.path.insert(0, {str(ROOT / 'tools')!r})
+    script = textwrap.dedent("""
         from concurrent.futures import ThreadPoolExecutor
         import nbformat
         from nbclient import NotebookClient
-        from kernels import IpcKernelManager, socket_folder
+        from tools.kernels import IpcKernelManager, socket_folder
         def run(i):
-            nb = nbformat.v4.new_notebook(cells=[nbformat.v4.new_code_cell(f"print({{i}} * 2)")])
+            nb = nbformat.v4.new_notebook(cells=[nbformat.v4.new_code_cell(f"print({i} * 2)")])
             NotebookClient(nb, kernel_name="python3", kernel_manager_class=IpcKernelManager).execute()
             return nb.cells[0].outputs[0]["text"].strip()
         with ThreadPoolExecutor(2) as pool:
@@ -68,8 +67,8 @@ def test_notebooks_run_at_once_in_two_processes_and_the_folders_go():
         assert out == ["0", "2"], out
         print(socket_folder())
     """)
-    procs = [subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-             for _ in range(2)]
+    procs = [subprocess.Popen([sys.executable, "-c", script], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True) for _ in range(2)]
     for p in procs:
         out, err = p.communicate(timeout=240)
         assert p.returncode == 0, err[-2000:]

@@ -9,11 +9,11 @@ from pathlib import Path
 
 import pytest
 
-from tests.helpers import ROOT, load_tool
+from tests.helpers import ROOT
+from tools import check_book, ipynb_download, kernels, page_times
 
 pytestmark = pytest.mark.slow
 
-kernels = load_tool("kernels")  # Unix-socket kernels: two started at once never share a port
 
 
 def _execute(name: str, nb, workdir: Path, env: dict) -> str | None:
@@ -34,8 +34,6 @@ def _execute(name: str, nb, workdir: Path, env: dict) -> str | None:
 
 
 def test_downloaded_notebooks_run_in_a_fresh_kernel(tmp_path, fresh_compile_cache, fresh_study_store):
-    check_book = load_tool("check_book")
-    ipynb = load_tool("ipynb_download")
     pages = [p for p in check_book.toc_files(ROOT / "_toc.yml") if check_book.is_notebook(p)]
     assert len(pages) >= 12
     # no ESHPC_* from the caller (no book build); the session's fresh compile cache and study
@@ -46,7 +44,7 @@ def test_downloaded_notebooks_run_in_a_fresh_kernel(tmp_path, fresh_compile_cach
     env.update(ESHPC_FAST="1", ESHPC_CACHE=str(fresh_compile_cache), ESHPC_STUDY_STORE=str(fresh_study_store))
     jobs = []
     for page in pages:
-        nb = ipynb.notebook_from_myst(ROOT / f"{page}.md")
+        nb = ipynb_download.notebook_from_myst(ROOT / f"{page}.md")
         assert all(not c.get("outputs") for c in nb.cells if c.cell_type == "code")
         work = tmp_path / Path(page).name / "book"  # pages that save under ../ stay inside tmp_path
         work.mkdir(parents=True)
@@ -54,7 +52,7 @@ def test_downloaded_notebooks_run_in_a_fresh_kernel(tmp_path, fresh_compile_cach
     # shortest first, the two sweep pages last: the book build (another worker, same session)
     # executes the longest pages first, so by the time they come here their flights are in the
     # shared store and are read back, not flown a second time at the same moment
-    fast = load_tool("page_times").load().get("FAST", {}).get("pages", {})
+    fast = page_times.load().get("FAST", {}).get("pages", {})
     sweeps = ("robustness.ipynb", "simulation_study.ipynb")
     jobs.sort(key=lambda j: (j[0] in sweeps, fast.get(f"book/{j[0].removesuffix('.ipynb')}", 0.0)))
     assert {j[0] for j in jobs[-2:]} == set(sweeps), [j[0] for j in jobs]

@@ -10,12 +10,10 @@ from pathlib import Path
 
 import pytest
 
-from tests.helpers import load_tool
+from tools import page_times, pre_execute
 
 pytestmark = pytest.mark.slow
 
-pre_execute = load_tool("pre_execute")
-page_times = load_tool("page_times")
 
 HEAD = """\
 ---
