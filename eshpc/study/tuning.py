@@ -45,8 +45,13 @@ trials before it, so a fresh study with the same seed, and a study interrupted a
 propose the same configurations (optuna's own parallel trials would not). ``jobs`` instead
 flies the tuning set's flights of one trial in parallel (:func:`eshpc.sim.parallel.map_flights`).
 
-The MPC weights are compiled into the controller's C code, so every trial builds one library
-(a few seconds, cached in :func:`eshpc.model.codegen.cache_dir`, about 0.2 MB each).
+No trial compiles a library of its own. The tuned numbers are not in any C code: they are an
+input of the compiled stage or numbers of the QP, and every configuration with the same
+:func:`eshpc.control.mpc.ocp.stage_key` (vehicle, kind, smoothing eps, barrier shape, which no
+search space varies) shares one library (:func:`eshpc.control.mpc.ocp.parametric_stage_function`),
+built once, in seconds, into :func:`eshpc.model.codegen.cache_dir`, or found there from an earlier
+run. :func:`eshpc.study.flights.compile_controllers` before each trial's flights only makes sure
+that library is built and loaded before the workers need it.
 """
 
 from __future__ import annotations
