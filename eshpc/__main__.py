@@ -13,12 +13,27 @@ import sys
 import time
 from typing import TYPE_CHECKING
 
+from eshpc import QuadrotorSE3Controller, SystemParams, simulate
+from eshpc.atomic import check_output_dir, strict_json
+from eshpc.sim.initial_states import INITIAL_STATES
+from eshpc.sim.provenance import environment_info, lock_differences, read_lock
+from eshpc.sim.record import Record, RecordFormatError
+from eshpc.state import X
+from eshpc.study.bench import format_bench, run_bench
+from eshpc.study.experiments import EXPERIMENTS
+from eshpc.study.flights import CONTROLLERS, DISTURBANCES, TRAJECTORY_NAMES, fly
+from eshpc.study.metrics import flight_summary
+from eshpc.study.table1 import (PROTOCOL_CONTROLLERS, PROTOCOL_SEEDS, PROTOCOL_VARIANT, SCENARIOS, TABLE1_PUSH_START_S,
+                                VARIANTS, aggregate, load_rows, protocol_trials, run_table1, table1_markdown, trials,
+                                write_results)
+from eshpc.study.trial_store import TrialStore
+from eshpc.study.tuning import TuningSet, finished_trials, tune
+from eshpc.study.twins import twin_gap
+
 if TYPE_CHECKING:
     from typing import NoReturn
 
 __all__ = ["main"]
-
-INITIAL_STATE_NAMES = ("hover", "swing", "drop")  # eshpc.sim.initial_states.INITIAL_STATES, without importing it
 
 
 class _Parser(argparse.ArgumentParser):
@@ -47,8 +62,6 @@ _count = _number(int, lambda v: v >= 1, "a whole number >= 1")
 
 def _json(obj, **kw) -> str:
     """Strict JSON (no NaN, no Infinity): what ``--json`` prints."""
-    from eshpc.atomic import strict_json
-
     return json.dumps(strict_json(obj), allow_nan=False, default=str, **kw)
 
 
@@ -62,8 +75,6 @@ def _out_file(path: str | None, suffix: str = ".npz", option: str = "--out") -> 
         return None
     from pathlib import Path
 
-    from eshpc.atomic import check_output_dir
-
     p = Path(path)
     if p.is_dir():
         raise _UsageError(f"{option} {path} is a folder; give a file name ({suffix})")
@@ -76,8 +87,6 @@ def _out_file(path: str | None, suffix: str = ".npz", option: str = "--out") -> 
 
 def _out_dir(path: str) -> str:
     """Check an ``--out`` folder before any flying: creatable, writable, not an existing file."""
-    from eshpc.atomic import check_output_dir
-
     try:
         check_output_dir(path)
     except ValueError as exc:
@@ -86,9 +95,6 @@ def _out_dir(path: str) -> str:
 
 
 def _cmd_info(args) -> int:
-    from eshpc import SystemParams
-    from eshpc.sim.provenance import environment_info
-
     out = {"params": SystemParams().to_dict(), "environment": environment_info()}
     print(_json(out, indent=2))
     return 0
@@ -96,8 +102,6 @@ def _cmd_info(args) -> int:
 
 def _cmd_check_lock(args) -> int:
     from pathlib import Path
-
-    from eshpc.sim.provenance import lock_differences, read_lock
 
     lock = Path(args.lock)
     if not lock.is_file():
@@ -116,9 +120,6 @@ def _cmd_check_lock(args) -> int:
 
 def _cmd_show(args) -> int:
     import numpy as np
-
-    from eshpc.sim.record import Record, RecordFormatError
-    from eshpc.state import X
 
     try:
         rec = Record.load(args.file)
@@ -140,9 +141,6 @@ def _cmd_show(args) -> int:
 
 
 def _cmd_simulate(args) -> int:
-    from eshpc import QuadrotorSE3Controller, SystemParams, simulate
-    from eshpc.sim.initial_states import INITIAL_STATES
-
     _out_file(args.out)
     params = SystemParams()
     x0 = INITIAL_STATES[args.initial](params)
@@ -157,9 +155,6 @@ def _cmd_simulate(args) -> int:
 
 
 def _cmd_fly(args) -> int:
-    from eshpc.study.flights import fly
-    from eshpc.study.metrics import flight_summary
-
     _out_file(args.out)
     kw = dict(speed=args.speed, disturbance=args.disturbance, magnitude=args.magnitude,
               disturbance_duration=args.disturbance_duration, disturbance_start=args.disturbance_start,
@@ -167,7 +162,6 @@ def _cmd_fly(args) -> int:
     rec, ref = fly(args.controller, args.trajectory, progress=not args.json, twin=args.twin, **kw)
     summary = flight_summary(rec, ref)
     if args.sensitivity:  # the next twin: how far the flight's outcome is decided by rounding
-        from eshpc.study.twins import twin_gap
 
         summary.update(twin_gap(rec, fly(args.controller, args.trajectory, progress=False,
                                          twin=rec.metadata["twin"] + 1, **kw)[0]))
@@ -183,13 +177,10 @@ def _cmd_fly(args) -> int:
 
 
 def _cmd_bench(args) -> int:
-    from eshpc.study.bench import run_bench
-
     result = run_bench(quick=args.quick, progress=not args.json)
     if args.json:
         print(_json(result, indent=2))
     else:
-        from eshpc.study.bench import format_bench
         print(format_bench(result))
     return 0
 
@@ -224,9 +215,6 @@ def _cluster(address: str | None, timeout: float = 10.0):
 
 def _cmd_table1(args) -> int:
     from pathlib import Path
-
-    from eshpc.study.trial_store import TrialStore
-    from eshpc.study.table1 import aggregate, run_table1, table1_markdown, trials, write_results
 
     _out_dir(args.out)
     tl = trials(args.trials, controllers=tuple(args.controllers), duration=args.duration, state=args.state,
@@ -271,9 +259,8 @@ def _cmd_table1(args) -> int:
 
 
 def _cmd_experiment(args) -> int:
-    from eshpc.study.experiments import EXPERIMENTS
-    from eshpc.viz.figures import FIGURES
-    from eshpc.viz.plotting import save_figure
+    from eshpc.viz.figures import FIGURES  # local: matplotlib and meshcat load only for the commands that draw
+    from eshpc.viz.plotting import save_figure  # local: matplotlib and meshcat load only for the commands that draw
 
     _out_dir(args.out)
     exp = EXPERIMENTS[args.name](state=args.state, seed=args.seed, progress=not args.json)
@@ -282,7 +269,7 @@ def _cmd_experiment(args) -> int:
     if args.figure:
         summary["figure"] = str(save_figure(FIGURES[args.name](exp), f"experiment_{args.name}", args.out))
     if args.animate:
-        from eshpc.viz.animation import animate_record
+        from eshpc.viz.animation import animate_record  # local: matplotlib and meshcat load only for the commands that draw
 
         anim = []
         for key, f in exp.flights.items():
@@ -292,7 +279,7 @@ def _cmd_experiment(args) -> int:
     if args.json:
         print(_json(summary))
     else:
-        from eshpc.viz.notebook import table_markdown
+        from eshpc.viz.notebook import table_markdown  # local: matplotlib and meshcat load only for the commands that draw
 
         print(table_markdown(summary["flights"]))
         print(f"\nsaved: {out}" + (f", {summary['figure']}" if args.figure else ""))
@@ -305,16 +292,12 @@ def _cmd_figures(args) -> int:
 
     rows = None
     if args.table1:
-        from eshpc.study.table1 import load_rows
-
         try:
             rows = load_rows(args.table1)
         except (OSError, ValueError) as exc:
             print(f"eshpc figures: error: {exc}", file=sys.stderr)
             return 2
     elif not args.skip_table1:
-        from eshpc.study.table1 import aggregate, protocol_trials, run_table1, write_results
-
         tl = protocol_trials(args.trials, seeds=args.seeds)
         with _cluster(args.scheduler, args.connect_timeout) as executor:
             results = run_table1(tl, jobs=args.jobs, progress=True, store=args.records + "/table1/trials",
@@ -324,7 +307,7 @@ def _cmd_figures(args) -> int:
                                                                 "jobs": None if args.scheduler else args.jobs,
                                                                 "scheduler": args.scheduler, "command": "figures"})
     names = args.only or None
-    from eshpc.viz.figure_files import write_figures
+    from eshpc.viz.figure_files import write_figures  # local: matplotlib and meshcat load only for the commands that draw
 
     paths = write_figures(args.out, names, state=args.state, table1_rows=rows, records_dir=args.records)
     for p in paths:
@@ -334,8 +317,6 @@ def _cmd_figures(args) -> int:
 
 def _cmd_tune(args) -> int:
     from pathlib import Path
-
-    from eshpc.study.tuning import TuningSet, finished_trials, tune
 
     _out_file(args.study, ".db", "--study")
     _out_file(args.out, ".json")
@@ -392,9 +373,8 @@ def _add_inspection(sub) -> None:
 
 def _add_flights(sub) -> None:
     """simulate and fly: one flight each."""
-    from eshpc.study.flights import CONTROLLERS, DISTURBANCES, TRAJECTORY_NAMES
     s = sub.add_parser("simulate", help="fly one of the first chapter's initial states with the SE(3) controller")
-    s.add_argument("--initial", choices=INITIAL_STATE_NAMES, default="drop",
+    s.add_argument("--initial", choices=tuple(INITIAL_STATES), default="drop",
                    help="initial state: hover, swing (30 deg) or drop (slack cable; default)")
     s.add_argument("--duration", type=_positive, default=5.0, help="seconds to simulate (default: 5)")
     s.add_argument("--seed", type=_seed, default=0, help="recorded with the result (the flight is deterministic)")
@@ -427,7 +407,6 @@ def _add_flights(sub) -> None:
 
 def _add_table1(sub) -> None:
     """table1: the simulation study of Table I."""
-    from eshpc.study.table1 import PROTOCOL_CONTROLLERS, PROTOCOL_SEEDS, PROTOCOL_VARIANT, VARIANTS
     s = sub.add_parser("table1", help="the simulation study of Table I (parallel, seeded, saved with provenance)",
                        description="Table I's protocol: peak speeds x seeds x the four scenarios, both MPCs in their "
                                    "committed tuned configurations, paired by speed and seed.")
@@ -461,8 +440,6 @@ def _add_table1(sub) -> None:
 
 def _add_experiments(sub) -> None:
     """experiment and figures: the paper's experiments, their records and figures."""
-    from eshpc.study.experiments import EXPERIMENTS
-    from eshpc.study.table1 import PROTOCOL_SEEDS
     s = sub.add_parser("experiment", help="rerun one of the paper's experiments (Section VI) and save its flights",
                        description="Experiments: " + ", ".join(EXPERIMENTS) + ". Flights run on the onboard "
                                    "estimator by default, as on the robot.")
@@ -504,7 +481,6 @@ def _add_bench(sub) -> None:
 
 def _add_tune(sub) -> None:
     """tune: the equal-budget tuning of one MPC."""
-    from eshpc.study.table1 import SCENARIOS, TABLE1_PUSH_START_S
     s = sub.add_parser("tune", help="equal-budget tuning of one MPC's weights with optuna (resumable, seeded)",
                        description="Tune ES-HPC-MPC or the baseline on a tuning set disjoint from Table I's flights "
                                    "(other peak speeds, other seeds; eshpc.study.tuning): two objectives, the mean "

@@ -163,3 +163,32 @@ def test_no_module_imports_itself_through_others():
 def test_the_circle_check_sees_a_circle():
     assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
     assert _cycles({"a": {"b"}, "b": set()}) == []
+
+
+def _unexplained_local_imports(paths) -> list[str]:
+    """Imports of the package's own modules inside a function that do not say why on their line
+    (``# local: <reason>``): a function-local import hides the import graph, so it is kept only
+    where an optional dependency or the start-up time needs it, and says which."""
+    found = []
+    for path in paths:
+        lines = path.read_text(encoding="utf-8").splitlines()
+        for fn in ast.walk(ast.parse("\n".join(lines))):
+            if not isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                continue
+            for node in ast.walk(fn):
+                if (isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("eshpc")
+                        and "# local:" not in lines[node.end_lineno - 1]):
+                    found.append(f"{path.name}:{node.lineno} ({fn.name}): {lines[node.lineno - 1].strip()}")
+    return found
+
+
+def test_function_local_imports_say_why():
+    found = _unexplained_local_imports(SOURCES)
+    assert not found, "function-local imports without a '# local: <reason>':\n" + "\n".join(found)
+
+
+def test_the_local_import_check_sees_one(tmp_path):
+    f = tmp_path / "m.py"
+    f.write_text("def a():\n    from eshpc.state import X\n"
+                 "def b():\n    from eshpc.state import X  # local: a reason\n")
+    assert _unexplained_local_imports([f]) == ["m.py:2 (a): from eshpc.state import X"]

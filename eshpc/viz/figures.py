@@ -16,6 +16,11 @@ import numpy as np
 from eshpc.study.experiments import Experiment, camera_images
 from eshpc.viz.plotting import shade_slack
 from eshpc.state import X
+from eshpc.control.perception import safe_ellipse_pixels
+from eshpc.study.experiments import swing_angle_deg
+from eshpc.study.metrics import payload_estimate_error
+from eshpc.study.robustness import FAULTS, OUTCOMES
+from eshpc.study.table1 import PAPER_TABLE1, SCENARIOS
 
 if TYPE_CHECKING:
     from collections.abc import Iterable, Sequence
@@ -90,8 +95,6 @@ def camera_strip_figure(exp: Experiment, key: str, times: Sequence[float], title
                         ax_row: Sequence[Axes] | np.ndarray | None = None) -> Figure:
     """Simulated onboard camera images of flight ``key`` at ``times`` [s], with the safe
     ellipse (h = 0) drawn at the hover depth."""
-    from eshpc.control.perception import safe_ellipse_pixels
-
     f = exp.flights[key]
     imgs = camera_images(f.record, times)
     if ax_row is None:
@@ -236,8 +239,6 @@ def payload_manipulation_figure(exp: Experiment) -> Figure:
 def hover_push_figure(exp: Experiment) -> Figure:
     """Cable angle from the vertical, camera angle to the payload (h) and quadrotor tilt
     after the push, per controller."""
-    from eshpc.study.experiments import swing_angle_deg
-
     fig, axs = plt.subplots(3, 1, figsize=(10, 7), sharex=True, layout="constrained")
     for key, f in exp.flights.items():
         c = _color(key, f)
@@ -261,8 +262,6 @@ def hover_push_figure(exp: Experiment) -> Figure:
 def table1_figure(rows: Iterable[dict[str, Any]]) -> Figure:
     """Table I as bars: payload RMSE (mean +- std over trials) per scenario and controller,
     this reproduction beside the paper's, and the violation rates."""
-    from eshpc.study.table1 import PAPER_TABLE1, SCENARIOS
-
     by = {(r["scenario"], r["controller"]): r for r in rows}
     controllers = [c for c in ("es-hpc-mpc", "baseline", "geometric") if any(k[1] == c for k in by)]
     fig, (ax, ax2) = plt.subplots(1, 2, figsize=(12, 4.2), layout="constrained", gridspec_kw={"width_ratios": [2, 1]})
@@ -315,8 +314,6 @@ OUTCOME_COLORS = {"ok": "#2ca02c", "left view": "#f2d94e", "diverged": "#ff7f0e"
 def fault_figure(results: Sequence[dict[str, Any]]) -> Figure:
     """One panel per injected fault: true payload error and payload-estimate error; the
     fault starts at t = 3 s (the window is shaded where it has an end)."""
-    from eshpc.study.robustness import FAULTS
-
     n = len(results)
     cols = 3
     rows = -(-n // cols)
@@ -326,8 +323,6 @@ def fault_figure(results: Sequence[dict[str, Any]]) -> Figure:
         e = 100 * np.linalg.norm(rec.x[:, X.xL] - ref.payload_positions(rec.t), axis=1)
         ax.semilogy(rec.t, np.maximum(e, 1e-2), color="tab:blue", lw=1, label="payload error")
         if "x_hat" in rec.controller:
-            from eshpc.study.metrics import payload_estimate_error
-
             tc, de = payload_estimate_error(rec)
             ee = 100 * np.linalg.norm(de, axis=1)
             ax.semilogy(tc, np.maximum(ee, 1e-2), color="tab:red", lw=0.8, label="payload estimate error")
@@ -353,8 +348,6 @@ def limit_map_figure(rows: Sequence[dict[str, Any]]) -> Figure:
     """Outcome of every (disturbance, magnitude) per controller and payload-mass factor."""
     from matplotlib.colors import ListedColormap
     from matplotlib.patches import Patch
-
-    from eshpc.study.robustness import OUTCOMES
 
     ctrls = list(dict.fromkeys(r["controller"] for r in rows))
     masses = sorted({r["mass_factor"] for r in rows})
