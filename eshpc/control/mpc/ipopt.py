@@ -48,8 +48,8 @@ class IpoptSolver:
         P_UR = ca.MX.sym("UREF", NU, N)
         P_s = ca.MX.sym("s")
         Ue = ca.horzcat(Us, Us[:, -1])
-        out = F.map(N + 1)(Xs, Ue, P_R, P_RD, ca.repmat(P_s, 1, N + 1))
-        xn, cost, clf, cbf = out
+        out = F.map(N + 1)(x=Xs, u=Ue, r=P_R, r_dot=P_RD, s=ca.repmat(P_s, 1, N + 1))
+        xn, cost, clf, cbf = out["x_next"], out["cost"], out["clf"], out["cbf"]
         Rw = ca.DM(np.diag(cfg.input_weight))
         J = cfg.dt * ca.sum2(cost[:, :N]) + cfg.terminal_weight * cost[:, N]
         dU = Us - P_UR

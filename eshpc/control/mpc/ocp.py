@@ -258,10 +258,10 @@ def stage_key(params: SystemParams, cfg: MpcConfig, kind: str) -> tuple:
 
 
 def _stage_outputs(params: SystemParams, kind: str, eps: float, n, x, u, r, rd, s) -> list:
-    """The stage's outputs (``STAGE_OUTPUTS``) from the numbers ``n`` (name -> number or symbol,
-    the names of :func:`stage_numbers`): the one body behind :func:`stage_function` and
-    :func:`parametric_stage_function`. It reads no configuration, only ``n``, so that what it
-    depends on is exactly :func:`stage_key` and :func:`stage_numbers`."""
+    """The stage's outputs, in the order of ``STAGE_OUTPUTS``, from the numbers ``n`` (name ->
+    number or symbol, the names of :func:`stage_numbers`): the one body behind
+    :func:`stage_function` and :func:`parametric_stage_function`. It reads no configuration, only
+    ``n``, so that what it depends on is exactly :func:`stage_key` and :func:`stage_numbers`."""
     xn = rk4(lambda y: dynamics_expr(params, y, u, s), x, n["dt"])
     A = ca.jacobian(xn, x)
     B = ca.jacobian(xn, u)
@@ -286,9 +286,10 @@ def _stage_outputs(params: SystemParams, kind: str, eps: float, n, x, u, r, rd, 
         H = ca.mtimes(Jr.T, Jr)
         V = 0.5 * ca.dot(res, res)
         clf = ca.SX(0)
+    out = {"x_next": xn, "A": A, "B": B, "g": g, "H": H, "clf": clf, "clf_x": ca.jacobian(clf, x),
+           "clf_u": ca.jacobian(clf, u), "cbf": cbf, "cbf_x": ca.jacobian(cbf, x), "V": V, "h": h}
     # dense outputs: the solver reads them through a raw buffer, entry by entry
-    return [ca.densify(o) for o in (xn, A, B, g, H, clf, ca.jacobian(clf, x), ca.jacobian(clf, u), cbf,
-                                    ca.jacobian(cbf, x), V, h)]
+    return [ca.densify(out[name]) for name in STAGE_OUTPUTS]
 
 
 class _Sym2:

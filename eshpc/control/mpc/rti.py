@@ -141,18 +141,17 @@ class RtiSolver:
         self.nw = NU * N + 2 * N
         self.Rw = np.diag(np.tile(np.asarray(cfg.input_weight, float), N)) * cfg.dt
         self.alloc = cfg.limits.allocation
-        # preallocated buffers, in CasADi's column-major layout (C-order transposes)
+        # preallocated buffers, in CasADi's column-major layout (C-order transposes), keyed by the
+        # stage Function's input and output names (STAGE_OUTPUTS) so that no code depends on their order
         n1 = N + 1
-        self._in = [np.zeros((n1, NX)), np.zeros((n1, NU)), np.zeros((n1, NR)), np.zeros((n1, NR)), np.zeros(n1)]
-        self._in.append(np.tile(np.fromiter(numbers.values(), float), (n1, 1)))
-        shapes = [(n1, NX), (n1 * NX, NX), (n1 * NU, NX), (n1, NX), (n1 * NX, NX), (n1,), (n1 * NX,), (n1 * NU,),
-                  (n1,), (n1 * NX,), (n1,), (n1,)]
-        self._out = [np.zeros(sh) for sh in shapes]
-        self._buf, self._trigger = self._fn.buffer()
-        for i, a in enumerate(self._in):
-            self._buf.set_arg(i, memoryview(a))
-        for i, a in enumerate(self._out):
-            self._buf.set_res(i, memoryview(a))
+        self._in = {"x": np.zeros((n1, NX)), "u": np.zeros((n1, NU)), "r": np.zeros((n1, NR)),
+                    "r_dot": np.zeros((n1, NR)), "s": np.zeros(n1),
+                    "p": np.tile(np.fromiter(numbers.values(), float), (n1, 1))}
+        shapes = {"x_next": (n1, NX), "A": (n1 * NX, NX), "B": (n1 * NU, NX), "g": (n1, NX), "H": (n1 * NX, NX),
+                  "clf": (n1,), "clf_x": (n1 * NX,), "clf_u": (n1 * NU,), "cbf": (n1,), "cbf_x": (n1 * NX,),
+                  "V": (n1,), "h": (n1,)}
+        self._out = {name: np.zeros(sh) for name, sh in shapes.items()}
+        self._buf, self._trigger = self._bind_buffers(self._fn, self._in, self._out)
         C = 1 + NU * N
         self._Z = np.zeros((n1, NX + 1, C))  # Z[k] = [S_k; e_0], see _solve
         self._Z[:, NX, 0] = 1.0
@@ -212,6 +211,28 @@ class RtiSolver:
         if self._kernel is not None:
             self._ldp, self._apply = self._bind_ldp(self._kernel_lib)
             self._shift_c = self._bind_shift(self._kernel_lib)
+
+    @staticmethod
+    def _bind_buffers(fn, inputs: dict, outputs: dict) -> tuple:
+        """``fn``'s raw buffer with its arguments and results bound, by name, to the arrays of
+        ``inputs`` and ``outputs`` (one for each of ``fn``'s names, of its number of entries);
+        returns ``(buffer, trigger)``, the trigger evaluating ``fn`` in place."""
+        for kind, arrays, names in (("input", inputs, fn.name_in()), ("output", outputs, fn.name_out())):
+            if sorted(arrays) != sorted(names):
+                raise RuntimeError(f"RtiSolver: buffers for the stage {kind}s {sorted(arrays)}, "
+                                   f"the Function has {names}")
+        buf, trigger = fn.buffer()
+        for name, a in inputs.items():
+            i = fn.index_in(name)
+            if a.size != fn.numel_in(i):
+                raise RuntimeError(f"RtiSolver: input {name!r} has {fn.numel_in(i)} entries, its buffer {a.size}")
+            buf.set_arg(i, memoryview(a))
+        for name, a in outputs.items():
+            i = fn.index_out(name)
+            if a.size != fn.numel_out(i):
+                raise RuntimeError(f"RtiSolver: output {name!r} has {fn.numel_out(i)} entries, its buffer {a.size}")
+            buf.set_res(i, memoryview(a))
+        return buf, trigger
 
     #: what a solver carries from one step to the next (the rest is scratch, refilled every step)
     _STATE = ("X", "U", "_sense", "_shift_stages", "_shift_key", "_shift_ix", "last", "keep_qp", "_last_solution",
@@ -290,15 +311,16 @@ class RtiSolver:
     def _solve(self, x0, s, R, RD, UREF):
         N = self.cfg.N
         t0 = time.perf_counter()
-        self._in[0][:] = self.X
-        self._in[1][:N] = self.U
-        self._in[1][N] = self.U[-1]
-        self._in[2][:] = R
-        self._in[3][:] = RD
-        self._in[4][:] = float(s)
+        inp = self._in
+        inp["x"][:] = self.X
+        inp["u"][:N] = self.U
+        inp["u"][N] = self.U[-1]
+        inp["r"][:] = R
+        inp["r_dot"][:] = RD
+        inp["s"][:] = float(s)
         self._trigger()
         o = self._out
-        clf, cbf, V, h = o[5], o[8], o[10], o[11]  # CLF / CBF residuals and values per node
+        clf, cbf, V, h = o["clf"], o["cbf"], o["V"], o["h"]  # CLF / CBF residuals and values per node
         t1 = time.perf_counter()
         # -- condensing: dx_k = Su_k du + m_k ---------------------------------------------
         # Z[k] = [S_k; e_0] with S_k = [m_k | Su_k] (22 x 1+4N) and e_0 the constant row that
@@ -353,8 +375,8 @@ class RtiSolver:
 
     def _condense(self, o, x0) -> None:
         """Fill ``_Z`` (the state sensitivities [S_k; e_0]) and ``_Qbuf`` ([q | Q] of the
-        condensed QP, lower block triangle) from the stage outputs ``o``: by the compiled
-        kernel (``condense.c``) when it is available, else by :meth:`_condense_numpy`."""
+        condensed QP, lower block triangle) from the stage outputs ``o`` (name -> array): by the
+        compiled kernel (``condense.c``) when it is available, else by :meth:`_condense_numpy`."""
         if self._kernel is not None:
             self._kernel(o, x0)
         else:
@@ -379,11 +401,12 @@ class RtiSolver:
         self._work = np.zeros(3 * n * n + NU * n)
         self._x0 = np.zeros(NX)
         o = self._out
-        if not all(a.flags.c_contiguous and a.dtype == np.float64
-                   for a in (*o[:5], self._in[0], self._wt, self._Z, self._P, self._Qbuf, self._work)):
+        # in the order of eshpc_condense's pointer arguments
+        bufs = (o["A"], o["B"], o["H"], o["g"], o["x_next"], self._in["x"], self._x0, self._wt, self._Z, self._P,
+                self._Qbuf, self._work)
+        if not all(a.flags.c_contiguous and a.dtype == np.float64 for a in bufs):
             raise RuntimeError("RtiSolver: a condensing buffer is not a C-contiguous float64 array")
-        ptr = [a.ctypes.data for a in (o[1], o[2], o[4], o[3], o[0], self._in[0], self._x0, self._wt, self._Z,
-                                       self._P, self._Qbuf, self._work)]
+        ptr = [a.ctypes.data for a in bufs]
         x0buf = self._x0
 
         def kernel(o_, x0) -> None:  # o_ is self._out, whose pointers are bound above
@@ -413,15 +436,17 @@ class RtiSolver:
         self._solbuf = np.zeros(nw)
         self._z = np.zeros(nw)
         o = self._out
-        bufs = (self._Z, self._Qbuf, self._rd, self._rw, self._Ucur, self._Uref, o[5], o[6], o[7], o[8], o[9],
-                self._alloc, self._rotor_scale, self._sqd, self._fd, self._Aq, self._bu, self._bl, self._M,
-                self._fz, self._Uf, self._Yw, self._in[0], self._solbuf)
+        bufs = (self._Z, self._Qbuf, self._rd, self._rw, self._Ucur, self._Uref, o["clf"], o["clf_x"], o["clf_u"],
+                o["cbf"], o["cbf_x"], self._alloc, self._rotor_scale, self._sqd, self._fd, self._Aq, self._bu,
+                self._bl, self._M, self._fz, self._Uf, self._Yw, self._in["x"], self._solbuf)
         if not all(a.flags.c_contiguous and a.dtype == np.float64 for a in bufs):
             raise RuntimeError("RtiSolver: a QP buffer is not a C-contiguous float64 array")
         p = [a.ctypes.data for a in bufs]
         lim = self.cfg.limits
         largs = (N, NX, NU, nc, nb, *p[:13], float(lim.thrust_min), float(lim.thrust_max), *p[13:22])
-        aargs = (N, NX, NU, X.q.start, p[20], self._z.ctypes.data, p[13], p[0], p[23], p[4], p[22])
+        # eshpc_apply's pointers (Uf, z, sqd, Z, sol, U, X) by name, not by their place in ``bufs``
+        aargs = (N, NX, NU, X.q.start, *(a.ctypes.data for a in (self._Uf, self._z, self._sqd, self._Z, self._solbuf,
+                                                                  self._Ucur, self._in["x"])))
         Ucur, Uref, zbuf = self._Ucur, self._Uref, self._z
 
         def ldp_c(UREF):
@@ -446,7 +471,7 @@ class RtiSolver:
             if app(*aargs) != 0:
                 raise QpFailure("step-back kernel rejected its dimensions")
             self.U = Ucur.copy()
-            self.X = self._in[0].copy()
+            self.X = self._in["x"].copy()
             return self._solbuf.copy()
 
         return ldp_c, apply_c
@@ -493,8 +518,8 @@ class RtiSolver:
         (simple bounds on the slacks stay simple bounds), solution mapped back exactly."""
         cfg, N = self.cfg, self.cfg.N
         n1 = N + 1
-        clf, clf_x, clf_u = o[5], o[6].reshape(n1, NX), o[7].reshape(n1, NU)
-        cbf, cbf_x = o[8], o[9].reshape(n1, NX)
+        clf, clf_x, clf_u = o["clf"], o["clf_x"].reshape(n1, NX), o["clf_u"].reshape(n1, NU)
+        cbf, cbf_x = o["cbf"], o["cbf_x"].reshape(n1, NX)
         nu, nw = NU * N, self.nw
         Qb = self._Qbuf.reshape(nu, 1 + nu)
         S = self._Z[:, :NX, :]
@@ -560,10 +585,10 @@ class RtiSolver:
         used without a C compiler)."""
         N = self.cfg.N
         n1 = N + 1
-        xn, g = o[0], o[3]
-        At = o[1].reshape(n1, NX, NX)  # At[k] = A_k^T (C-contiguous)
-        Bt = o[2].reshape(n1, NU, NX)  # Bt[k] = B_k^T
-        Hc = o[4].reshape(n1, NX, NX)  # symmetric
+        xn, g = o["x_next"], o["g"]
+        At = o["A"].reshape(n1, NX, NX)  # At[k] = A_k^T (C-contiguous)
+        Bt = o["B"].reshape(n1, NU, NX)  # Bt[k] = B_k^T
+        Hc = o["H"].reshape(n1, NX, NX)  # symmetric
         Z, AD, W, P, tmp, wt = self._Z, self._AD, self._W, self._P, self._tmp, self._wt
         Z[0, :NX, 0] = x0 - self.X[0]
         self._Bblk[:] = Bt[:N].transpose(0, 2, 1)

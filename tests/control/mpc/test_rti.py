@@ -70,10 +70,10 @@ def _dense_condensing(solver, x0, UREF):
     cfg, N = solver.cfg, solver.cfg.N
     n1, nu = N + 1, NU * N
     o = solver._out
-    xn = o[0]
-    A = o[1].reshape(n1, NX, NX).transpose(0, 2, 1)
-    B = o[2].reshape(n1, NU, NX).transpose(0, 2, 1)
-    g, H = o[3], o[4].reshape(n1, NX, NX)
+    xn = o["x_next"]
+    A = o["A"].reshape(n1, NX, NX).transpose(0, 2, 1)
+    B = o["B"].reshape(n1, NU, NX).transpose(0, 2, 1)
+    g, H = o["g"], o["H"].reshape(n1, NX, NX)
     Su = np.zeros((n1, NX, nu))
     m = np.zeros((n1, NX))
     m[0] = x0 - solver._X_lin[0]
@@ -178,14 +178,14 @@ def test_compiled_stages_are_cached_on_disk_and_loaded_once_per_process(params, 
     # and what it computes at each node is that of the stage built with those numbers folded in
     # as constants (interpreted, not through the parameter input): the numbers reach their places
     x, u, r, rd, s = _stage_points(params, 9, 1)
-    mapped = d.solver._fn(x.T, u.T, r.T, rd.T, s[None, :], d.solver._in[5].T)
+    mapped = d.solver._fn(x=x.T, u=u.T, r=r.T, r_dot=rd.T, s=s[None, :], p=d.solver._in["p"].T)
     stage = stage_function(params, d.cfg, kind)
     for k in range(9):
-        own = stage(x[k], u[k], r[k], rd[k], s[k])
-        for name, m, o in zip(STAGE_OUTPUTS, mapped, own):
-            cols = np.asarray(o).shape[1]
-            got = np.asarray(m)[:, k * cols:(k + 1) * cols]
-            assert np.allclose(got, np.asarray(o), rtol=1e-10, atol=1e-10), name
+        own = stage(x=x[k], u=u[k], r=r[k], r_dot=rd[k], s=s[k])
+        for name in STAGE_OUTPUTS:
+            cols = np.asarray(own[name]).shape[1]
+            got = np.asarray(mapped[name])[:, k * cols:(k + 1) * cols]
+            assert np.allclose(got, np.asarray(own[name]), rtol=1e-10, atol=1e-10), name
 
 
 @pytest.mark.parametrize("kind", ["es-hpc-mpc", "baseline"])
@@ -220,12 +220,13 @@ def test_the_condensing_kernel_equals_the_numpy_sweeps_on_random_stages(params, 
     sv = RtiSolver(params, MpcConfig(N=N), "es-hpc-mpc", verbose=False, condensing="c")
     rng = np.random.default_rng(N)
     for _ in range(3):
-        for o in sv._out[:5]:
+        for name in ("x_next", "A", "B", "g", "H"):  # what the sweeps read
+            o = sv._out[name]
             o[:] = rng.normal(size=o.shape) * (rng.random(o.shape) > 0.3)
-        H = sv._out[4].reshape(N + 1, 22, 22)
+        H = sv._out["H"].reshape(N + 1, 22, 22)
         H[:] = H + H.transpose(0, 2, 1)  # the stage Hessians are symmetric
         sv.X = rng.normal(size=(N + 1, 22))
-        sv._in[0][:] = sv.X
+        sv._in["x"][:] = sv.X
         x0 = rng.normal(size=22)
         sv._Z[:, :22, :] = 0.0
         sv._Qbuf[:] = 0.0
@@ -257,8 +258,8 @@ def _random_condensed_qp(sv, rng):
     Qb[:, 0] = rng.normal(size=nu)
     for i in range(N):  # rows of stage i reach the columns of stages 0..i
         Qb[4 * i:4 * i + 4, 1:1 + 4 * (i + 1)] = Q[4 * i:4 * i + 4, :4 * (i + 1)]
-    for j in range(5, 10):
-        sv._out[j][:] = rng.normal(size=sv._out[j].shape)
+    for name in ("clf", "clf_x", "clf_u", "cbf", "cbf_x"):
+        sv._out[name][:] = rng.normal(size=sv._out[name].shape)
     sv.U = rng.uniform(0.5, 2.0, size=(N, 4)) * np.array([8.0, 0.05, 0.05, 0.01])
     sv.X = rng.normal(size=(N + 1, 22))
     return rng.normal(size=(N, 4)) * 0.1 + sv.U
@@ -291,7 +292,7 @@ def test_the_least_distance_kernel_equals_lapack_on_random_qps(params, N, kind, 
         for g, w in zip(got, want):
             assert np.allclose(g, w, rtol=1e-9, atol=1e-10 * max(1.0, np.abs(w[np.abs(w) < 1e29]).max()))
         z = rng.normal(size=sv.nw)
-        sv._in[0][:] = X0  # what a step linearised at
+        sv._in["x"][:] = X0  # what a step linearised at
         w_c = sv._apply(z)
         Xc, Uc = sv.X.copy(), sv.U.copy()
         sv.X, sv.U = X0.copy(), U0.copy()
@@ -342,7 +343,7 @@ def test_a_broken_condensed_qp_is_a_qp_failure_that_says_why(params, condensing)
     with pytest.raises(QpFailure, match="not positive definite"):
         ldp(UREF)
     UREF = _random_condensed_qp(sv, rng)
-    sv._out[6][3] = np.nan  # a CLF gradient entry
+    sv._out["clf_x"][3] = np.nan  # a CLF gradient entry
     with pytest.raises(QpFailure, match="non-finite"):
         ldp(UREF)
 
