@@ -38,8 +38,11 @@ DEFAULT_PUSH_START_S = 4.0
 
 
 def _unit(name: str, v: Any) -> np.ndarray:
-    a = np.asarray(v, dtype=float).reshape(-1)
-    if a.shape != (3,) or not np.all(np.isfinite(a)):
+    try:
+        a = np.asarray(v, dtype=float).reshape(-1)
+    except (TypeError, ValueError):  # not numbers at all: numpy's message would not name the argument
+        a = None
+    if a is None or a.shape != (3,) or not np.all(np.isfinite(a)):
         raise ValueError(f"{name} must be a finite 3-vector, got {v!r}")
     n = np.linalg.norm(a)
     if n == 0.0:
@@ -47,8 +50,28 @@ def _unit(name: str, v: Any) -> np.ndarray:
     return a / n
 
 
+class _Step:
+    """What :class:`StepForce` and :class:`StepMoment` share: ``magnitude`` along the unit vector
+    in the field named ``_VECTOR`` for ``start <= t < start + duration`` [s], and the checks of
+    those four arguments (in one place, so both name a bad argument the same way:
+    ``<Class>.<field> must be ...``)."""
+
+    _VECTOR: str  # the name of the subclass's unit-vector field
+
+    def __post_init__(self) -> None:
+        cls, vec = type(self).__name__, self._VECTOR
+        object.__setattr__(self, "magnitude", finite_number(f"{cls}.magnitude", self.magnitude, nonneg=True))
+        object.__setattr__(self, vec, _unit(f"{cls}.{vec}", getattr(self, vec)))
+        object.__setattr__(self, "start", finite_number(f"{cls}.start", self.start, nonneg=True))
+        object.__setattr__(self, "duration", finite_number(f"{cls}.duration", self.duration, positive=True))
+
+    def active(self, t: float) -> bool:
+        """Whether the push acts at time t."""
+        return self.start <= t < self.start + self.duration
+
+
 @dataclass(frozen=True)
-class StepForce:
+class StepForce(_Step):
     """Force ``magnitude`` [N] along ``direction`` (world frame) on ``target``
     ('payload' or 'quadrotor') for ``start <= t < start + duration`` [s]."""
 
@@ -58,17 +81,12 @@ class StepForce:
     duration: float = PAPER_PUSH_DURATION_S
     target: str = "payload"
 
+    _VECTOR = "direction"
+
     def __post_init__(self) -> None:
-        object.__setattr__(self, "magnitude", finite_number("StepForce.magnitude", self.magnitude, nonneg=True))
-        object.__setattr__(self, "direction", _unit("StepForce.direction", self.direction))
-        object.__setattr__(self, "start", finite_number("StepForce.start", self.start, nonneg=True))
-        object.__setattr__(self, "duration", finite_number("StepForce.duration", self.duration, positive=True))
+        super().__post_init__()
         if self.target not in ("payload", "quadrotor"):
             raise ValueError(f"StepForce.target must be 'payload' or 'quadrotor', got {self.target!r}")
-
-    def active(self, t: float) -> bool:
-        """Whether the force acts at time t."""
-        return self.start <= t < self.start + self.duration
 
     def w(self, t: float) -> np.ndarray:
         """Contribution to w = [F_L, F_Q, tau_ext] at time t."""
@@ -85,7 +103,7 @@ class StepForce:
 
 
 @dataclass(frozen=True)
-class StepMoment:
+class StepMoment(_Step):
     """Moment ``magnitude`` [N m] about ``axis`` (quadrotor body frame) for
     ``start <= t < start + duration`` [s]."""
 
@@ -94,15 +112,7 @@ class StepMoment:
     start: float = 2.0
     duration: float = PAPER_PUSH_DURATION_S
 
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "magnitude", finite_number("StepMoment.magnitude", self.magnitude, nonneg=True))
-        object.__setattr__(self, "axis", _unit("StepMoment.axis", self.axis))
-        object.__setattr__(self, "start", finite_number("StepMoment.start", self.start, nonneg=True))
-        object.__setattr__(self, "duration", finite_number("StepMoment.duration", self.duration, positive=True))
-
-    def active(self, t: float) -> bool:
-        """Whether the moment acts at time t."""
-        return self.start <= t < self.start + self.duration
+    _VECTOR = "axis"
 
     def w(self, t: float) -> np.ndarray:
         """Contribution to w = [F_L, F_Q, tau_ext] at time t."""

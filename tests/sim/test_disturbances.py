@@ -74,6 +74,8 @@ def test_defaults_are_the_papers_push_and_moment():
     (lambda: StepForce(0.6, start=float("inf")), "start"),
     (lambda: StepForce(0.6, duration=-0.5), "duration"),
     (lambda: StepMoment(0.04, (0, 0, 0)), "axis"),
+    (lambda: StepMoment(0.04, "up"), "StepMoment.axis must be a finite 3-vector"),
+    (lambda: StepForce(0.6, ("x", 0, 0)), "StepForce.direction must be a finite 3-vector"),
     (lambda: StepMoment(0.04, duration=0.0), "duration"),
     (lambda: PayloadMotion(offsets=[]), "offsets"),
     (lambda: PayloadMotion(offsets=[(0, 0, np.nan)]), "offsets"),
