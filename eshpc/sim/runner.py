@@ -189,137 +189,173 @@ class Flight:
         return other
 
     def run(self, until: float | None = None) -> "Flight":
-        """Fly on to the end, or to the last control instant at or before ``until`` seconds."""
+        """Fly on to the end, or to the last control instant at or before ``until`` seconds.
+
+        At each control instant: the estimate (if any), the controller and its diagnostics
+        (:meth:`_control`); then the whole control period in one compiled call of the plant when
+        it can (:meth:`_advance_period`), else tick by tick: a row of the record at each plant
+        step (:meth:`_plant_tick`) and the plant stepped to the next plant or control instant
+        (:meth:`_step_plant`)."""
         stop_tick = self.n_ticks if until is None else self.split_tick(until)
         if self.finished:
             return self
-        controller, plant, estimator = self.controller, self.plant, self.estimator
-        base, plant_every, ctrl_every, n_ticks = self.base, self.plant_every, self.ctrl_every, self.n_ticks
-        rows, diag, events, x_hat_rows, bar = self.rows, self.diag, self.events, self.x_hat_rows, self.bar
-        u, tick, failures = self.u, self.tick, self.failures
-        t_ctrl, t_plant, t_est = self.t_ctrl, self.t_plant, self.t_est
-
-        def record(tick: int) -> None:
-            rows["t"].append(tick / base)
-            rows["x"].append(plant.x)
-            rows["u"].append(u.copy())
-            rows["s"].append(plant.s)
-            rows["tension"].append(plant.tension(u))
-            rows["w"].append(plant.w(tick / base))
-
+        plant, estimator = self.plant, self.estimator
+        plant_every, ctrl_every, n_ticks = self.plant_every, self.ctrl_every, self.n_ticks
+        # the plant's and the estimator's optional hooks, looked up once per run (a branch has its own)
         prepare = getattr(plant, "prepare", None)
         advance = getattr(plant, "advance", None)
-        has_plant_hook = estimator is not None and hasattr(estimator, "on_plant_step")
+        imu = estimator.on_plant_step if estimator is not None and hasattr(estimator, "on_plant_step") else None
         clock = time.perf_counter
         loop_start = clock()
-        while True:
-            if tick == stop_tick and stop_tick < n_ticks:
-                break
-            t = tick / base
+        tick = self.tick
+        while not (tick == stop_tick and stop_tick < n_ticks):
             if tick % ctrl_every == 0 and tick < n_ticks:
-                if estimator is not None:
-                    c0 = clock()
-                    xd = plant.xdot(u)
-                    c1 = clock()
-                    x_in, s_in = estimator.step(t, plant.x, xd, u, plant.s)
-                    t_est += clock() - c1
-                    t_plant += c1 - c0
-                    x_hat_rows.append(x_in)
-                else:
-                    x_in, s_in = plant.x, plant.s
-                start = time.perf_counter()
-                try:
-                    cmd = np.asarray(controller(t, x_in, s_in), dtype=float).reshape(-1)
-                    if cmd.shape != (NU,) or not np.all(np.isfinite(cmd)):
-                        raise FloatingPointError(f"controller returned {cmd!r}, not 4 finite numbers")
-                    u = cmd
-                except Exception as exc:  # a failing controller must not end the flight
-                    failures += 1
-                    if failures <= 20:
-                        events.append({"kind": "controller_failure", "t": t, "error": f"{type(exc).__name__}: {exc}"})
-                stop = time.perf_counter()
-                t_ctrl += stop - start
-                diag["step_ms"].append(1e3 * (stop - start))
-                diag["t"].append(t)
-                extra = dict(getattr(controller, "diagnostics", None) or {})
-                if estimator is not None:
-                    extra.update({f"est_{k}": v for k, v in (estimator.diagnostics or {}).items()})
-                n_rows = len(diag["t"])
-                for k, v in extra.items():
-                    col = diag.get(k)
-                    if col is None:  # a diagnostic seen for the first time: NaN for the steps before
-                        col = diag[k] = [math.nan] * (n_rows - 1)
-                    col.append(float(v))
-                if len(diag) != len(extra) + 2 or "t" in extra or "step_ms" in extra:
-                    for col in diag.values():  # a diagnostic missing at this step: NaN
-                        if len(col) < n_rows:
-                            col.append(math.nan)
-            if advance is not None and tick % ctrl_every == 0 and tick < n_ticks:
-                # the whole control period in one compiled call when no mode change, impact or
-                # divergence happens in it (Plant.advance decides; else the steps below, one by one)
-                end = min(tick + ctrl_every, n_ticks)
-                starts = [tick, *range((tick // plant_every + 1) * plant_every, end, plant_every)]
-                c0 = clock()
-                res = advance(u, tuple((b - a) / base for a, b in zip(starts, [*starts[1:], end])))
-                t_plant += clock() - c0
-                if res is not None:
-                    Xs, fcs, xds, _ = res
-                    s_now = plant.s
-                    at = [k for k, a in enumerate(starts) if a % plant_every == 0]  # the plant ticks
-                    for k in at:
-                        ta = starts[k] / base  # what record() and the IMU hook would see at this tick
-                        rows["t"].append(ta)
-                        rows["x"].append(Xs[k])
-                        rows["u"].append(u.copy())
-                        rows["s"].append(s_now)
-                        rows["tension"].append(max(float(fcs[k]), 0.0) if s_now == 1 else 0.0)
-                        rows["w"].append(plant.w(ta))
-                    if has_plant_hook:
-                        c1 = clock()
-                        for k in at:
-                            estimator.on_plant_step(starts[k] / base, Xs[k], xds[k])
-                        t_est += clock() - c1
-                    if bar is not None:
-                        bar.update(end - tick)
-                    tick = end
-                    continue
+                self._control(tick)
+                if advance is not None:
+                    end = self._advance_period(tick, advance, imu)
+                    if end is not None:
+                        tick = end
+                        continue
             nxt = min((tick // plant_every + 1) * plant_every, (tick // ctrl_every + 1) * ctrl_every, n_ticks)
             if tick % plant_every == 0:
-                if prepare is not None and tick < n_ticks:
-                    c0 = clock()
-                    prepare(u, (nxt - tick) / base)  # tension, xdot and the step in one evaluation
-                    t_plant += clock() - c0
-                record(tick)
-                if has_plant_hook and tick < n_ticks:
-                    c0 = clock()
-                    xd = plant.xdot(u)
-                    c1 = clock()
-                    estimator.on_plant_step(t, plant.x, xd)
-                    t_est += clock() - c1
-                    t_plant += c1 - c0
-            if tick >= n_ticks:
+                self._plant_tick(tick, nxt, prepare, imu)
+            if tick >= n_ticks or not self._step_plant(tick, nxt):
                 break
-            try:
-                c0 = clock()
-                info = plant.step(u, (nxt - tick) / base)
-                t_plant += clock() - c0
-            except SimulationDiverged as exc:
-                self.diverged = True
-                events.append({"kind": "diverged", "t": t, "error": str(exc)})
-                break
-            for ev in info.events:
-                events.append(ev)
-            if bar is not None:
-                bar.update(nxt - tick)
             tick = nxt
         self.loop_s += clock() - loop_start
-        self.u, self.tick, self.failures = u, tick, failures
-        self.t_ctrl, self.t_plant, self.t_est = t_ctrl, t_plant, t_est
+        self.tick = tick
         if tick >= n_ticks or self.diverged:
             self.finished = True
-            if bar is not None:
-                bar.close()
+            if self.bar is not None:
+                self.bar.close()
         return self
+
+    def _record_row(self, t: float, x: np.ndarray, s: int, tension: float) -> None:
+        """One plant-rate row of the record at time ``t``: state, the held input, mode, tension
+        and the disturbance acting."""
+        rows = self.rows
+        rows["t"].append(t)
+        rows["x"].append(x)
+        rows["u"].append(self.u.copy())
+        rows["s"].append(s)
+        rows["tension"].append(tension)
+        rows["w"].append(self.plant.w(t))
+
+    def _control(self, tick: int) -> None:
+        """The control instant ``tick``: the estimate from this period's measurements (if an
+        estimator flies), the controller's new command (the previous one held if it fails or
+        returns anything but 4 finite numbers) and its diagnostics."""
+        clock = time.perf_counter
+        plant, estimator, u = self.plant, self.estimator, self.u
+        t = tick / self.base
+        if estimator is not None:
+            c0 = clock()
+            xd = plant.xdot(u)
+            c1 = clock()
+            x_in, s_in = estimator.step(t, plant.x, xd, u, plant.s)
+            self.t_est += clock() - c1
+            self.t_plant += c1 - c0
+            self.x_hat_rows.append(x_in)
+        else:
+            x_in, s_in = plant.x, plant.s
+        start = clock()
+        try:
+            cmd = np.asarray(self.controller(t, x_in, s_in), dtype=float).reshape(-1)
+            if cmd.shape != (NU,) or not np.all(np.isfinite(cmd)):
+                raise FloatingPointError(f"controller returned {cmd!r}, not 4 finite numbers")
+            self.u = cmd
+        except Exception as exc:  # a failing controller must not end the flight
+            self.failures += 1
+            if self.failures <= 20:
+                self.events.append({"kind": "controller_failure", "t": t, "error": f"{type(exc).__name__}: {exc}"})
+        stop = clock()
+        self.t_ctrl += stop - start
+        self._record_diagnostics(t, 1e3 * (stop - start))
+
+    def _record_diagnostics(self, t: float, step_ms: float) -> None:
+        """The control-rate row of ``diag``: time, the controller's wall time and the controller's
+        and estimator's ``diagnostics`` (``est_`` prefixed), NaN-padded where a name is new or
+        missing so that every column has one entry per control instant."""
+        diag, estimator = self.diag, self.estimator
+        diag["step_ms"].append(step_ms)
+        diag["t"].append(t)
+        extra = dict(getattr(self.controller, "diagnostics", None) or {})
+        if estimator is not None:
+            extra.update({f"est_{k}": v for k, v in (estimator.diagnostics or {}).items()})
+        n_rows = len(diag["t"])
+        for k, v in extra.items():
+            col = diag.get(k)
+            if col is None:  # a diagnostic seen for the first time: NaN for the steps before
+                col = diag[k] = [math.nan] * (n_rows - 1)
+            col.append(float(v))
+        if len(diag) != len(extra) + 2 or "t" in extra or "step_ms" in extra:
+            for col in diag.values():  # a diagnostic missing at this step: NaN
+                if len(col) < n_rows:
+                    col.append(math.nan)
+
+    def _advance_period(self, tick: int, advance, imu) -> int | None:
+        """The control period from ``tick`` in one compiled call of the plant (``advance``), with
+        its rows recorded and the IMU hook ``imu`` fed at its plant steps; the tick it ends at, or
+        None when the plant declines (a mode change, impact or divergence inside the period: the
+        caller then steps it tick by tick)."""
+        base, plant_every, plant = self.base, self.plant_every, self.plant
+        end = min(tick + self.ctrl_every, self.n_ticks)
+        starts = [tick, *range((tick // plant_every + 1) * plant_every, end, plant_every)]
+        clock = time.perf_counter
+        c0 = clock()
+        res = advance(self.u, tuple((b - a) / base for a, b in zip(starts, [*starts[1:], end])))
+        self.t_plant += clock() - c0
+        if res is None:
+            return None
+        Xs, fcs, xds, _ = res
+        s_now = plant.s
+        at = [k for k, a in enumerate(starts) if a % plant_every == 0]  # the plant ticks
+        for k in at:  # the rows _plant_tick would record, from the period's states and tensions
+            self._record_row(starts[k] / base, Xs[k], s_now, max(float(fcs[k]), 0.0) if s_now == 1 else 0.0)
+        if imu is not None:
+            c1 = clock()
+            for k in at:
+                imu(starts[k] / base, Xs[k], xds[k])
+            self.t_est += clock() - c1
+        if self.bar is not None:
+            self.bar.update(end - tick)
+        return end
+
+    def _plant_tick(self, tick: int, nxt: int, prepare, imu) -> None:
+        """At the plant step ``tick``: evaluate the coming step once (``prepare``, for the step
+        to ``nxt``), record the row and feed the IMU hook ``imu``."""
+        clock = time.perf_counter
+        plant, u, base = self.plant, self.u, self.base
+        live = tick < self.n_ticks  # the last tick only records the final state
+        if prepare is not None and live:
+            c0 = clock()
+            prepare(u, (nxt - tick) / base)  # tension, xdot and the step in one evaluation
+            self.t_plant += clock() - c0
+        self._record_row(tick / base, plant.x, plant.s, plant.tension(u))
+        if imu is not None and live:
+            c0 = clock()
+            xd = plant.xdot(u)
+            c1 = clock()
+            imu(tick / base, plant.x, xd)
+            self.t_est += clock() - c1
+            self.t_plant += c1 - c0
+
+    def _step_plant(self, tick: int, nxt: int) -> bool:
+        """Step the plant from ``tick`` to ``nxt`` under the held input, its events logged;
+        False when it diverged (flagged in ``diverged``, the flight ends)."""
+        clock = time.perf_counter
+        try:
+            c0 = clock()
+            info = self.plant.step(self.u, (nxt - tick) / self.base)
+            self.t_plant += clock() - c0
+        except SimulationDiverged as exc:
+            self.diverged = True
+            self.events.append({"kind": "diverged", "t": tick / self.base, "error": str(exc)})
+            return False
+        self.events.extend(info.events)
+        if self.bar is not None:
+            self.bar.update(nxt - tick)
+        return True
 
     def record(self) -> Record:
         """The flight's :class:`~eshpc.sim.record.Record` (after :meth:`run` to the end)."""
