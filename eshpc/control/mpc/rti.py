@@ -436,6 +436,7 @@ class RtiSolver:
         self._solbuf = np.zeros(nw)
         self._z = np.zeros(nw)
         o = self._out
+        # eshpc_ldp's pointer arguments in its order (its 13 before the thrust limits, then 9), then X and sol
         bufs = (self._Z, self._Qbuf, self._rd, self._rw, self._Ucur, self._Uref, o["clf"], o["clf_x"], o["clf_u"],
                 o["cbf"], o["cbf_x"], self._alloc, self._rotor_scale, self._sqd, self._fd, self._Aq, self._bu,
                 self._bl, self._M, self._fz, self._Uf, self._Yw, self._in["x"], self._solbuf)
