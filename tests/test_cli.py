@@ -199,16 +199,18 @@ def test_an_interrupted_table1_resumes_and_a_failed_one_exits_nonzero(tmp_path):
 
 def test_a_table1_in_which_every_trial_failed_exits_nonzero(tmp_path, monkeypatch, capsys):
     """Every trial failing is an error with its reasons, not a table of NaNs and exit 0."""
+    from dataclasses import asdict
+
     import eshpc.study.sweep as sweep
-    import eshpc.study.table1 as table1
+    import eshpc.study.table1.protocol as protocol
     from eshpc.__main__ import main
 
     def broken(trial):
         return {"payload_rmse_m": float("nan"), "min_h": float("nan"), "violation": None,
-                "error": "RuntimeError: the solver is broken", **table1.asdict(trial)}
+                "error": "RuntimeError: the solver is broken", **asdict(trial)}
 
     monkeypatch.setattr(sweep, "fly_group", lambda adapter, group: [broken(t) for t in group])
-    monkeypatch.setattr(table1, "compile_trial_controllers", lambda trial_list=(): None)
+    monkeypatch.setattr(protocol, "compile_trial_controllers", lambda trial_list=(): None)
     code = main(["table1", "--trials", "1", "--jobs", "1", "--out", str(tmp_path / "bad"), "--json"])
     out, err = capsys.readouterr()
     summary = json.loads(out)

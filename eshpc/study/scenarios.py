@@ -36,7 +36,7 @@ class Trial:
 
 
 #: the scenarios whose flights of one (controller, speed, seed, settings) are the same flight until
-#: the push: same plant, same sensor noise (:func:`eshpc.study.table1.run_trials` flies that part once)
+#: the push: same plant, same sensor noise (:func:`eshpc.study.sweep.fly_group` flies that part once)
 BRANCHING_SCENARIOS = ("ideal", "force", "moment")
 
 

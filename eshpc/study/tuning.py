@@ -7,7 +7,7 @@ baseline measures the hands as much as the methods. Here both controllers get th
   over the whole tuning set);
 * the same **tuning set** (:class:`TuningSet`): Table I's Lissajous flights and scenarios at
   peak speeds and sensor seeds that Table I never flies (:data:`TUNING_SPEEDS`,
-  :data:`TUNING_SEEDS`; disjoint from :func:`eshpc.study.table1.trials`, tested), so a tuned
+  :data:`TUNING_SEEDS`; disjoint from :func:`eshpc.study.table1.protocol.trials`, tested), so a tuned
   configuration is judged on Table I's own grid afterwards, not on the flights it was tuned on;
 * a stated **search space** each (:data:`SEARCH_SPACES`): every range is log-uniform over one
   decade either side of the configuration of record (x0.1 to x10), except ``clf_cost_scale``
@@ -246,7 +246,7 @@ class TuningFlight:
 @dataclass(frozen=True)
 class TuningSet:
     """The flights every trial flies: each scenario at each (speed, seed) pair, as Table I flies
-    them (:func:`eshpc.study.table1.run_trial`: ``mass`` is the payload mass x1.5, ``force`` a
+    them (:func:`eshpc.study.table1.protocol.run_trial`: ``mass`` is the payload mass x1.5, ``force`` a
     0.5 s push on the payload of a size drawn from the seed (:func:`eshpc.study.scenarios.push_magnitude`),
     ``moment`` the paper's 0.5 s moment, both from ``disturbance_start``), Lissajous of ``duration``
     seconds on the ``state`` (the onboard estimator by default, as Table I)."""

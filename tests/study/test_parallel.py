@@ -194,11 +194,11 @@ def test_an_executor_that_is_not_one_is_refused():
 def test_scheduler_without_dask_is_a_one_line_usage_error(tmp_path, monkeypatch, capsys):
     import sys
 
-    import eshpc.study.table1 as table1
+    import eshpc.study.table1.protocol as protocol
     from eshpc.__main__ import main
 
     monkeypatch.setitem(sys.modules, "distributed", None)  # as if dask.distributed were not installed
-    monkeypatch.setattr(table1, "compile_trial_controllers", lambda trial_list=(): None)
+    monkeypatch.setattr(protocol, "compile_trial_controllers", lambda trial_list=(): None)
     code = main(["table1", "--trials", "1", "--scheduler", "tcp://127.0.0.1:8786", "--out", str(tmp_path)])
     err = capsys.readouterr().err
     assert code == 2

@@ -175,16 +175,19 @@ def test_a_variant_flown_as_the_default_flight_is_the_same_flight(monkeypatch):
 
 def test_run_table1_gives_each_trial_its_own_name_and_flies_duplicates_once(monkeypatch):
     import eshpc.study.sweep as sweep
+    from dataclasses import asdict
+
     import eshpc.study.table1 as t1
+    import eshpc.study.table1.protocol as protocol
 
     flown = []
 
     def fake_run(adapter, group):
         flown.extend(group)
-        return [{"payload_rmse_m": 0.01 * trial.index, "error": None, **t1.asdict(trial)} for trial in group]
+        return [{"payload_rmse_m": 0.01 * trial.index, "error": None, **asdict(trial)} for trial in group]
 
     monkeypatch.setattr(sweep, "fly_group", fake_run)
-    monkeypatch.setattr(t1, "compile_trial_controllers", lambda trial_list=(): None)
+    monkeypatch.setattr(protocol, "compile_trial_controllers", lambda trial_list=(): None)
     grid = (trials(2, controllers=("baseline",), scenarios=("ideal",), variant="no-cbf")
             + trials(2, controllers=("baseline",), scenarios=("ideal",)))
     out = t1.run_table1(grid, jobs=1, progress=False)
@@ -194,11 +197,14 @@ def test_run_table1_gives_each_trial_its_own_name_and_flies_duplicates_once(monk
 
 
 def test_variants_fly_the_duration_and_push_start_they_are_given(monkeypatch):
+    from dataclasses import asdict
+
     import eshpc.study.table1 as t1
+    import eshpc.study.table1.protocol as protocol
 
     seen = []
-    monkeypatch.setattr(t1, "run_table1", lambda tl, **kw: seen.extend(tl) or [
-        {"payload_rmse_m": 0.1, "violation": False, "error": None, **t1.asdict(t)} for t in tl])
+    monkeypatch.setattr(protocol, "run_table1", lambda tl, **kw: seen.extend(tl) or [
+        {"payload_rmse_m": 0.1, "violation": False, "error": None, **asdict(t)} for t in tl])
     t1.run_variants(("default", "no-cbf"), speeds=(2.5,), scenarios=("force",), duration=6.0, disturbance_start=4.0,
                     progress=False)
     assert len(seen) == 4 and {(t.duration, t.disturbance_start) for t in seen} == {(6.0, 4.0)}

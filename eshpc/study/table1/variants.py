@@ -1,0 +1,137 @@
+"""Table I's variants: one departure each from the settings of record (a choice the paper
+leaves open, or the committed tuning), and which of them are the same flight as another.
+
+The paper fixes neither the controllers' weights nor several details of its scenarios; each
+variant changes one of them (:data:`VARIANTS`), so the chapter *Simulation study* can show how
+much each choice moves the comparison. :func:`flown_trial` maps a variant that changes nothing
+for a controller and scenario to the default flight, which is then flown once.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+from eshpc.control.lyapunov import LoopBandwidths, clf_gains_for
+from eshpc.control.mpc import MpcConfig
+from eshpc.control.perception import PerceptionBarrier, default_barrier
+from eshpc.params import SystemParams
+from eshpc.study.scenarios import Trial
+from eshpc.study.tuning import load_tuned_config
+
+__all__ = ["VARIANTS", "variant_options", "LADDER", "tuned_config", "tuned_config_path", "DISTURBANCE_VARIANTS",
+           "flown_trial", "SLACK_PUSH_N", "SLACK_PUSH_S"]
+
+#: the slack variant's push: straight up on the payload, above its weight m_L g = 1.01 N
+SLACK_PUSH_N, SLACK_PUSH_S = 1.5, 0.2
+
+
+#: Departures from the settings of record, for investigating where the reproduction and the
+#: paper disagree (the chapter *Simulation study*). Each is one change; none is the default.
+VARIANTS = {
+    "default": "the settings of record",
+    "true-state": "fly on the true state instead of the onboard estimate",
+    "horizon-N40": "MPC horizon N = 40 (0.8 s) instead of 20 (0.4 s)",
+    "horizon-N10-1s": "N = 10 steps of 0.1 s (1 s), like the group's acados payload MPC",
+    "force-0.5N": "the lower end of the paper's force range: 0.5 N instead of 0.6 N",
+    "force-0.7N": "the upper end of the paper's force range: 0.7 N instead of 0.6 N",
+    "force-on-quadrotor": "the step force acts on the quadrotor instead of the payload",
+    "payload-loop-x2": "ES-CLF payload gains from a payload loop twice as fast (w_load 4.4 rad/s)",
+    "payload-loop-x4": "ES-CLF payload gains from a payload loop four times as fast (w_load 8.8 rad/s)",
+    "no-cbf": "CBF slack penalties ~0 (1e-6): the barrier switched off, only the ES-CLF parts remain",
+    "no-clf-constraint": "CLF slack penalties ~0 (1e-8): the decay constraint switched off, the ES-CLF cost kept",
+    "light-inputs": "ES-HPC-MPC's input weights / 100: the ES-CLF cost dominates the input regularisation",
+    "hard-cbf": "CBF slack penalties x100 (1e2, 1e2): the barrier nearly hard",
+    "cbf-first-node": "the CBF row only at the first predicted node (a safety filter) instead of all N",
+    "cbf-alpha-1": "CBF rate alpha = 1 1/s (the development code's) instead of 20: it does not admit the fast references",
+    "barrier-cylinder": "the paper's literal K = diag(kappa_x, kappa_y, 0): a cylinder that ignores the depth",
+    "barrier-dev-code": "the development code's barrier: a circle, r_max = 0.30 m, K = diag(1, 1, 0), alpha = 1",
+    "cost-only": "ES-HPC-MPC with the ES-CLF cost alone: CLF and CBF slacks ~0, both constraints switched off",
+    "tuned": "each MPC flies the configuration its equal-budget tuning study chose (eshpc/data/tuned-*.json)",
+    "push-up-slack": "the force scenario's push straight up (world +z) at 1.5 N for 0.2 s: more than m_L g, the cable goes slack",
+}
+
+
+def variant_options(variant: str, controller: str) -> tuple[dict, dict]:
+    """(extra arguments of :func:`eshpc.study.flights.fly`, controller options) of a variant."""
+    if variant not in VARIANTS:
+        raise ValueError(f"unknown variant {variant!r}; valid: {', '.join(VARIANTS)}")
+
+    fly_kw, cfg = {}, None
+    if variant == "true-state":
+        fly_kw["state"] = "ideal"
+    elif variant == "horizon-N40":
+        cfg = MpcConfig(N=40)
+    elif variant == "horizon-N10-1s":
+        cfg = MpcConfig(N=10, dt=0.1)
+    elif variant in ("payload-loop-x2", "payload-loop-x4") and controller == "es-hpc-mpc":
+        f = 2.0 if variant.endswith("x2") else 4.0
+        g = LoopBandwidths()
+        cfg = MpcConfig(gains=clf_gains_for(replace(g, w_load=f * g.w_load), SystemParams()))
+    elif variant == "no-cbf" and controller == "es-hpc-mpc":
+        cfg = MpcConfig(cbf_slack=(1e-6, 1e-6))
+    elif variant == "no-clf-constraint" and controller == "es-hpc-mpc":
+        cfg = MpcConfig(clf_slack=(1e-8, 1e-8))
+    elif variant == "light-inputs" and controller == "es-hpc-mpc":
+        cfg = MpcConfig(input_weight=tuple(w / 100 for w in MpcConfig().input_weight))
+    elif variant == "hard-cbf" and controller == "es-hpc-mpc":
+        cfg = MpcConfig(cbf_slack=(100.0, 100.0))
+    elif variant == "cbf-first-node" and controller == "es-hpc-mpc":
+        cfg = MpcConfig(cbf_nodes=1)
+    elif variant == "cost-only" and controller == "es-hpc-mpc":
+        cfg = MpcConfig(clf_slack=(1e-8, 1e-8), cbf_slack=(1e-6, 1e-6))
+    elif variant == "tuned" and controller in ("es-hpc-mpc", "baseline"):
+        cfg = tuned_config(controller)
+    elif variant == "cbf-alpha-1" and controller == "es-hpc-mpc":
+        cfg = MpcConfig(barrier=replace(default_barrier(SystemParams()), alpha=1.0))
+    elif variant == "barrier-cylinder" and controller == "es-hpc-mpc":
+        cfg = MpcConfig(barrier=default_barrier(SystemParams(), cone=False))
+    elif variant == "barrier-dev-code" and controller == "es-hpc-mpc":
+        cfg = MpcConfig(barrier=PerceptionBarrier(r_max=0.30, kappa_x=1.0, kappa_y=1.0, alpha=1.0))
+    opts = {"verbose": False}
+    if cfg is not None:
+        opts["cfg"] = cfg
+    return fly_kw, opts
+
+
+#: the ablation ladder of ES-HPC-MPC: each rung adds one ingredient (variant, label)
+LADDER = (("cost-only", "ES-CLF cost only"), ("no-cbf", "+ CLF rows"), ("no-clf-constraint", "cost + CBF rows"),
+          ("default", "full (cost + CLF + CBF)"))
+
+
+def tuned_config_path(controller: str) -> Path:
+    """Where the committed tuned configuration of ``controller`` lives (package data)."""
+    return Path(__file__).resolve().parents[2] / "data" / f"tuned-{controller}.json"
+
+
+def tuned_config(controller: str):
+    """The :class:`~eshpc.control.mpc.MpcConfig` the committed tuning study chose for ``controller``."""
+    path = tuned_config_path(controller)
+    if not path.is_file():
+        raise ValueError(f"no tuned configuration for {controller} at {path}; run "
+                         f"'python -m eshpc tune --controller {controller} --out {path}' (README, Tuning)")
+    return load_tuned_config(path)
+
+
+#: variants that change only the force scenario's push: in the other scenarios they fly the default
+DISTURBANCE_VARIANTS = ("force-0.5N", "force-0.7N", "force-on-quadrotor", "push-up-slack")
+
+
+def flown_trial(trial: Trial) -> Trial:
+    """The flight that ``trial`` actually is: a variant that changes nothing for this controller
+    and scenario (an ES-HPC-MPC-only setting on the baseline, a push variant without a push) is
+    the default flight, and *true-state* is the default flight on the true state. Flying that
+    one instead of a copy under another name saves the duplicates (about 90 of the study's
+    variant flights); :func:`run_table1` gives the result back under the trial's own name."""
+    if trial.variant == "default":
+        return trial
+    if trial.variant in DISTURBANCE_VARIANTS:
+        return trial if trial.scenario == "force" else replace(trial, variant="default")
+    fly_kw, opts = variant_options(trial.variant, trial.controller)
+    if "cfg" in opts:
+        return trial
+    if not fly_kw:
+        return replace(trial, variant="default")
+    if set(fly_kw) == {"state"}:
+        return replace(trial, variant="default", state=fly_kw["state"])
+    return trial
