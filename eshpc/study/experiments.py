@@ -161,9 +161,9 @@ def camera_images(record: Record, times: ArrayLike, intrinsics: CameraIntrinsics
     return [render_payload_image(intrinsics, record.x[k, X.xLC], scale=scale) for k in idx]
 
 
-def _flight(key, controller, trajectory, *, barrier=None, cfg: MpcConfig | None = None, label: str | None = None,
-            state="estimated", seed=0, params=SystemParams(), progress=False, store: TrialStore | None = None,
-            twin: int | None = None, sensitivity: bool = True, **kw) -> tuple[str, ExperimentFlight]:
+def _experiment_flight(key, controller, trajectory, *, barrier=None, cfg: MpcConfig | None = None,
+                       label: str | None = None, state="estimated", seed=0, params=SystemParams(), progress=False,
+                       store: TrialStore | None = None, twin: int | None = None, sensitivity: bool = True, **kw) -> tuple[str, ExperimentFlight]:
     """One flight judged against its own barrier (``cfg.barrier`` or ``barrier``, else the default).
     With ``store``, its record is read back if this flight (everything :func:`fly` is given) was
     flown by this code before, else flown and kept (:meth:`TrialStore.put_record`).
@@ -209,7 +209,7 @@ def lissajous_disturbance(*, speed: float = 2.4, magnitude: float = 0.6, push_du
     start = fast_or_full(3.0, 6.0) if start is None else start
     traj = Lissajous(peak_speed=speed, duration=duration)
     push = [StepForce(magnitude, (1.0, 0.0, 0.0), start=start, duration=push_duration)]
-    flights = dict(_flight(c, c, traj, disturbance=push, state=state, seed=seed, progress=progress,
+    flights = dict(_experiment_flight(c, c, traj, disturbance=push, state=state, seed=seed, progress=progress,
                            store=store, twin=twin, sensitivity=sensitivity)
                    for c in controllers)
     return Experiment("lissajous_disturbance", f"Lissajous up to {speed} m/s, {magnitude} N step force for "
@@ -233,7 +233,7 @@ def line_with_pushes(*, max_speed: float = 2.0, push_times: Iterable[float] | No
     push_times = (2.0, 4.0) if push_times is None else tuple(push_times)
     traj = StraightLine(max_speed=max_speed, length=max(6.0, 3.2 * max_speed), duration=7.0)
     pushes = [StepForce(push_force, (0.0, 0.0, 1.0), start=t0, duration=push_duration) for t0 in push_times]
-    flights = dict(_flight(c, c, traj, disturbance=pushes, state=state, seed=seed, progress=progress,
+    flights = dict(_experiment_flight(c, c, traj, disturbance=pushes, state=state, seed=seed, progress=progress,
                            store=store, twin=twin, sensitivity=sensitivity)
                    for c in controllers)
     return Experiment("line_with_pushes", f"Straight line up to {max_speed} m/s with upward pushes on the payload",
@@ -258,7 +258,7 @@ def infeasible_step(*, distance: float = 1.5, move_time: float = 1.5, state: str
              ("symmetric_K", "es-hpc-mpc", symmetric_barrier(p), "ES-HPC-MPC, symmetric K")]
     if include_baseline:
         specs.append(("baseline", "baseline", default_barrier(p), LABELS["baseline"]))
-    flights = dict(_flight(key, c, traj, barrier=b, label=label, state=state, seed=seed, progress=progress,
+    flights = dict(_experiment_flight(key, c, traj, barrier=b, label=label, state=state, seed=seed, progress=progress,
                            store=store, twin=twin, sensitivity=sensitivity)
                    for key, c, b, label in specs)
     return Experiment("infeasible_step", f"{distance} m in {move_time} s", flights,
@@ -279,7 +279,7 @@ def payload_manipulation(*, offsets: Sequence[Sequence[float]] | None = None, st
     motion = PayloadMotion(offsets=offsets, grasp_time=1.0, segment_time=1.5, hold_time=1.0)
     duration = motion.release_time + 2.0
     traj = Hover(position=(0.0, 0.0, 1.0), duration=duration)
-    flights = dict(_flight(c, c, traj, payload_motion=motion, state=state, seed=seed, progress=progress,
+    flights = dict(_experiment_flight(c, c, traj, payload_motion=motion, state=state, seed=seed, progress=progress,
                            store=store, twin=twin, sensitivity=sensitivity)
                    for c in controllers)
     return Experiment("payload_manipulation", "Hover while a gripper moves the payload", flights,
@@ -298,7 +298,7 @@ def hover_push(*, magnitude: float = 0.6, duration: float | None = None, state: 
     duration = fast_or_full(6.0, 10.0) if duration is None else duration
     traj = Hover(position=(0.0, 0.0, 1.0), duration=duration)
     push = [StepForce(magnitude, (1.0, 0.0, 0.0), start=1.0, duration=0.5)]
-    flights = dict(_flight(key, c, traj, cfg=cfg, label=label, disturbance=push, state=state, seed=seed,
+    flights = dict(_experiment_flight(key, c, traj, cfg=cfg, label=label, disturbance=push, state=state, seed=seed,
                            progress=progress,
                            store=store, twin=twin, sensitivity=sensitivity)
                    for key, c, cfg, label in (("es-hpc-mpc", "es-hpc-mpc", MpcConfig(), "ES-HPC-MPC"),

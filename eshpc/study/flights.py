@@ -138,7 +138,7 @@ def fly(controller: str = "es-hpc-mpc", trajectory: str | Trajectory = "lissajou
       faults, :mod:`eshpc.study.robustness`).
     * twin : fly this flight's rounding twin ``twin`` (:func:`eshpc.numerics.twin_perturbation`:
       vehicle and payload start 1e-9 m away); None takes ``$ESHPC_TWIN`` (0: the flight itself)."""
-    flight, ref = _flight(controller, trajectory, speed=speed, disturbance=disturbance, magnitude=magnitude,
+    flight, ref = _set_up_flight(controller, trajectory, speed=speed, disturbance=disturbance, magnitude=magnitude,
                           disturbance_duration=disturbance_duration, disturbance_start=disturbance_start,
                           mass_factor=mass_factor, duration=duration, seed=seed, params=params, progress=progress,
                           controller_options=controller_options, state=state, payload_motion=payload_motion,
@@ -147,9 +147,9 @@ def fly(controller: str = "es-hpc-mpc", trajectory: str | Trajectory = "lissajou
     return flight.run().record(), ref
 
 
-def _flight(controller, trajectory, *, speed, disturbance, magnitude, disturbance_duration, disturbance_start,
-            mass_factor, duration, seed, params, progress, controller_options, state, payload_motion, sensor_config,
-            estimator_options, controller_hook, twin=None) -> tuple[Flight, FlatReference]:
+def _set_up_flight(controller, trajectory, *, speed, disturbance, magnitude, disturbance_duration, disturbance_start,
+                   mass_factor, duration, seed, params, progress, controller_options, state, payload_motion,
+                   sensor_config, estimator_options, controller_hook, twin=None) -> tuple[Flight, FlatReference]:
     """:func:`fly`'s flight, set up and not yet flown (:class:`~eshpc.sim.runner.Flight`), and its reference."""
     state_kind(state)
     seed = check_seed(seed)
@@ -209,7 +209,7 @@ def fly_branches(controller: str = "es-hpc-mpc", trajectory: str | Trajectory = 
     dists = [_disturbance(sp["disturbance"], sp["magnitude"], sp["disturbance_duration"], sp["disturbance_start"])
              for sp in specs]
     starts = [d.start for ds, _ in dists for d in ds]
-    trunk, ref = _flight(controller, trajectory, **defaults, **args)
+    trunk, ref = _set_up_flight(controller, trajectory, **defaults, **args)
     trunk.run(min(starts) if starts else None)
     out = []
     for sp, (ds, name) in zip(specs, dists):

@@ -120,20 +120,20 @@ def test_a_branched_flight_is_the_flight_flown_from_the_start(controller):
     for bit, the flight that had the push from the start, and the trunk flown on is the flight
     without it."""
     from eshpc.sim.disturbances import StepForce
-    from eshpc.study.flights import _flight
+    from eshpc.study.flights import _set_up_flight
 
     args = dict(speed=2.5, disturbance="none", magnitude=None, disturbance_duration=0.5, disturbance_start=1.5,
                 mass_factor=1.0, duration=3.0, seed=3, params=eshpc.SystemParams(), progress=False,
                 controller_options={"verbose": False}, state="estimated", payload_motion=None, sensor_config=None,
                 estimator_options=None, controller_hook=None)
-    trunk, _ = _flight(controller, "lissajous", **args)
+    trunk, _ = _set_up_flight(controller, "lissajous", **args)
     trunk.run(1.5)
     assert trunk.tick == trunk.split_tick(1.5) == 1.5 * trunk.base
     push = [StepForce(0.7, (1.0, 0.0, 0.0), start=1.5, duration=0.5)]
     branch = trunk.branch(push).run().record()
-    alone, _ = _flight(controller, "lissajous", **{**args, "disturbance": push})
+    alone, _ = _set_up_flight(controller, "lissajous", **{**args, "disturbance": push})
     _same_flight(branch, alone.run().record())
-    plain, _ = _flight(controller, "lissajous", **args)
+    plain, _ = _set_up_flight(controller, "lissajous", **args)
     _same_flight(trunk.run().record(), plain.run().record())
     assert branch.metadata["disturbances"] == [push[0].to_dict()]
 
