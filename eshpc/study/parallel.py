@@ -117,80 +117,94 @@ def map_flights(fn: Callable[[T], R], items: Iterable[T], *, jobs: int = 1, prog
     elif not isinstance(executor, cf.Executor):
         raise TypeError(f"executor must be a concurrent.futures.Executor, got {type(executor).__name__}")
     items = list(items)
-    config = config or (lambda item: item)
-    out: list = [None] * len(items)
-    claims = store is not None and callable(getattr(store, "claim", None))
-
-    def look(i: int) -> str:
-        """'hit' (the result is in the store, now in out), 'mine' (claimed: compute it here) or
-        'theirs' (another process holds the claim)."""
-        if store is None:
-            return "mine"
-        hit = store.get(config(items[i]))
-        if hit is None and claims:
-            if not store.claim(config(items[i])):
-                return "theirs"
-            # the holder may have stored it and let go between the look and the claim
-            if (hit := store.get(config(items[i]))) is not None:
-                store.release(config(items[i]))
-        if hit is None:
-            return "mine"
-        out[i] = hit
-        return "hit"
-
-    todo, waiting = [], []
-    for i in range(len(items)):
-        found = look(i)
-        if found == "mine":
-            todo.append(i)
-        elif found == "theirs":
-            waiting.append(i)  # another process is computing it
-    bar = None
-    if progress:  # imported only when shown: tqdm.auto warns on stderr in a kernel without ipywidgets
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=len(items), initial=len(items) - len(todo) - len(waiting), desc=desc, unit=unit)
-
-    def finished(i: int, r: R) -> None:
-        out[i] = r
-        if store is not None:
-            store.put(config(items[i]), r)
-            if claims:
-                store.release(config(items[i]))
-        if bar is not None:
-            bar.update()
-
-    def failed(i: int, exc: BaseException) -> None:
-        if on_error is None:
-            raise exc
-        out[i] = on_error(items[i], exc)
-        if claims:
-            store.release(config(items[i]))  # not stored: whoever needs it next computes it
-        if bar is not None:
-            bar.update()
-
+    results = _Results(items, store, config, on_error)
+    todo, waiting = results.sort(range(len(items)))
+    if progress:
+        results.show_progress(desc, unit, done=len(items) - len(todo) - len(waiting))
     try:
-        _compute(fn, items, todo, finished, failed, jobs, executor)
+        _compute(fn, items, todo, results.finished, results.failed, jobs, executor)
         while waiting:
             time.sleep(CLAIM_POLL_S)
-            ours, still = [], []
-            for i in waiting:
-                found = look(i)
-                if found == "hit":
-                    if bar is not None:
-                        bar.update()
-                elif found == "mine":
-                    ours.append(i)  # released without a result, or its process is gone
-                else:
-                    still.append(i)
-            waiting = still
-            _compute(fn, items, ours, finished, failed, jobs, executor)
+            ours, waiting = results.sort(waiting, count_hits=True)
+            _compute(fn, items, ours, results.finished, results.failed, jobs, executor)
     finally:
-        if claims:
-            store.release_all()
-        if bar is not None:
-            bar.close()
-    return out
+        results.close()
+    return results.out
+
+
+class _Results:
+    """One :func:`map_flights` call's results as they arrive: the store and this process's claims
+    on it, the failures handed to ``on_error``, the progress bar."""
+
+    def __init__(self, items: list, store, config, on_error) -> None:
+        self.items, self.store, self.on_error = items, store, on_error
+        self.config = config or (lambda item: item)
+        self.out: list = [None] * len(items)
+        self.claims = store is not None and callable(getattr(store, "claim", None))
+        self.bar = None
+
+    def look(self, i: int) -> str:
+        """'hit' (the result is in the store, now in ``out``), 'mine' (claimed: compute it here)
+        or 'theirs' (another process holds the claim)."""
+        if self.store is None:
+            return "mine"
+        key = self.config(self.items[i])
+        hit = self.store.get(key)
+        if hit is None and self.claims:
+            if not self.store.claim(key):
+                return "theirs"
+            # the holder may have stored it and let go between the look and the claim
+            if (hit := self.store.get(key)) is not None:
+                self.store.release(key)
+        if hit is None:
+            return "mine"
+        self.out[i] = hit
+        return "hit"
+
+    def sort(self, indices, count_hits: bool = False) -> tuple[list[int], list[int]]:
+        """(the items to compute here, the items another process is computing); the others were
+        in the store (ticked on the progress bar with ``count_hits``: those that were waited for)."""
+        mine, theirs = [], []
+        for i in indices:
+            found = self.look(i)
+            if found == "mine":
+                mine.append(i)  # not stored, or released without a result, or its process is gone
+            elif found == "theirs":
+                theirs.append(i)
+            elif count_hits and self.bar is not None:
+                self.bar.update()
+        return mine, theirs
+
+    def show_progress(self, desc: str | None, unit: str, done: int) -> None:
+        # imported only when shown: tqdm.auto warns on stderr in a kernel without ipywidgets
+        from tqdm.auto import tqdm
+
+        self.bar = tqdm(total=len(self.items), initial=done, desc=desc, unit=unit)
+
+    def finished(self, i: int, r) -> None:
+        self.out[i] = r
+        if self.store is not None:
+            self.store.put(self.config(self.items[i]), r)
+            if self.claims:
+                self.store.release(self.config(self.items[i]))
+        if self.bar is not None:
+            self.bar.update()
+
+    def failed(self, i: int, exc: BaseException) -> None:
+        if self.on_error is None:
+            raise exc
+        self.out[i] = self.on_error(self.items[i], exc)
+        if self.claims:
+            self.store.release(self.config(self.items[i]))  # not stored: whoever needs it next computes it
+        if self.bar is not None:
+            self.bar.update()
+
+    def close(self) -> None:
+        """Release every claim of this process and close the bar, however the call ended."""
+        if self.claims:
+            self.store.release_all()
+        if self.bar is not None:
+            self.bar.close()
 
 
 def _compute(fn, items: list, todo: list[int], finished, failed, jobs: int, executor: cf.Executor | None) -> None:
