@@ -29,6 +29,7 @@ from dataclasses import asdict, dataclass
 import casadi as ca
 import numpy as np
 
+from eshpc.control.actuators import RotorLimits
 from eshpc.model.dynamics import dynamics_expr
 from eshpc.params import SystemParams
 from eshpc.model.so3 import attitude_errors, quat_to_rot
@@ -36,7 +37,7 @@ from eshpc.state import NR, NU, NX, X
 from eshpc.validate import positive_fields
 
 __all__ = ["ClfGains", "LoopBandwidths", "derive_gains", "matched_gains", "clf_gains_for", "bound_matrices", "paper_bound_matrices", "check_gains",
-           "clf_expressions", "clf_functions", "PSI_MAX"]
+           "clf_expressions", "clf_functions", "PSI_MAX", "decay_condition", "DecayMargin", "decay_margin"]
 
 #: largest Psi on which the rotational upper bound ``Psi <= 2 |e_R|^2`` holds (120 deg of error)
 PSI_MAX = 1.5
@@ -309,3 +310,83 @@ def clf_functions(params: SystemParams = SystemParams(), gains: ClfGains = ClfGa
         "errors": ca.Function("errors", [x, r], [ex[k] for k in ("e_xQ", "e_vQ", "e_R", "e_w", "e_xL", "e_vL")],
                               ["x", "r"], ["e_xQ", "e_vQ", "e_R", "e_w", "e_xL", "e_vL"]),
     }
+
+
+# ---------------------------------------------------------------------------
+# Where the decay condition can hold: its exact margin over the rotor box
+# ---------------------------------------------------------------------------
+
+@functools.lru_cache(maxsize=32)
+def decay_condition(params: SystemParams = SystemParams(), gains: ClfGains = ClfGains(), gamma: float = 1.0,
+                    eps: float = 0.0) -> ca.Function:
+    """``(x, r, r_dot, s) -> (a, b)`` with
+
+        V-dot(x, u) + gamma |z|^2_W = a + b . u   for every input u = (f, tau),
+
+    the left side of the paper's CLF constraint (eq. inequality_constraint_clf, (11d)) as the MPC
+    forms it (V-dot the Lie derivative through the hybrid model and the reference's motion,
+    ``eps`` the norm smoothing of z, W of :func:`bound_matrices`). It is affine in u because the
+    model is control-affine (eq. hybrid_dynamics_control_affine, (10)) and |z|^2_W does not
+    depend on u: a is its value at u = 0, b its gradient in u."""
+    if not (isinstance(gamma, (int, float)) and 0 < gamma <= 1):
+        raise ValueError(f"gamma must lie in (0, 1], got {gamma!r}")
+    x, u = ca.SX.sym("x", NX), ca.SX.sym("u", NU)
+    r, rdot, s = ca.SX.sym("r", NR), ca.SX.sym("r_dot", NR), ca.SX.sym("s")
+    ex = clf_expressions(params, gains, x, r, s, eps)
+    xdot = dynamics_expr(params, x, u, s)
+    row = ca.mtimes(ca.jacobian(ex["V"], x), xdot) + ca.mtimes(ca.jacobian(ex["V"], r), rdot) + gamma * ex["zWz"]
+    b = ca.jacobian(row, u)
+    a = ca.substitute(row, u, ca.DM.zeros(NU))
+    return ca.Function("decay_condition", [x, r, rdot, s], [a, b.T], ["x", "r", "r_dot", "s"], ["a", "b"])
+
+
+@dataclass(frozen=True)
+class DecayMargin:
+    """The decay condition's exact margin at K states (:func:`decay_margin`)."""
+
+    #: min over admissible inputs of V-dot + gamma |z|^2_W, per state; <= 0: the condition can hold
+    margin: np.ndarray
+    #: the rotor thrusts [N] (K, 4) that reach it (a vertex of the rotor box)
+    thrusts: np.ndarray
+    #: V at each state
+    V: np.ndarray
+    #: gamma |z|^2_W at each state: the decay demanded
+    demanded: np.ndarray
+
+    @property
+    def achievable(self) -> np.ndarray:
+        """Per state: some admissible input satisfies V-dot <= -gamma |z|^2_W."""
+        return self.margin <= 0.0
+
+
+def decay_margin(x, r, r_dot, s, *, params: SystemParams = SystemParams(), gains: ClfGains = ClfGains(),
+                 gamma: float = 1.0, eps: float = 0.0, limits: RotorLimits = RotorLimits()) -> DecayMargin:
+    """``min`` over rotor thrusts T in ``[thrust_min, thrust_max]^4`` of
+    V-dot(x, M T) + gamma |z|^2_W at each of K states (x (K, 22), r and r_dot (K, 19), s (K,) or
+    one mode), with M the rotor mixer (u = M T).
+
+    The minimand is affine in T (:func:`decay_condition`), so this linear programme over a box
+    separates: each rotor sits at the bound its coefficient (b^T M)_i points away from, and
+    the minimum is ``a + sum_i min((b^T M)_i T_min, (b^T M)_i T_max)``, exact. A state with
+    margin <= 0 is one at which some admissible input meets the decay condition; margin > 0
+    means none does, whatever the optimiser."""
+    x = np.atleast_2d(np.asarray(x, float))
+    K = x.shape[0]
+    r = np.broadcast_to(np.atleast_2d(np.asarray(r, float)), (K, NR))
+    rd = np.broadcast_to(np.atleast_2d(np.asarray(r_dot, float)), (K, NR))
+    s = np.broadcast_to(np.asarray(s, float).reshape(-1), (K,))
+    if x.shape[1] != NX:
+        raise ValueError(f"x must have {NX} columns (one state per row), got shape {x.shape}")
+    if not (np.isfinite(x).all() and np.isfinite(r).all() and np.isfinite(rd).all()):
+        raise ValueError("decay_margin needs finite states and references")
+    fn = decay_condition(params, gains, float(gamma), float(eps)).map(K)
+    a, b = fn(x.T, np.ascontiguousarray(r.T), np.ascontiguousarray(rd.T), s.reshape(1, -1))
+    a, b = np.asarray(a).reshape(K), np.asarray(b).T  # (K,), (K, 4)
+    c = b @ limits.mixer  # the coefficient of each rotor thrust
+    thrusts = np.where(c > 0, limits.thrust_min, limits.thrust_max)
+    margin = a + np.sum(c * thrusts, axis=1)
+    V = np.asarray(clf_functions(params, gains, eps)["V"].map(K)(x.T, np.ascontiguousarray(r.T),
+                                                                  s.reshape(1, -1))).reshape(K)
+    zWz = np.asarray(clf_functions(params, gains, eps)["zWz"].map(K)(x.T, np.ascontiguousarray(r.T),
+                                                                      s.reshape(1, -1))).reshape(K)
+    return DecayMargin(margin=margin, thrusts=thrusts, V=V, demanded=gamma * zWz)
