@@ -75,7 +75,25 @@ def save_figure(fig: Figure, name: str, directory: Path | str | None = None) -> 
 
     with matplotlib.rc_context({"svg.hashsalt": "eshpc"}):  # stable element ids: same figure, same file
         atomic_files({root / f"{name}.png": lambda fh: fig.savefig(fh, format="png", dpi=150, metadata={"Software": None}),
-                      root / f"{name}.svg": lambda fh: fig.savefig(fh, format="svg",
-                                                                   metadata={"Date": None, "Creator": None})},
+                      root / f"{name}.svg": lambda fh: fh.write(_svg_bytes(fig))},
                      binary=True)
     return root / f"{name}.png"
+
+
+def _svg_bytes(fig: Figure) -> bytes:
+    """The SVG of ``fig`` with its clip-path ids numbered in order of appearance. Matplotlib names
+    a clip path by a hash of its rectangle's coordinates at full precision, and constrained layout
+    places axes with differences in the last bits from one process to the next (it depends on
+    Python's hash seed), so the same figure would otherwise get other ids, and another file, in
+    another process. The drawn coordinates are printed to 6 decimals and do not change."""
+    import io
+    import re
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="svg", metadata={"Date": None, "Creator": None})
+    text = buf.getvalue().decode("utf-8")
+    ids: dict[str, str] = {}
+    for old in re.findall(r'<clipPath id="(p[0-9a-f]+)"', text):
+        ids.setdefault(old, f"clip{len(ids)}")
+    text = re.sub(r'(?<=id=")p[0-9a-f]+(?=")|(?<=url\(#)p[0-9a-f]+(?=\))', lambda m: ids.get(m.group(0), m.group(0)), text)
+    return text.encode("utf-8")
