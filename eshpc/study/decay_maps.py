@@ -1,0 +1,120 @@
+"""Where the ES-CLF's decay condition can hold: maps of its exact margin
+(:func:`eshpc.control.lyapunov.decay_margin`) over the states a flight visits and over a grid of
+swing states, and the largest sampled sublevel set of V inside which it holds everywhere.
+
+The paper's CLF constraint (eq. inequality_constraint_clf, (11d)) asks for
+V-dot <= -gamma |z|^2_W at every step. Whether *some* admissible input meets it at a state is a
+property of the state, the gains and the rotor limits, not of the optimiser; these maps separate
+"the condition cannot hold here" from "the controller does not make it hold".
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from eshpc.control.lyapunov import ClfGains, DecayMargin, decay_margin
+from eshpc.control.mpc import MpcConfig
+from eshpc.params import SystemParams
+from eshpc.reference.flatness import flat_reference
+from eshpc.reference.trajectories import Hover
+from eshpc.sim.initial_states import make_state
+from eshpc.state import X
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
+
+    from eshpc.reference.flatness import FlatReference
+    from eshpc.sim.record import Record
+
+__all__ = ["flight_margins", "PhaseShares", "phase_shares", "SwingGrid", "swing_grid", "guaranteed_level"]
+
+
+def flight_margins(record: Record, reference: FlatReference, cfg: MpcConfig = MpcConfig(),
+                   params: SystemParams = SystemParams(), gamma: float | None = None) -> DecayMargin:
+    """The decay condition's margin at every recorded state of a flight (the true state, its mode
+    and the reference at the sample's time), with ``cfg``'s ES-CLF gains, norm smoothing and
+    gamma (``gamma`` overrides it), as the MPC's CLF row would see them."""
+    tab = reference.table(record.t)
+    return decay_margin(record.x, tab["r"], tab["r_dot"], np.asarray(record.s, float), params=params,
+                        gains=cfg.gains, gamma=cfg.decay_gamma if gamma is None else gamma,
+                        eps=cfg.eps_norm, limits=cfg.limits)
+
+
+@dataclass(frozen=True)
+class PhaseShares:
+    """Share of a flight's states at which the decay condition can hold, before, during and
+    after a push, and the number of states in each phase."""
+
+    before: float
+    during: float
+    after: float
+    counts: tuple[int, int, int]
+
+
+def phase_shares(record: Record, margins: DecayMargin, push: tuple[float, float]) -> PhaseShares:
+    """:class:`PhaseShares` of ``margins`` (one per sample of ``record``) for the push window
+    ``push`` = (start, end) [s]."""
+    t = np.asarray(record.t)
+    ok = margins.achievable
+    phases = (t < push[0], (t >= push[0]) & (t < push[1]), t >= push[1])
+    shares = [float(ok[m].mean()) if m.any() else math.nan for m in phases]
+    return PhaseShares(*shares, counts=tuple(int(m.sum()) for m in phases))
+
+
+@dataclass(frozen=True)
+class SwingGrid:
+    """The margin over a grid of swing states at hover: cable angle (rows) x angular rate
+    (columns) in the x-z plane, the vehicle level at the hover point and at rest."""
+
+    angles_deg: np.ndarray
+    rates_deg_s: np.ndarray
+    margin: np.ndarray  # (angles, rates)
+    V: np.ndarray
+    mode: int
+    gamma: float
+
+    @property
+    def achievable(self) -> np.ndarray:
+        return self.margin <= 0.0
+
+
+def swing_grid(angles_deg: Sequence[float], rates_deg_s: Sequence[float], *, gains: ClfGains = MpcConfig().gains,
+               gamma: float = 1.0, mode: int = 1, slack_length: float = 0.8, eps: float = MpcConfig().eps_norm,
+               params: SystemParams = SystemParams(), position: Sequence[float] = (0.0, 0.0, 1.0)) -> SwingGrid:
+    """:class:`SwingGrid` against the hover reference that holds the payload at ``position``: the
+    vehicle level and at rest where the reference puts it, the payload at each angle and rate. In
+    ``mode`` 1 (taut) the payload is a cable length from the vehicle; in mode 0 (slack) at
+    ``slack_length`` of it."""
+    if mode not in (0, 1):
+        raise ValueError(f"mode must be 1 (taut) or 0 (slack), got {mode!r}")
+    if not 0 < slack_length < 1:
+        raise ValueError(f"slack_length must lie in (0, 1) (a share of the cable length), got {slack_length!r}")
+    angles = np.asarray(angles_deg, float)
+    rates = np.asarray(rates_deg_s, float)
+    ref = flat_reference(params, Hover(position=tuple(float(v) for v in position), duration=1.0))
+    tab = ref.table([0.5])
+    p = tab["r"][0][X.xQ]  # the vehicle where the reference holds it, the payload hanging from it
+    length = params.l if mode == 1 else slack_length * params.l
+    xs = []
+    for a in np.deg2rad(angles):
+        for w in np.deg2rad(rates):
+            xi = np.array([math.sin(a), 0.0, -math.cos(a)])
+            dxi = w * np.array([math.cos(a), 0.0, math.sin(a)])
+            xs.append(make_state(params, x_Q=p, x_L=p + length * xi, v_L=length * dxi))
+    m = decay_margin(np.array(xs), tab["r"][0], tab["r_dot"][0], float(mode), params=params, gains=gains,
+                     gamma=gamma, eps=eps)
+    shape = (len(angles), len(rates))
+    return SwingGrid(angles, rates, m.margin.reshape(shape), m.V.reshape(shape), mode, float(gamma))
+
+
+def guaranteed_level(margins: DecayMargin) -> float:
+    """The largest c such that every sampled state with V < c has the decay condition achievable:
+    the least V among the states where it is not (inf when it is achievable at all of them). A
+    sampled estimate of the region where exponential stability can be guaranteed, not a proof:
+    a state between the samples may still fail."""
+    bad = ~margins.achievable
+    return float(margins.V[bad].min()) if bad.any() else math.inf
