@@ -319,14 +319,14 @@ def clf_functions(params: SystemParams = SystemParams(), gains: ClfGains = ClfGa
 @functools.lru_cache(maxsize=32)
 def decay_condition(params: SystemParams = SystemParams(), gains: ClfGains = ClfGains(), gamma: float = 1.0,
                     eps: float = 0.0) -> ca.Function:
-    """``(x, r, r_dot, s) -> (a, b)`` with
+    """``(x, r, r_dot, s) -> (a, b)`` with::
 
         V-dot(x, u) + gamma |z|^2_W = a + b . u   for every input u = (f, tau),
 
     the left side of the paper's CLF constraint (eq. inequality_constraint_clf, (11d)) as the MPC
     forms it (V-dot the Lie derivative through the hybrid model and the reference's motion,
     ``eps`` the norm smoothing of z, W of :func:`bound_matrices`). It is affine in u because the
-    model is control-affine (eq. hybrid_dynamics_control_affine, (10)) and |z|^2_W does not
+    model is control-affine (eq. hybrid_dynamics_control_affine, (10)) and ``|z|^2_W`` does not
     depend on u: a is its value at u = 0, b its gradient in u."""
     if not (isinstance(gamma, (int, float)) and 0 < gamma <= 1):
         raise ValueError(f"gamma must lie in (0, 1], got {gamma!r}")
@@ -344,25 +344,25 @@ def decay_condition(params: SystemParams = SystemParams(), gains: ClfGains = Clf
 class DecayMargin:
     """The decay condition's exact margin at K states (:func:`decay_margin`)."""
 
-    #: min over admissible inputs of V-dot + gamma |z|^2_W, per state; <= 0: the condition can hold
+    #: min over admissible inputs of ``V-dot + gamma |z|^2_W``, per state; <= 0: the condition can hold
     margin: np.ndarray
     #: the rotor thrusts [N] (K, 4) that reach it (a vertex of the rotor box)
     thrusts: np.ndarray
     #: V at each state
     V: np.ndarray
-    #: gamma |z|^2_W at each state: the decay demanded
+    #: ``gamma |z|^2_W`` at each state: the decay demanded
     demanded: np.ndarray
 
     @property
     def achievable(self) -> np.ndarray:
-        """Per state: some admissible input satisfies V-dot <= -gamma |z|^2_W."""
+        """Per state: some admissible input satisfies ``V-dot <= -gamma |z|^2_W``."""
         return self.margin <= 0.0
 
 
 def decay_margin(x, r, r_dot, s, *, params: SystemParams = SystemParams(), gains: ClfGains = ClfGains(),
                  gamma: float = 1.0, eps: float = 0.0, limits: RotorLimits = RotorLimits()) -> DecayMargin:
     """``min`` over rotor thrusts T in ``[thrust_min, thrust_max]^4`` of
-    V-dot(x, M T) + gamma |z|^2_W at each of K states (x (K, 22), r and r_dot (K, 19), s (K,) or
+    ``V-dot(x, M T) + gamma |z|^2_W`` at each of K states (x (K, 22), r and r_dot (K, 19), s (K,) or
     one mode), with M the rotor mixer (u = M T).
 
     The minimand is affine in T (:func:`decay_condition`), so this linear programme over a box

@@ -3,7 +3,7 @@
 swing states, and the largest sampled sublevel set of V inside which it holds everywhere.
 
 The paper's CLF constraint (eq. inequality_constraint_clf, (11d)) asks for
-V-dot <= -gamma |z|^2_W at every step. Whether *some* admissible input meets it at a state is a
+``V-dot <= -gamma |z|^2_W`` at every step. Whether *some* admissible input meets it at a state is a
 property of the state, the gains and the rotor limits, not of the optimiser; these maps separate
 "the condition cannot hold here" from "the controller does not make it hold".
 """
