@@ -23,7 +23,7 @@ from eshpc.estimation.detector import ModeDetector
 from eshpc.estimation.ekf import PayloadEKF
 from eshpc.estimation.sensors import Sensors
 from eshpc.estimation.ukf import QuadrotorUKF
-from eshpc.model.so3 import quat_to_rot_np
+from eshpc.model.dynamics import camera_frame_expr
 from eshpc.params import SystemParams
 from eshpc.state import NX, X
 
@@ -47,8 +47,7 @@ def _estimate_function(params: SystemParams) -> ca.Function:
     pQ, vQ = xu[0:3], xu[3:6]
     xi, xd = xe[0:3], xe[3:6]
     xL = pQ + l * xi
-    R_QC = ca.DM(quat_to_rot_np(params.camera_quaternion))
-    xLC = ca.mtimes(R_QC.T, ca.mtimes(R.T, xL - pQ) - ca.DM(np.asarray(params.camera_position, float)))
+    xLC = camera_frame_expr(params, R, xL - pQ)
     lxi = l * xi
     x_hat = ca.SX.zeros(NX)
     x_hat[X.xL.start:X.xL.stop] = xL

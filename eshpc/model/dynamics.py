@@ -33,6 +33,7 @@ __all__ = [
     "dynamics_expr",
     "tension_expr",
     "camera_position_expr",
+    "camera_frame_expr",
     "hybrid_dynamics",
     "cable_tension",
     "control_affine",
@@ -86,9 +87,15 @@ def tension_expr(params: SystemParams, x: ca.SX | ca.MX, u: ca.SX | ca.MX, F_L: 
 
 def camera_position_expr(params: SystemParams, x: ca.SX | ca.MX) -> ca.SX | ca.MX:
     """x_L^C = R(q_CW) (x_L - x_Q) - R(q_CQ) x^Q_C  (paper eq. loadpos_in_cam_fram)."""
-    R = quat_to_rot(x[X.q])
+    return camera_frame_expr(params, quat_to_rot(x[X.q]), x[X.xL] - x[X.xQ])
+
+
+def camera_frame_expr(params: SystemParams, R, d):
+    """The camera-frame position of a point ``d`` from the quadrotor (world frame) with the
+    vehicle's attitude ``R``: R_QC^T (R^T d - x^Q_C), the body of eq. loadpos_in_cam_fram ((8)),
+    for callers that hold R already (the estimator's kernel)."""
     R_QC = quat_to_rot(ca.DM(params.camera_quaternion))
-    return ca.mtimes(R_QC.T, ca.mtimes(R.T, x[X.xL] - x[X.xQ]) - ca.DM(params.camera_position))
+    return ca.mtimes(R_QC.T, ca.mtimes(R.T, d) - ca.DM(params.camera_position))
 
 
 def _camera_velocity(params: SystemParams, x, R):
