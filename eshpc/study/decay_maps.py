@@ -84,29 +84,43 @@ class SwingGrid:
 
 def swing_grid(angles_deg: Sequence[float], rates_deg_s: Sequence[float], *, gains: ClfGains = MpcConfig().gains,
                gamma: float = 1.0, mode: int = 1, slack_length: float = 0.8, eps: float = MpcConfig().eps_norm,
-               params: SystemParams = SystemParams(), position: Sequence[float] = (0.0, 0.0, 1.0)) -> SwingGrid:
-    """:class:`SwingGrid` against the hover reference that holds the payload at ``position``: the
-    vehicle level and at rest where the reference puts it, the payload at each angle and rate. In
-    ``mode`` 1 (taut) the payload is a cable length from the vehicle; in mode 0 (slack) at
-    ``slack_length`` of it."""
+               params: SystemParams = SystemParams(), position: Sequence[float] = (0.0, 0.0, 1.0),
+               reference: FlatReference | None = None, t: float = 0.5) -> SwingGrid:
+    """:class:`SwingGrid` about a reference at time ``t``: the hover reference that holds the
+    payload at ``position`` by default, or ``reference``. The vehicle is where the reference puts
+    it (position, velocity, attitude, rates); the payload's cable is turned by each angle from the
+    reference's cable direction, towards world +x (the push's direction; towards +y if the cable
+    is along x), and turns at each rate on top of the reference's own cable motion. In ``mode`` 1
+    (taut) the payload is a cable length from the vehicle; in mode 0 (slack) at ``slack_length``
+    of it."""
     if mode not in (0, 1):
         raise ValueError(f"mode must be 1 (taut) or 0 (slack), got {mode!r}")
     if not 0 < slack_length < 1:
         raise ValueError(f"slack_length must lie in (0, 1) (a share of the cable length), got {slack_length!r}")
     angles = np.asarray(angles_deg, float)
     rates = np.asarray(rates_deg_s, float)
-    ref = flat_reference(params, Hover(position=tuple(float(v) for v in position), duration=1.0))
-    tab = ref.table([0.5])
-    p = tab["r"][0][X.xQ]  # the vehicle where the reference holds it, the payload hanging from it
+    ref = reference if reference is not None else flat_reference(
+        params, Hover(position=tuple(float(v) for v in position), duration=1.0))
+    tab = ref.table([float(t)])
+    r, rd = tab["r"][0], tab["r_dot"][0]
+    x_Q, v_Q = r[X.xQ], r[X.vQ]
+    xi_d = (r[X.xL] - x_Q) / params.l
+    dxi_d = (r[X.vL] - v_Q) / params.l
+    toward = np.array([1.0, 0.0, 0.0]) if abs(xi_d[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e_perp = toward - toward.dot(xi_d) * xi_d
+    e_perp /= np.linalg.norm(e_perp)
     length = params.l if mode == 1 else slack_length * params.l
     xs = []
     for a in np.deg2rad(angles):
+        xi = math.cos(a) * xi_d + math.sin(a) * e_perp
+        tangent = -math.sin(a) * xi_d + math.cos(a) * e_perp
         for w in np.deg2rad(rates):
-            xi = np.array([math.sin(a), 0.0, -math.cos(a)])
-            dxi = w * np.array([math.cos(a), 0.0, math.sin(a)])
-            xs.append(make_state(params, x_Q=p, x_L=p + length * xi, v_L=length * dxi))
-    m = decay_margin(np.array(xs), tab["r"][0], tab["r_dot"][0], float(mode), params=params, gains=gains,
-                     gamma=gamma, eps=eps)
+            v_rel = length * (dxi_d + w * tangent)
+            if mode == 1:  # taut: the cable's length does not change
+                v_rel = v_rel - v_rel.dot(xi) * xi
+            xs.append(make_state(params, x_Q=x_Q, v_Q=v_Q, x_L=x_Q + length * xi, v_L=v_Q + v_rel, q=r[X.q],
+                                 omega=r[X.omega]))
+    m = decay_margin(np.array(xs), r, rd, float(mode), params=params, gains=gains, gamma=gamma, eps=eps)
     shape = (len(angles), len(rates))
     return SwingGrid(angles, rates, m.margin.reshape(shape), m.V.reshape(shape), mode, float(gamma))
 

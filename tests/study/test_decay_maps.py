@@ -39,3 +39,14 @@ def test_the_swing_grid_is_zero_on_the_reference_and_refuses_bad_settings():
         swing_grid([0.0], [0.0], mode=2)
     with pytest.raises(ValueError, match="slack_length"):
         swing_grid([0.0], [0.0], mode=0, slack_length=1.2)
+
+
+def test_the_grid_about_a_moving_reference_starts_on_it():
+    from eshpc.params import SystemParams
+    from eshpc.reference.flatness import flat_reference
+    from eshpc.reference.trajectories import Lissajous
+
+    ref = flat_reference(SystemParams(), Lissajous(peak_speed=2.4, duration=10.0))
+    g = swing_grid([0.0, 25.0], [0.0, -80.0], gamma=1.0, reference=ref, t=4.0)
+    assert abs(g.margin[0, 0]) < 1e-9 and g.V[0, 0] < 1e-20  # the reference itself: nothing demanded
+    assert (g.V[1] > 0).all() and g.V[0, 1] > 0
