@@ -66,13 +66,15 @@ def plot_flight(record: Record, params: SystemParams, title: str = "") -> Figure
 
 def save_figure(fig: Figure, name: str, directory: Path | str | None = None) -> Path:
     """Save ``fig`` as PNG and SVG under ``figures/`` (the figures of record), both or neither
-    (written to temporary files and renamed into place)."""
+    (written to temporary files and renamed into place). The figure's layout is frozen first
+    (:func:`_freeze_layout`), so that the files are the same in every process."""
     from pathlib import Path
 
     root = Path(directory) if directory is not None else Path(__file__).resolve().parents[2] / "figures"
     root.mkdir(parents=True, exist_ok=True)
     import matplotlib
 
+    _freeze_layout(fig)  # the same bits in every process (its layout engine is then off)
     with matplotlib.rc_context({"svg.hashsalt": "eshpc"}):  # stable element ids: same figure, same file
         atomic_files({root / f"{name}.png": lambda fh: fig.savefig(fh, format="png", dpi=150, metadata={"Software": None}),
                       root / f"{name}.svg": lambda fh: fh.write(_svg_bytes(fig))},
@@ -97,3 +99,18 @@ def _svg_bytes(fig: Figure) -> bytes:
         ids.setdefault(old, f"clip{len(ids)}")
     text = re.sub(r'(?<=id=")p[0-9a-f]+(?=")|(?<=url\(#)p[0-9a-f]+(?=\))', lambda m: ids.get(m.group(0), m.group(0)), text)
     return text.encode("utf-8")
+
+
+def _freeze_layout(fig: Figure) -> None:
+    """Run the figure's layout engine once, round every axes' position to 1e-9 of the figure and
+    switch the engine off. Constrained layout sums its constraints in an order that depends on
+    object addresses, so the same figure is placed differently in the last bits from one process
+    to the next, and a coordinate printed to 6 decimals then flips now and then; rounded
+    positions give every later coordinate the same bits."""
+    if fig.get_layout_engine() is None:
+        return
+    fig.draw_without_rendering()
+    for ax in fig.get_axes():
+        box = ax.get_position(original=False)
+        ax.set_position([round(v, 9) for v in (box.x0, box.y0, box.width, box.height)], which="both")
+    fig.set_layout_engine("none")
