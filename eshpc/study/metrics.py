@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from eshpc.reference.flatness import FlatReference
@@ -12,7 +14,8 @@ from eshpc.control.perception import PerceptionBarrier, barrier_functions, defau
 from eshpc.sim.record import Record
 from eshpc.state import X
 
-__all__ = ["clf_series", "cbf_series", "payload_rmse", "payload_estimate_error", "flight_summary"]
+__all__ = ["clf_series", "cbf_series", "payload_rmse", "payload_estimate_error", "flight_summary", "OUTCOMES",
+           "classify", "FAILED_OUTCOMES"]
 
 
 def clf_series(record: Record, reference: FlatReference, params: SystemParams | None = None,
@@ -132,3 +135,25 @@ def flight_summary(record: Record, reference: FlatReference, params: SystemParam
             v = np.asarray(record.controller.get(f"est_{key}", []), float)
             out[f"estimator_{key}"] = int(np.nanmax(v)) if v.size and np.isfinite(v).any() else 0
     return out
+
+
+#: the outcome classes of a flight (limit map, Table I), in order of severity (rules in :func:`classify`)
+OUTCOMES = ("ok", "left view", "diverged", "crashed")
+#: the classes that count as a failed flight
+FAILED_OUTCOMES = ("diverged", "crashed")
+
+
+def classify(r: dict) -> str:
+    """The outcome class of a flight's summary (:func:`flight_summary`, with ``error`` when it
+    could not be flown): ``crashed``: it could not be flown, the plant diverged, or the quadrotor
+    fell below 0.3 m (the plant has no ground; 1.2 m under the hover reference, with the payload
+    a cable length below it); ``diverged``: the payload ends more than 0.5 m off its reference;
+    ``left view``: h < 0 at some time; ``ok`` otherwise. A flight *fails* when it is crashed or
+    diverged: one rule for every study."""
+    if r.get("error") or r.get("diverged") or r.get("min_quad_height_m", 1.0) < 0.3:
+        return "crashed"
+    if not (r.get("final_error_m", math.inf) < 0.5):
+        return "diverged"
+    if r.get("violation"):
+        return "left view"
+    return "ok"

@@ -30,7 +30,7 @@ from eshpc.runmode import fast_or_full
 from eshpc.sim.disturbances import StepForce, StepMoment
 from eshpc.state import X
 from eshpc.study.flights import compile_controllers, fly
-from eshpc.study.metrics import flight_summary, payload_rmse
+from eshpc.study.metrics import OUTCOMES, classify, flight_summary, payload_rmse
 from eshpc.study.parallel import map_flights
 from eshpc.study.sweep import FlightPlan, Sweep, run_sweep
 from eshpc.study.trial_store import trial_key
@@ -43,7 +43,7 @@ if TYPE_CHECKING:
     from eshpc.study.trial_store import TrialStore
     from collections.abc import Iterable, Sequence
 
-__all__ = ["FAULTS", "fault_flights", "OUTCOMES", "limit_map", "classify", "long_flight", "long_flights", "run_specs", "RobustnessSweep", "ROBUSTNESS",
+__all__ = ["FAULTS", "fault_flights", "limit_map", "long_flight", "long_flights", "run_specs", "RobustnessSweep", "ROBUSTNESS",
            "detector_chatter"]
 
 #: name -> (sensor configuration, estimator options, solver fault) of each injected fault; the
@@ -121,23 +121,6 @@ class RobustnessSweep(Sweep):
 
 #: the one robustness adapter
 ROBUSTNESS = RobustnessSweep()
-
-
-#: the outcome classes of a limit-map flight, in order of severity (rules in :func:`classify`)
-OUTCOMES = ("ok", "left view", "diverged", "crashed")
-
-
-def classify(r: dict) -> str:
-    """``crashed``: the plant diverged or the quadrotor fell below 0.3 m (1.2 m under the
-    reference); ``diverged``: the payload ends more than 0.5 m off its reference;
-    ``left view``: h < 0 at some time; ``ok`` otherwise."""
-    if r.get("error") or r.get("diverged") or r.get("min_quad_height_m", 1.0) < 0.3:
-        return "crashed"
-    if not (r.get("final_error_m", math.inf) < 0.5):
-        return "diverged"
-    if r.get("violation"):
-        return "left view"
-    return "ok"
 
 
 def run_specs(specs: Iterable[dict], jobs: int = 1, progress: bool = False,

@@ -19,7 +19,8 @@ from eshpc.state import X
 from eshpc.control.perception import safe_ellipse_pixels
 from eshpc.study.experiments import swing_angle_deg
 from eshpc.study.metrics import payload_estimate_error
-from eshpc.study.robustness import FAULTS, OUTCOMES
+from eshpc.study.metrics import OUTCOMES
+from eshpc.study.robustness import FAULTS
 from eshpc.study.table1 import PAPER_TABLE1, SCENARIOS
 
 if TYPE_CHECKING:

@@ -60,7 +60,7 @@ def test_injected_solver_failures_and_nans_are_survived_and_counted():
 
 
 def test_outcomes_are_classified_by_their_stated_rules():
-    from eshpc.study.robustness import classify
+    from eshpc.study.metrics import classify
 
     assert classify({"final_error_m": 0.1, "violation": False, "min_quad_height_m": 1.4}) == "ok"
     assert classify({"final_error_m": 0.1, "violation": True, "min_quad_height_m": 1.4}) == "left view"

@@ -27,13 +27,17 @@ def test_aggregate_against_hand_computed_numbers(tmp_path):
     res = []
     for ctrl, vals, viol in (("es-hpc-mpc", [0.05, 0.07], [False, False]), ("baseline", [0.1, 0.14], [True, False])):
         for i, (v, h) in enumerate(zip(vals, viol)):
-            res.append({"scenario": "force", "controller": ctrl, "index": i, "payload_rmse_m": v, "violation": h})
+            res.append({"scenario": "force", "controller": ctrl, "index": i, "payload_rmse_m": v, "violation": h,
+                        "final_error_m": 0.8 if v > 0.12 else 0.1, "min_quad_height_m": 1.4})
     res.append({"scenario": "force", "controller": "baseline", "index": 2, "payload_rmse_m": math.nan,
                 "violation": None, "error": "RuntimeError: boom"})
     rows = {r["controller"]: r for r in aggregate(res)}
     es, bl = rows["es-hpc-mpc"], rows["baseline"]
     assert es["rmse_mean_m"] == pytest.approx(0.06) and es["rmse_std_m"] == pytest.approx(0.0141421356)
     assert bl["failed"] == 1 and bl["violation_rate"] == pytest.approx(0.5)
+    # outcome classes by classify's rules: the error is crashed, the 0.14 m flight ends 0.8 m off
+    assert bl["outcomes"] == {"ok": 0, "left view": 1, "diverged": 1, "crashed": 1} and bl["failed_flights"] == 2
+    assert es["outcomes"]["ok"] == 2 and es["failed_flights"] == 0
     assert es["reduction_pct"] == pytest.approx(50.0)
     assert es["paper_reduction_pct"] == PAPER_TABLE1["force"]["reduction"]
     paths = write_results(res, list(rows.values()), tmp_path, {"trials": 2})

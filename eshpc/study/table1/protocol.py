@@ -19,7 +19,7 @@ import numpy as np
 
 from eshpc.sim.disturbances import PAPER_PUSH_DURATION_S, StepForce
 from eshpc.study.flights import DISTURBANCE_ARGS, compile_controllers
-from eshpc.study.metrics import flight_summary
+from eshpc.study.metrics import classify, flight_summary
 from eshpc.study.scenarios import BRANCHING_SCENARIOS, SCENARIOS, TABLE1_PUSH_START_S, Trial, scenario_fly_kwargs
 from eshpc.study.sweep import FlightPlan, Sweep, fly_item, run_sweep
 from eshpc.study.table1.report import aggregate
@@ -123,6 +123,7 @@ class Table1Sweep(Sweep):
             out = {"payload_rmse_m": math.nan, "min_h": math.nan, "violation": None,
                    "error": f"{type(exc).__name__}: {exc}"}
         out.update(asdict(trial))
+        out["outcome"] = classify(out)
         out["wall_s"] = wall_s
         return out
 
@@ -130,6 +131,7 @@ class Table1Sweep(Sweep):
         out = {"payload_rmse_m": math.nan, "min_h": math.nan, "violation": None,
                "error": f"WorkerError: {type(exc).__name__}: {exc}"}
         out.update(asdict(trial))
+        out["outcome"] = classify(out)
         out["wall_s"] = math.nan
         return out
 

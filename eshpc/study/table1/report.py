@@ -16,6 +16,7 @@ import numpy as np
 
 from eshpc.atomic import atomic_files
 from eshpc.sim.provenance import environment_info
+from eshpc.study.metrics import FAILED_OUTCOMES, OUTCOMES, classify
 from eshpc.study.scenarios import SCENARIOS
 from eshpc.study.statistics import mean_interval, reduction_interval, wilson_interval
 
@@ -50,8 +51,11 @@ def aggregate(results: list[dict]) -> list[dict]:
             v = np.array([r.get(key, math.nan) for r in rs], float)
             return float(np.nanmean(v)) if np.isfinite(v).any() else math.nan
 
+        outcomes = [r.get("outcome") or classify(r) for r in rs]
         rows.append({"scenario": scen, "controller": ctrl, "variant": variant, "trials": len(rs),
                      "failed": int((~ok).sum()),
+                     "outcomes": {o: outcomes.count(o) for o in OUTCOMES},
+                     "failed_flights": sum(outcomes.count(o) for o in FAILED_OUTCOMES),
                      "rmse_after_ramp_m": mean_of("rmse_after_ramp_m"),
                      "min_h": _nanmin([r.get("min_h", math.nan) for r in rs]),
                      "clf_active_share": mean_of("clf_active_share"), "cbf_active_share": mean_of("cbf_active_share"),
