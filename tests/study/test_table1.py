@@ -263,3 +263,27 @@ def _limit_specs(robustness, kw):
     finally:
         robustness.run_specs = real
     return captured
+
+
+def test_the_verdict_rules_use_the_intervals():
+    """Tracking: the paper's reduction inside the 95 % interval widened by the tolerance is
+    reproduced; an interval across 0 is inconclusive; the sign alone is partly. Violations: a
+    claimed 0 % against any measured violation is not reproduced."""
+    from eshpc.study.table1.report import TRACKING_TOLERANCE_PTS as tol
+    from eshpc.study.table1.report import _tracking_verdict, verdicts
+
+    paper = 56.7
+    assert _tracking_verdict(40.0, paper, [30.0, paper - tol + 0.1]) == "reproduced"
+    assert _tracking_verdict(40.0, paper, [30.0, paper - tol - 0.1]).startswith("partly")
+    assert _tracking_verdict(10.0, paper, [-5.0, 30.0]).startswith("inconclusive")
+    assert _tracking_verdict(-20.0, paper, [-30.0, -10.0]) == "not reproduced"
+    assert _tracking_verdict(paper - 1.0, paper, None) == "reproduced"  # no interval: within the tolerance
+    rows = [{"scenario": s, "controller": c, "variant": "default", "reduction_pct": 50.0,
+             "reduction_ci95": [45.0, 60.0], "violation_rate": rate, "violation_ci95": ci}
+            for s in ("ideal", "mass", "force", "moment")
+            for c, rate, ci in (("es-hpc-mpc", 1.0 if s == "force" else 0.0, [0.6, 1.0] if s == "force" else [0.0, 0.4]),
+                                ("baseline", 1.0, [0.6, 1.0]))]
+    v = {x["claim"]: x["verdict"] for x in verdicts(rows)}
+    assert v["ES-HPC-MPC keeps the payload in view in every trial (0 % violations everywhere)"] == "not reproduced"
+    assert v["0.6 N force: the baseline loses the payload from view, ES-HPC-MPC does not"] == "not reproduced"
+    assert v["0.04 N m moment: the baseline loses the payload from view, ES-HPC-MPC does not"].startswith("partly")

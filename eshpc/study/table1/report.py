@@ -23,7 +23,8 @@ from eshpc.study.statistics import mean_interval, reduction_interval, wilson_int
 if TYPE_CHECKING:
     from collections.abc import Iterable, Sequence
 
-__all__ = ["PAPER_TABLE1", "aggregate", "table1_markdown", "write_results", "load_results", "load_rows", "verdicts"]
+__all__ = ["PAPER_TABLE1", "aggregate", "table1_markdown", "write_results", "load_results", "load_rows", "verdicts",
+           "TRACKING_TOLERANCE_PTS"]
 
 #: the paper's Table I: (ES-HPC-MPC mean, std, baseline mean, std, reduction %, violations ES, baseline)
 PAPER_TABLE1 = {
@@ -148,23 +149,36 @@ def load_rows(path: Path | str) -> list[dict]:
     return load_results(path)["rows"]
 
 
+#: how far outside this reproduction's 95 % interval the paper's error reduction may lie and still
+#: count as reproduced [percentage points]: the paper's own numbers are means of unstated trials
+TRACKING_TOLERANCE_PTS = 5.0
+
+
 def _tracking_verdict(ours: float, paper: float, ci: Sequence[float] | None = None) -> str:
     if not np.isfinite(ours):
         return "not measured"
-    if ci is not None and len(ci) == 2 and np.all(np.isfinite(ci)) and ci[0] <= 0 <= ci[1]:
+    has_ci = ci is not None and len(ci) == 2 and bool(np.all(np.isfinite(ci)))
+    if has_ci and ci[0] <= 0 <= ci[1]:
         return "inconclusive (the 95 % interval spans 0)"
-    if np.sign(ours) != np.sign(paper):
-        return "not reproduced"
-    return "reproduced" if abs(ours - paper) <= 15.0 else "partly (same sign, different size)"
+    tol = TRACKING_TOLERANCE_PTS
+    inside = (ci[0] - tol <= paper <= ci[1] + tol) if has_ci else abs(ours - paper) <= tol
+    if inside:
+        return "reproduced"
+    if np.sign(ours) == np.sign(paper):
+        return "partly (same sign; the paper's number outside the interval)"
+    return "not reproduced"
 
 
 def verdicts(rows: Iterable[dict], variant: str = "default") -> list[dict]:
     """The claims of Section VI-B, each with the paper's number, this reproduction's and a
-    verdict by a fixed rule: a tracking claim is *inconclusive* when the paired bootstrap 95 %
-    interval of the error reduction spans 0; otherwise *reproduced* when the reduction has the
-    paper's sign and lies within 15 percentage points of it, *partly* with the sign only, *not
-    reproduced* with the opposite sign. Perception claims compare violation rates. ``variant``
-    selects the rows (the settings of record, or e.g. ``tuned``)."""
+    verdict by a fixed rule. A tracking claim is *inconclusive* when the paired bootstrap 95 %
+    interval of the error reduction spans 0; otherwise *reproduced* when the paper's reduction lies
+    inside that interval or within :data:`TRACKING_TOLERANCE_PTS` of it, *partly* when only the
+    sign agrees, *not reproduced* with the opposite sign. A violation claim is *reproduced* when
+    the paper's rate lies in the Wilson 95 % interval of the measured one (for a rate of 0 %: no
+    trial violated); the claim that only the baseline loses the payload is *partly* reproduced
+    when the baseline violates more often, else *not reproduced*. ``variant`` selects the rows
+    (the settings of record, or e.g. ``tuned``)."""
     by = {(r["scenario"], r["controller"]): r for r in rows if r.get("variant", "default") == variant}
     names = {"ideal": "ideal model", "mass": "payload mass +50 %", "force": "0.6 N force", "moment": "0.04 N m moment"}
     out = []
@@ -182,20 +196,23 @@ def verdicts(rows: Iterable[dict], variant: str = "default") -> list[dict]:
                     "verdict": _tracking_verdict(ours, paper, ci)})
     es_rates = {s: by[(s, "es-hpc-mpc")]["violation_rate"] for s in SCENARIOS if (s, "es-hpc-mpc") in by}
     bl_rates = {s: by[(s, "baseline")]["violation_rate"] for s in SCENARIOS if (s, "baseline") in by}
+    def covers(row: dict, rate: float) -> bool:  # the paper's rate inside the row's Wilson interval
+        lo, hi = row.get("violation_ci95") or (math.nan, math.nan)
+        return bool(np.isfinite(lo) and lo <= rate <= hi) if rate > 0 else row["violation_rate"] == 0
+
     if es_rates:
-        zero = all(v == 0 for v in es_rates.values())
-        fewer = all(es_rates[s] <= bl_rates.get(s, 1.0) for s in es_rates)
+        zero = all(covers(by[(s, "es-hpc-mpc")], 0.0) for s in es_rates)
         out.append({"claim": "ES-HPC-MPC keeps the payload in view in every trial (0 % violations everywhere)",
                     "paper": "0 % in all four", "this reproduction": ", ".join(f"{s} {100 * v:.0f} %" for s, v in es_rates.items()),
-                    "verdict": "reproduced" if zero else ("partly (nowhere more violations than the baseline)" if fewer
-                                                          else "not reproduced")})
+                    "verdict": "reproduced" if zero else "not reproduced"})
     for s in ("force", "moment"):
         if s in bl_rates and s in es_rates:
             paper_b = PAPER_TABLE1[s]["baseline"][2]
             worse = bl_rates[s] > es_rates[s]
+            both = covers(by[(s, "baseline")], paper_b) and covers(by[(s, "es-hpc-mpc")], 0.0)
             out.append({"claim": f"{names[s]}: the baseline loses the payload from view, ES-HPC-MPC does not",
                         "paper": f"baseline {100 * paper_b:.0f} %, ES-HPC-MPC 0 %",
                         "this reproduction": f"baseline {100 * bl_rates[s]:.0f} %, ES-HPC-MPC {100 * es_rates[s]:.0f} %",
-                        "verdict": ("reproduced" if worse and es_rates[s] == 0 else
+                        "verdict": ("reproduced" if both else
                                     "partly (the baseline violates more)" if worse else "not reproduced")})
     return out
