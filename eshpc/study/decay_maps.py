@@ -67,8 +67,8 @@ def phase_shares(record: Record, margins: DecayMargin, push: tuple[float, float]
 
 @dataclass(frozen=True)
 class SwingGrid:
-    """The margin over a grid of swing states at hover: cable angle (rows) x angular rate
-    (columns) in the x-z plane, the vehicle level at the hover point and at rest."""
+    """The margin over a grid of swing states about a reference (:func:`swing_grid`): cable angle
+    [deg] from the reference's cable direction (rows) x its rate [deg/s] (columns)."""
 
     angles_deg: np.ndarray
     rates_deg_s: np.ndarray

@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from eshpc.estimation.detector import ModeDetector
 from eshpc.estimation.sensors import SensorConfig
 from eshpc.params import SystemParams
 from eshpc.reference.flatness import flat_reference
@@ -35,7 +36,6 @@ from eshpc.study.parallel import map_flights
 from eshpc.study.sweep import FlightPlan, Sweep, run_sweep
 from eshpc.study.trial_store import trial_key
 from eshpc.validate import jobs as check_jobs
-from eshpc.estimation.detector import ModeDetector
 
 if TYPE_CHECKING:
     from concurrent.futures import Executor
@@ -98,13 +98,6 @@ class RobustnessSweep(Sweep):
             out.update({"payload_rmse_m": math.nan, "error": f"{type(exc).__name__}: {exc}", "diverged": True})
         out["outcome"] = classify(out)
         out["wall_s"] = wall_s
-        return out
-
-    def failed(self, spec: dict, exc: BaseException) -> dict:
-        out = {k: v for k, v in spec.items() if k not in _INPUT_ONLY_KEYS}
-        out.update({"payload_rmse_m": math.nan, "error": f"WorkerError: {type(exc).__name__}: {exc}", "diverged": True})
-        out["outcome"] = classify(out)
-        out["wall_s"] = math.nan
         return out
 
     def branch_key(self, spec: dict, index: int):

@@ -23,6 +23,7 @@ methods; everything else lives here once:
 from __future__ import annotations
 
 import functools
+import math
 import time
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -37,7 +38,7 @@ if TYPE_CHECKING:
 
     from eshpc.study.trial_store import TrialStore
 
-__all__ = ["FlightPlan", "Sweep", "fly_item", "fly_group", "branch_groups", "run_sweep"]
+__all__ = ["FlightPlan", "Sweep", "WorkerError", "fly_item", "fly_group", "branch_groups", "run_sweep"]
 
 
 @dataclass(frozen=True)
@@ -65,6 +66,10 @@ class FlightPlan:
             return False
 
 
+class WorkerError(RuntimeError):
+    """A worker that failed twice on an item (it died, or raised outside the flight)."""
+
+
 class Sweep:
     """A study's adapter (subclass it at module level: the runner pickles it for the workers)."""
 
@@ -81,8 +86,9 @@ class Sweep:
         raise NotImplementedError
 
     def failed(self, item, exc: BaseException) -> dict:
-        """The result of an item whose worker failed twice (a result, so the sweep goes on)."""
-        raise NotImplementedError
+        """The result of an item whose worker failed twice (a result, so the sweep goes on): by
+        default :meth:`result` of a :class:`WorkerError` naming ``exc``, with no wall time."""
+        return self.result(item, WorkerError(f"{type(exc).__name__}: {exc}"), None, math.nan)
 
     def branch_key(self, item, index: int) -> Hashable | None:
         """Items with the same key (not None) are one flight until their disturbances start;

@@ -331,11 +331,6 @@ class TuningSweep(Sweep):
         out["wall_s"] = wall_s
         return out
 
-    def failed(self, flight: TuningFlight, exc: BaseException) -> dict:
-        out = _failure(flight, f"WorkerError: {type(exc).__name__}: {exc}")
-        out["wall_s"] = math.nan
-        return out
-
     def branch_key(self, f: TuningFlight, index: int):
         if f.scenario not in BRANCHING_SCENARIOS:
             return None

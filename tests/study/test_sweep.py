@@ -104,3 +104,11 @@ def test_results_keep_the_order_of_the_items():
 def test_an_adapter_without_its_methods_says_so():
     with pytest.raises(NotImplementedError):
         Sweep().plan(("a", None, 1.0))
+
+
+def test_the_default_failed_is_the_result_of_a_worker_error():
+    class NoFailed(Pushes):
+        failed = Sweep.failed
+
+    r = NoFailed().failed(("a", None, 1.0), OSError("worker died"))
+    assert r == {"item": ["a", None, 1.0], "error": "WorkerError: OSError: worker died", "planned": False}

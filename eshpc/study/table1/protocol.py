@@ -127,14 +127,6 @@ class Table1Sweep(Sweep):
         out["wall_s"] = wall_s
         return out
 
-    def failed(self, trial: Trial, exc: BaseException) -> dict:
-        out = {"payload_rmse_m": math.nan, "min_h": math.nan, "violation": None,
-               "error": f"WorkerError: {type(exc).__name__}: {exc}"}
-        out.update(asdict(trial))
-        out["outcome"] = classify(out)
-        out["wall_s"] = math.nan
-        return out
-
     def branch_key(self, t: Trial, index: int):
         if t.scenario not in BRANCHING_SCENARIOS:
             return None
