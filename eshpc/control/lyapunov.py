@@ -37,7 +37,8 @@ from eshpc.state import NR, NU, NX, X
 from eshpc.validate import positive_fields
 
 __all__ = ["ClfGains", "LoopBandwidths", "derive_gains", "matched_gains", "clf_gains_for", "bound_matrices", "paper_bound_matrices", "check_gains",
-           "clf_expressions", "clf_functions", "PSI_MAX", "decay_condition", "DecayMargin", "decay_margin"]
+           "clf_expressions", "clf_functions", "PSI_MAX", "decay_condition", "DecayMargin", "decay_margin",
+           "box_minimum"]
 
 #: largest Psi on which the rotational upper bound ``Psi <= 2 |e_R|^2`` holds (120 deg of error)
 PSI_MAX = 1.5
@@ -359,6 +360,15 @@ class DecayMargin:
         return self.margin <= 0.0
 
 
+def box_minimum(a: np.ndarray, b: np.ndarray, limits: RotorLimits) -> tuple[np.ndarray, np.ndarray]:
+    """``(min over T in [thrust_min, thrust_max]^4 of a + b . (M T), the minimising T)`` for K rows
+    of a (K,) and b (K, 4), M the rotor mixer (u = M T): a linear programme over a box, which
+    separates; each rotor sits at the bound its coefficient ``(b^T M)_i`` points away from."""
+    c = b @ limits.mixer  # the coefficient of each rotor thrust
+    thrusts = np.where(c > 0, limits.thrust_min, limits.thrust_max)
+    return a + np.sum(c * thrusts, axis=1), thrusts
+
+
 def decay_margin(x, r, r_dot, s, *, params: SystemParams = SystemParams(), gains: ClfGains = ClfGains(),
                  gamma: float = 1.0, eps: float = 0.0, limits: RotorLimits = RotorLimits()) -> DecayMargin:
     """``min`` over rotor thrusts T in ``[thrust_min, thrust_max]^4`` of
@@ -382,9 +392,7 @@ def decay_margin(x, r, r_dot, s, *, params: SystemParams = SystemParams(), gains
     fn = decay_condition(params, gains, float(gamma), float(eps)).map(K)
     a, b = fn(x.T, np.ascontiguousarray(r.T), np.ascontiguousarray(rd.T), s.reshape(1, -1))
     a, b = np.asarray(a).reshape(K), np.asarray(b).T  # (K,), (K, 4)
-    c = b @ limits.mixer  # the coefficient of each rotor thrust
-    thrusts = np.where(c > 0, limits.thrust_min, limits.thrust_max)
-    margin = a + np.sum(c * thrusts, axis=1)
+    margin, thrusts = box_minimum(a, b, limits)
     V = np.asarray(clf_functions(params, gains, eps)["V"].map(K)(x.T, np.ascontiguousarray(r.T),
                                                                   s.reshape(1, -1))).reshape(K)
     zWz = np.asarray(clf_functions(params, gains, eps)["zWz"].map(K)(x.T, np.ascontiguousarray(r.T),

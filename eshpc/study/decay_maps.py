@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from eshpc.control.clf_variants import ClfVariant, reference_jerk, variant_margin
 from eshpc.control.lyapunov import ClfGains, DecayMargin, decay_margin
 from eshpc.control.mpc import MpcConfig
 from eshpc.params import SystemParams
@@ -30,18 +31,35 @@ if TYPE_CHECKING:
     from eshpc.reference.flatness import FlatReference
     from eshpc.sim.record import Record
 
-__all__ = ["flight_margins", "PhaseShares", "phase_shares", "SwingGrid", "swing_grid", "guaranteed_level"]
+__all__ = ["margins_at", "flight_margins", "PhaseShares", "phase_shares", "SwingGrid", "swing_grid", "guaranteed_level",
+           "grid_level", "at_rest_swing_deg"]
+
+
+def margins_at(x, reference: FlatReference, times, s, *, gains: ClfGains, gamma: float, eps: float,
+               params: SystemParams = SystemParams(), variant: ClfVariant | None = None,
+               limits=MpcConfig().limits) -> DecayMargin:
+    """The margin at states x (K, 22) in modes s against ``reference`` at ``times``: the paper's V
+    (:func:`~eshpc.control.lyapunov.decay_margin`) when ``variant`` is None, else the variant's
+    (:func:`~eshpc.control.clf_variants.variant_margin`, with the reference's jerk)."""
+    tab = reference.table(times)
+    if variant is None:
+        return decay_margin(x, tab["r"], tab["r_dot"], s, params=params, gains=gains, gamma=gamma, eps=eps,
+                            limits=limits)
+    return variant_margin(variant, x, tab["r"], tab["r_dot"], reference_jerk(reference, times), s, params=params,
+                          gains=gains, gamma=gamma, eps=eps, limits=limits)
 
 
 def flight_margins(record: Record, reference: FlatReference, cfg: MpcConfig = MpcConfig(),
-                   params: SystemParams = SystemParams(), gamma: float | None = None) -> DecayMargin:
+                   params: SystemParams = SystemParams(), gamma: float | None = None,
+                   variant: ClfVariant | None = None, gains: ClfGains | None = None) -> DecayMargin:
     """The decay condition's margin at every recorded state of a flight (the true state, its mode
-    and the reference at the sample's time), with ``cfg``'s ES-CLF gains, norm smoothing and
-    gamma (``gamma`` overrides it), as the MPC's CLF row would see them."""
-    tab = reference.table(record.t)
-    return decay_margin(record.x, tab["r"], tab["r_dot"], np.asarray(record.s, float), params=params,
-                        gains=cfg.gains, gamma=cfg.decay_gamma if gamma is None else gamma,
-                        eps=cfg.eps_norm, limits=cfg.limits)
+    and the reference at the sample's time), with ``cfg``'s ES-CLF gains (``gains`` overrides
+    them), norm smoothing and gamma (``gamma`` overrides it), as the MPC's CLF row would see
+    them; for a ``variant`` of V, its own condition."""
+    return margins_at(record.x, reference, record.t, np.asarray(record.s, float),
+                      gains=cfg.gains if gains is None else gains,
+                      gamma=cfg.decay_gamma if gamma is None else gamma, eps=cfg.eps_norm, params=params,
+                      variant=variant, limits=cfg.limits)
 
 
 @dataclass(frozen=True)
@@ -85,14 +103,15 @@ class SwingGrid:
 def swing_grid(angles_deg: Sequence[float], rates_deg_s: Sequence[float], *, gains: ClfGains = MpcConfig().gains,
                gamma: float = 1.0, mode: int = 1, slack_length: float = 0.8, eps: float = MpcConfig().eps_norm,
                params: SystemParams = SystemParams(), position: Sequence[float] = (0.0, 0.0, 1.0),
-               reference: FlatReference | None = None, t: float = 0.5) -> SwingGrid:
+               reference: FlatReference | None = None, t: float = 0.5,
+               variant: ClfVariant | None = None) -> SwingGrid:
     """:class:`SwingGrid` about a reference at time ``t``: the hover reference that holds the
     payload at ``position`` by default, or ``reference``. The vehicle is where the reference puts
     it (position, velocity, attitude, rates); the payload's cable is turned by each angle from the
     reference's cable direction, towards world +x (the push's direction; towards +y if the cable
     is along x), and turns at each rate on top of the reference's own cable motion. In ``mode`` 1
     (taut) the payload is a cable length from the vehicle; in mode 0 (slack) at ``slack_length``
-    of it."""
+    of it. ``variant``: a variant of V (:mod:`eshpc.control.clf_variants`); None is the paper's."""
     if mode not in (0, 1):
         raise ValueError(f"mode must be 1 (taut) or 0 (slack), got {mode!r}")
     if not 0 < slack_length < 1:
@@ -120,7 +139,9 @@ def swing_grid(angles_deg: Sequence[float], rates_deg_s: Sequence[float], *, gai
                 v_rel = v_rel - v_rel.dot(xi) * xi
             xs.append(make_state(params, x_Q=x_Q, v_Q=v_Q, x_L=x_Q + length * xi, v_L=v_Q + v_rel, q=r[X.q],
                                  omega=r[X.omega]))
-    m = decay_margin(np.array(xs), r, rd, float(mode), params=params, gains=gains, gamma=gamma, eps=eps)
+    xs = np.array(xs)
+    m = margins_at(xs, ref, np.full(len(xs), float(t)), float(mode), gains=gains, gamma=gamma, eps=eps, params=params,
+                   variant=variant)
     shape = (len(angles), len(rates))
     return SwingGrid(angles, rates, m.margin.reshape(shape), m.V.reshape(shape), mode, float(gamma))
 
@@ -132,3 +153,23 @@ def guaranteed_level(margins: DecayMargin) -> float:
     a state between the samples may still fail."""
     bad = ~margins.achievable
     return float(margins.V[bad].min()) if bad.any() else math.inf
+
+
+def grid_level(grid: SwingGrid) -> float:
+    """:func:`guaranteed_level` of a :class:`SwingGrid`: the least V among its states where the
+    condition cannot hold (inf when it can at all of them)."""
+    bad = ~grid.achievable
+    return float(grid.V[bad].min()) if bad.any() else math.inf
+
+
+def at_rest_swing_deg(grid: SwingGrid, level: float) -> float:
+    """The largest cable angle [deg] a of the grid such that every state of the grid at zero swing
+    rate and angle within +-a has V below ``level``: the sublevel set read as a swing amplitude
+    (0 when the smallest angle is already outside; NaN when the grid has no zero rate)."""
+    j = np.flatnonzero(grid.rates_deg_s == 0.0)
+    if not j.size:
+        return math.nan
+    order = np.argsort(np.abs(grid.angles_deg))
+    inside = grid.V[order, j[0]] < level
+    n = len(inside) if inside.all() else int(np.argmin(inside))
+    return float(np.abs(grid.angles_deg[order][n - 1])) if n else 0.0

@@ -50,3 +50,20 @@ def test_the_grid_about_a_moving_reference_starts_on_it():
     g = swing_grid([0.0, 25.0], [0.0, -80.0], gamma=1.0, reference=ref, t=4.0)
     assert abs(g.margin[0, 0]) < 1e-9 and g.V[0, 0] < 1e-20  # the reference itself: nothing demanded
     assert (g.V[1] > 0).all() and g.V[0, 1] > 0
+
+
+def test_grid_level_and_the_at_rest_swing_it_contains():
+    from eshpc.study.decay_maps import SwingGrid, at_rest_swing_deg, grid_level
+    angles = np.array([-20.0, -10.0, 10.0, 20.0, 30.0])
+    rates = np.array([-5.0, 0.0, 5.0])
+    V = np.array([[4.0, 4.0, 4.0], [1.0, 1.0, 1.0], [1.0, 1.0, 1.0], [4.0, 3.0, 4.0], [9.0, 9.0, 9.0]])
+    margin = -np.ones_like(V)
+    margin[3, 2] = 0.5  # fails at V = 4
+    G = SwingGrid(angles, rates, margin, V, 1, 1.0)
+    assert grid_level(G) == 4.0
+    # at zero rate, by |angle|: V 1, 1 (+-10 deg), 4, 3 (+-20 deg), 9 (30 deg)
+    assert at_rest_swing_deg(G, 4.0) == 10.0  # the -20 deg state has V = 4, not below
+    assert at_rest_swing_deg(G, 4.5) == 20.0
+    assert at_rest_swing_deg(G, 10.0) == 30.0
+    assert at_rest_swing_deg(G, 0.5) == 0.0
+    assert grid_level(SwingGrid(angles, rates, -np.ones_like(V), V, 1, 1.0)) == math.inf
