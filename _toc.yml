@@ -13,6 +13,7 @@ parts:
     chapters:
       - file: book/mpc
       - file: book/baseline
+      - file: book/enforced_clf
   - caption: Estimation
     chapters:
       - file: book/estimation

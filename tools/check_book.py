@@ -74,7 +74,7 @@ def api_missing(html: Path) -> list[str]:
 TYPED_NUMBERS_STRICT = ("book/intro", "book/stability", "book/mpc", "book/baseline", "book/estimation",
                         "book/robot_experiments", "book/robustness", "book/using_eshpc", "book/notation",
                         "book/findings", "book/hybrid_dynamics", "book/perception", "book/paper_map",
-                        "book/simulation_study", "book/rounding", "book/benchmarks")
+                        "book/simulation_study", "book/rounding", "book/benchmarks", "book/enforced_clf")
 #: pages that are not prose: the API reference (signatures and docstrings), the bibliography and
 #: the notes page, whose every number is a quoted fact with its source named beside it
 TYPED_NUMBERS_EXEMPT = ("book/api", "book/references", "book/notes")

@@ -38,7 +38,7 @@ from eshpc.validate import positive_fields
 
 __all__ = ["ClfGains", "LoopBandwidths", "derive_gains", "matched_gains", "clf_gains_for", "bound_matrices", "paper_bound_matrices", "check_gains",
            "clf_expressions", "clf_functions", "PSI_MAX", "decay_condition", "DecayMargin", "decay_margin",
-           "box_minimum"]
+           "box_minimum", "guaranteed_rate"]
 
 #: largest Psi on which the rotational upper bound ``Psi <= 2 |e_R|^2`` holds (120 deg of error)
 PSI_MAX = 1.5
@@ -218,6 +218,23 @@ def check_gains(matrices: dict) -> None:
     if bad:
         raise ValueError("ES-CLF gains give matrices that are not positive definite: " + "; ".join(bad)
                          + ". Use eshpc.control.lyapunov.derive_gains() for a valid set.")
+
+
+def guaranteed_rate(gains: ClfGains, params: SystemParams, gamma: float = 1.0, mode: int = 1) -> float:
+    """The decay rate [1/s] of V that the CLF row certifies while it holds with zero slack:
+    ``V-dot <= -gamma |z|^2_W <= -gamma lambda_min(W) / lambda_max(Q_upper) V`` (paper eqs. (28), (29),
+    with the bound matrices of :func:`bound_matrices`), so ``V(t) <= V(t_0) exp(-rate (t - t_0))``.
+    ``mode`` 1 (taut) includes the payload block, 0 (slack) does not. The upper bound on V_q
+    holds while Psi <= psi_max."""
+    if mode not in (0, 1):
+        raise ValueError(f"mode must be 1 (taut) or 0 (slack), got {mode!r}")
+    if not (isinstance(gamma, (int, float)) and 0 < gamma <= 1):
+        raise ValueError(f"gamma must lie in (0, 1], got {gamma!r}")
+    m = bound_matrices(gains, params)
+    pairs = [("W1", "Q1_upper"), ("W2", "Q2_upper")] + ([("W3", "L1_upper")] if mode == 1 else [])
+    w = min(float(np.linalg.eigvalsh(m[a]).min()) for a, _ in pairs)
+    q = max(float(np.linalg.eigvalsh(m[b]).max()) for _, b in pairs)
+    return gamma * w / q
 
 
 # ---------------------------------------------------------------------------

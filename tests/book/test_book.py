@@ -257,7 +257,7 @@ def test_page_times_of_the_built_book(built_book):
 
 # -- reuse and teaching -------------------------------------------------------------------
 
-EXERCISE_PAGES = ("hybrid_dynamics", "stability", "perception", "mpc", "baseline", "estimation",
+EXERCISE_PAGES = ("hybrid_dynamics", "stability", "perception", "mpc", "baseline", "enforced_clf", "estimation",
                   "simulation_study", "robot_experiments", "findings", "robustness", "using_eshpc")
 
 

@@ -150,7 +150,8 @@ class MpcController:
                 u = self._hover.copy()
                 self.solver.reset()
         d = dict(self.solver.last) if fallback == 0.0 else {}
-        d.update({"fallback": fallback, "qp_failures": float(self.failures), "solve_ms": 1e3 * (time.perf_counter() - start)})
+        d.update({"fallback": fallback, "qp_failures": float(self.failures), "solve_ms": 1e3 * (time.perf_counter() - start),
+                  "mode": float(s)})  # the mode the OCP was built for (the detector's, on the estimator)
         self.diagnostics = d
         return u
 

@@ -64,14 +64,18 @@ class IpoptSolver:
         g.append(ca.vec(ca.mtimes(alloc, Us)))
         lbg.append(np.full(4 * N, cfg.limits.thrust_min))
         ubg.append(np.full(4 * N, cfg.limits.thrust_max))
-        if clf_on:
-            g.append(clf[:, :N].T - Dc)
-            lbg.append(np.full(N, -np.inf))
-            ubg.append(np.zeros(N))
-        if cbf_on:
-            g.append(cbf[:, 1:].T + Db)
-            lbg.append(np.zeros(N))
-            ubg.append(np.full(N, np.inf))
+        # the rows at the nodes RtiSolver imposes them: CLF at 0..clf_nodes-1, CBF at 1..cbf_nodes
+        nc = (N if cfg.clf_nodes is None else min(cfg.clf_nodes, N)) if clf_on else 0
+        nb = (N if cfg.cbf_nodes is None else min(cfg.cbf_nodes, N)) if cbf_on else 0
+        if nc:
+            g.append(clf[:, :nc].T - Dc[:nc])
+            lbg.append(np.full(nc, -np.inf))
+            ubg.append(np.zeros(nc))
+        if nb:
+            g.append(cbf[:, 1:nb + 1].T + Db[:nb])
+            lbg.append(np.zeros(nb))
+            ubg.append(np.full(nb, np.inf))
+        self._nc, self._nb = nc, nb
         w = ca.vertcat(ca.vec(Xs), ca.vec(Us), Dc, Db)
         p = ca.vertcat(P_x0, ca.vec(P_R), ca.vec(P_RD), ca.vec(P_UR), P_s)
         nlp = {"x": w, "p": p, "f": J, "g": ca.vertcat(*g)}
@@ -128,6 +132,7 @@ class IpoptSolver:
         self.X[:, X.q] /= np.linalg.norm(self.X[:, X.q], axis=1, keepdims=True)
         d = wv[-2 * N:]
         self.last = {"slack_clf": float(d[:N].max()), "slack_cbf": float(d[N:].max()),
+                     "slack_clf0": float(d[0]) if self._nc else np.nan, "slack_cbf1": float(d[N]) if self._nb else np.nan,
                      "ipopt_iterations": float(stats.get("iter_count", np.nan)),
                      "t_solve_ms": 1e3 * (time.perf_counter() - t0)}
         return self.U[0].copy()

@@ -87,3 +87,28 @@ def test_the_converged_controller_flies_several_steps_without_a_fallback(params,
         ctrl(t, ref.state(t), 1)
         assert ctrl.diagnostics["fallback"] == 0.0, getattr(ctrl, "last_error", "")
     assert ctrl.failures == 0
+
+
+@pytest.mark.parametrize("push", [(0.3, -0.2, -0.3), (2.5, 0.0, 1.5)], ids=["feasible-row", "infeasible-row"])
+def test_an_enforced_clf_row_at_node_0_is_relaxed_by_exactly_the_decay_margin(push, params, ref):
+    """With the row at node 0 only and a heavy l1 slack penalty, the converged slack is the exact
+    margin of the decay condition at the state (eshpc.control.lyapunov.decay_margin, the box LP)
+    when it is positive, and zero when it is not: the penalty is exact, and the solver's node
+    handling matches the margin's."""
+    from eshpc.control.lyapunov import decay_margin
+
+    cfg = MpcConfig(N=6, clf_nodes=1, clf_slack=(1e3, 1e-4))
+    x = ref.state(T0).copy()
+    x[X.vL] += push
+    ctrl = EsHpcMpc(params, ref, cfg, solver="ipopt", verbose=False, tol=1e-10)
+    ctrl(T0, x, 1)
+    tab = ref.table([T0])
+    m = decay_margin(x, tab["r"], tab["r_dot"], 1.0, params=params, gains=cfg.gains, gamma=cfg.decay_gamma,
+                     eps=cfg.eps_norm, limits=cfg.limits).margin[0]
+    slack0 = ctrl.solver.last["slack_clf0"]
+    if push[0] < 1:
+        assert m < 0
+        assert slack0 == pytest.approx(0.0, abs=1e-6)
+    else:
+        assert m > 0.1
+        assert slack0 == pytest.approx(m, rel=1e-4)
