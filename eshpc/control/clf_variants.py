@@ -31,6 +31,7 @@ the same linear programme as :func:`eshpc.control.lyapunov.decay_margin`.
 from __future__ import annotations
 
 import functools
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import casadi as ca
@@ -46,7 +47,7 @@ from eshpc.params import SystemParams
 from eshpc.state import NR, NU, NX, X
 
 __all__ = ["ClfVariant", "CLF_VARIANTS", "commanded_force_expr", "commanded_attitude_expr",
-           "coupled_decay_matrix", "coupled_gains", "variant_condition", "variant_margin", "reference_jerk"]
+           "coupled_decay_matrix", "W_ATT_GRID", "coupled_gains", "variant_condition", "variant_margin", "reference_jerk"]
 
 _E3 = ca.DM([0.0, 0.0, 1.0])
 
@@ -113,7 +114,7 @@ def commanded_force_expr(params: SystemParams, gains: GeometricGains, x, r, r_do
 
 
 def commanded_attitude_expr(params: SystemParams, gains: GeometricGains, x, r, r_dot, s):
-    """R_c = [b2 x b3, b2, b3] with b3 = F / |F| (:func:`commanded_force_expr`) and the heading
+    """``R_c = [b2 x b3, b2, b3]`` with ``b3 = F / |F|`` (:func:`commanded_force_expr`) and the heading
     b1_c = (cos psi, sin psi, 0) of the flat reference (recovered from R_d: ``b2_d x e3``), as the
     geometric controller builds it (Lee et al. 2010)."""
     F = commanded_force_expr(params, gains, x, r, r_dot, s)
@@ -219,10 +220,14 @@ def variant_margin(variant: ClfVariant, x, r, r_dot, r_ddot, s, *, params: Syste
     return DecayMargin(margin=margin, thrusts=thrusts, V=V.reshape(K), demanded=gamma * demand.reshape(K))
 
 
+#: the attitude bandwidths [rad/s] :func:`coupled_gains` tries, in order: 22 (the gains of record) to 120, steps of 2
+W_ATT_GRID = tuple(float(w) for w in range(22, 121, 2))
+
+
 def coupled_gains(params: SystemParams, thrust_bound: float | None = None, loops: LoopBandwidths = LoopBandwidths(),
-                  w_att_grid=tuple(float(w) for w in range(22, 121, 2))) -> tuple[ClfGains, float]:
+                  w_att_grid: Sequence[float] = W_ATT_GRID) -> tuple[ClfGains, float]:
     """The ES-CLF gains of :func:`~eshpc.control.lyapunov.clf_gains_for` with the least attitude
-    bandwidth ``w_att`` [rad/s] on ``w_att_grid`` (default 22 to 120 in steps of 2; the other
+    bandwidth ``w_att`` [rad/s] on ``w_att_grid`` (default :data:`W_ATT_GRID`; the other
     loops as ``loops``) for which the coupled decay matrix W_c is positive definite, and that
     bandwidth: the stated rule by which the coupled variant gets gains it can certify with.
     Raises ``ValueError`` when no bandwidth on the grid makes W_c positive definite."""

@@ -235,6 +235,10 @@ class Plant:
         :class:`StepForce` / :class:`StepMoment` objects.
     payload_motion
         optional :class:`PayloadMotion` (a gripper holding the payload).
+    ground
+        height [m] of the ground plane (world z). The plant has no contact model: a flight in
+        which the vehicle or the payload reaches the ground ends there, as a crash
+        (:class:`~eshpc.sim.runner.Flight`, ``metadata['ground_contact']``). None: no ground.
     """
 
     #: relative tolerance on ``|x_L - x_Q| = l`` when a state is declared taut
@@ -244,7 +248,8 @@ class Plant:
     SWITCH_MARGIN_N = 1e-6
 
     def __init__(self, params: SystemParams = SystemParams(), *, rate_hz: float = 500.0,
-                 disturbances: Iterable[StepForce | StepMoment] = (), payload_motion: PayloadMotion | None = None):
+                 disturbances: Iterable[StepForce | StepMoment] = (), payload_motion: PayloadMotion | None = None,
+                 ground: float | None = 0.0):
         if not isinstance(params, SystemParams):
             raise ValueError(f"params must be a SystemParams, got {type(params).__name__}")
         rate_hz = finite_number("rate_hz [Hz]", rate_hz, positive=True)
@@ -258,6 +263,7 @@ class Plant:
         if payload_motion is not None and not isinstance(payload_motion, PayloadMotion):
             raise ValueError(f"payload_motion must be a PayloadMotion, got {type(payload_motion).__name__}")
         self.payload_motion = payload_motion
+        self.ground = None if ground is None else finite_number("ground [m]", ground)
         fns = _compiled_plant_functions(params)
         self._rk4 = NumpyFunction(fns["rk4"])
         self._rk4_held = NumpyFunction(rk4_step(held_payload_dynamics(params), "held_rk4"))  # gripper flights only

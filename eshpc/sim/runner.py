@@ -84,7 +84,9 @@ def simulate(controller: Controller | Callable[[float, np.ndarray, int], ArrayLi
     Controller exceptions and non-finite commands never end the flight: the previous
     command is held, the failure is counted in ``metadata['controller_failures']`` and
     logged as an event. A plant that diverges ends the flight early, flagged in
-    ``metadata['diverged']``.
+    ``metadata['diverged']``; so does the vehicle or the payload reaching the plant's ground
+    (``plant.ground``), checked at every control instant and recorded in
+    ``metadata['ground_contact']`` (``{"t": ..., "body": "vehicle" | "payload"}``, None if it never did).
 
     ``twin``: fly the rounding twin ``twin`` of this flight instead (vehicle and payload start
     :data:`eshpc.numerics.TWIN_SHIFT_M` away, :func:`eshpc.numerics.twin_perturbation`); None
@@ -136,6 +138,7 @@ class Flight:
         self.events: list[dict] = []
         self.failures = 0
         self.diverged = False
+        self.ground_contact: dict | None = None
         self.finished = False
         self.u = hover_input(plant.params)
         self.tick = 0
@@ -210,6 +213,8 @@ class Flight:
         tick = self.tick
         while not (tick == stop_tick and stop_tick < n_ticks):
             if tick % ctrl_every == 0 and tick < n_ticks:
+                if self._on_ground(tick):
+                    break
                 self._control(tick)
                 if advance is not None:
                     end = self._advance_period(tick, advance, imu)
@@ -224,7 +229,7 @@ class Flight:
             tick = nxt
         self.loop_s += clock() - loop_start
         self.tick = tick
-        if tick >= n_ticks or self.diverged:
+        if tick >= n_ticks or self.diverged or self.ground_contact:
             self.finished = True
             if self.bar is not None:
                 self.bar.close()
@@ -340,6 +345,20 @@ class Flight:
             self.t_est += clock() - c1
             self.t_plant += c1 - c0
 
+    def _on_ground(self, tick: int) -> bool:
+        """Whether the vehicle or the payload has reached the plant's ground by the control instant
+        ``tick`` (a crash: the plant has no contact model, so the flight ends), logged as an event."""
+        ground = getattr(self.plant, "ground", None)
+        if ground is None:
+            return False
+        x = self.plant.x
+        for body, z in (("vehicle", x[X.xQ][2]), ("payload", x[X.xL][2])):
+            if z <= ground:
+                self.ground_contact = {"t": tick / self.base, "body": body}
+                self.events.append({"kind": "ground_contact", **self.ground_contact})
+                return True
+        return False
+
     def _step_plant(self, tick: int, nxt: int) -> bool:
         """Step the plant from ``tick`` to ``nxt`` under the held input, its events logged;
         False when it diverged (flagged in ``diverged``, the flight ends)."""
@@ -383,6 +402,7 @@ class Flight:
                                                          "sensors": getattr(getattr(estimator, "sensors", None), "config", None)
                                                          and estimator.sensors.config.to_dict()},
             "diverged": self.diverged,
+            "ground_contact": self.ground_contact,
             "twin": self.twin,
             "environment": environment_info(),
             "timing_s": timing,

@@ -210,7 +210,7 @@ def fly_spec(spec: dict) -> dict:
         rec, ref, cfg, window = enforced_flight(spec)
         summ = flight_summary(rec, ref)
         out = {**spec, **{k: summ[k] for k in ("payload_rmse_m", "final_error_m", "min_h", "violation", "fallbacks",
-                                                "median_step_ms", "diverged", "min_quad_height_m")},
+                                                "median_step_ms", "diverged", "ground_contact", "min_quad_height_m")},
                **enforcement_report(rec, ref, cfg)}
         out["outcome"] = classify(summ)
         out["late_swing_deg"] = late_swing_deg(rec) if spec["scenario"] == "hover push" else math.nan

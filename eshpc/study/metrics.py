@@ -103,7 +103,9 @@ def flight_summary(record: Record, reference: FlatReference, params: SystemParam
       above ``eshpc.control.mpc.rti.ACTIVE_SLACK_TOL`` (NaN for a controller without these rows);
       mean_slack_clf, mean_slack_cbf : mean of those rows' slacks over the control steps;
     * slack_share : share of samples with a slack cable; impacts : slack-to-taut impacts;
-    * diverged : the plant diverged; min_quad_height_m : the quadrotor's lowest height [m];
+    * diverged : the plant diverged; ground_contact : the vehicle or the payload reached the ground,
+      which ends a flight (the plant has no contact model); min_quad_height_m : the quadrotor's
+      lowest height [m];
     * max_payload_estimate_error_m : largest payload estimate error [m] (on the estimator only);
       estimator_ukf_repairs, estimator_ekf_failures : the estimator's numerical repairs (UKF
       covariances made positive definite; payload-EKF updates dropped or restarted), counted.
@@ -127,6 +129,7 @@ def flight_summary(record: Record, reference: FlatReference, params: SystemParam
         "slack_share": float(np.mean(record.s == 0)),
         "impacts": len(record.impacts()),
         "diverged": bool(record.metadata.get("diverged")),
+        "ground_contact": bool(record.metadata.get("ground_contact")),
         "min_quad_height_m": float(record.x[:, X.xQ][:, 2].min()),
     }
     if "x_hat" in record.controller:
@@ -145,12 +148,12 @@ FAILED_OUTCOMES = ("diverged", "crashed")
 
 def classify(r: dict) -> str:
     """The outcome class of a flight's summary (:func:`flight_summary`, with ``error`` when it
-    could not be flown): ``crashed``: it could not be flown, the plant diverged, or the quadrotor
-    fell below 0.3 m (the plant has no ground; 1.2 m under the hover reference, with the payload
-    a cable length below it); ``diverged``: the payload ends more than 0.5 m off its reference;
-    ``left view``: h < 0 at some time; ``ok`` otherwise. A flight *fails* when it is crashed or
-    diverged: one rule for every study."""
-    if r.get("error") or r.get("diverged") or r.get("min_quad_height_m", 1.0) < 0.3:
+    could not be flown): ``crashed``: it could not be flown, the plant diverged, or the vehicle or
+    the payload reached the ground (z = 0, which ends the flight: :class:`~eshpc.sim.plant.Plant`);
+    ``diverged``: the payload ends more than 0.5 m off its reference; ``left view``: h < 0 at some
+    time; ``ok`` otherwise. A flight *fails* when it is crashed or diverged: one rule for every
+    study."""
+    if r.get("error") or r.get("diverged") or r.get("ground_contact"):
         return "crashed"
     if not (r.get("final_error_m", math.inf) < 0.5):
         return "diverged"

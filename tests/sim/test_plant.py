@@ -315,7 +315,8 @@ def test_runner_gives_the_same_flight_with_and_without_advance(params):
     u_of = _flip_flop_input(params)
 
     def fly(cls):
-        plant = cls(params, disturbances=[StepForce(0.6, start=0.05, duration=0.1)])
+        # no ground: the upside-down vehicle falls through z = 0 within the second it needs
+        plant = cls(params, disturbances=[StepForce(0.6, start=0.05, duration=0.1)], ground=None)
         return simulate(lambda t, x, s: u_of(int(t * 150)), x0, 1.0, plant=plant,
                         estimator=StateEstimator(params))
 

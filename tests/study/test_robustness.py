@@ -65,7 +65,8 @@ def test_outcomes_are_classified_by_their_stated_rules():
     assert classify({"final_error_m": 0.1, "violation": False, "min_quad_height_m": 1.4}) == "ok"
     assert classify({"final_error_m": 0.1, "violation": True, "min_quad_height_m": 1.4}) == "left view"
     assert classify({"final_error_m": 0.7, "violation": True, "min_quad_height_m": 1.4}) == "diverged"
-    assert classify({"final_error_m": 0.1, "violation": False, "min_quad_height_m": 0.1}) == "crashed"
+    assert classify({"final_error_m": 0.1, "violation": False, "ground_contact": True}) == "crashed"
+    assert classify({"final_error_m": 0.1, "violation": False, "min_quad_height_m": 0.1}) == "ok"  # low, not down
     assert classify({"error": "RuntimeError: x", "diverged": True}) == "crashed"
 
 
@@ -90,15 +91,17 @@ def test_the_detector_does_not_chatter_at_its_threshold():
 
 @pytest.mark.slow
 def test_ungated_spurious_detections_degrade_the_flight_but_never_end_it():
-    """10 % wild detections wreck the ungated payload EKF's estimate; the flight runs to its end
-    and reports the filter's numerical failures (how many depends on the flight: the compiled
-    prediction keeps P well conditioned here; dropping and counting a failed update is tested in
-    tests/estimation/test_ekf.py)."""
+    """10 % wild detections wreck the ungated payload EKF's estimate; the estimator never ends the
+    flight (it runs to its end or until the vehicle, following the estimate, takes the payload to
+    the ground, a crash) and reports the filter's numerical failures (how many depends on the
+    flight: the compiled prediction keeps P well conditioned here; dropping and counting a failed
+    update is tested in tests/estimation/test_ekf.py)."""
     from eshpc.study.robustness import fault_flights
 
     (r,) = fault_flights(faults=("10 % spurious detections",), duration=4.0)
     assert r["error"] is None and len(r["record"]) > 0
-    assert abs(r["record"].t[-1] - 4.0) < 0.01
+    contact = r["record"].metadata["ground_contact"]
+    assert abs(r["record"].t[-1] - 4.0) < 0.01 or (contact and r["outcome"] == "crashed")
     assert r["payload_rmse_m"] > 0.1  # degraded: the estimate is wrong, the controller follows it
     assert r["estimator_ekf_failures"] >= 0 and r["estimator_ukf_repairs"] >= 0  # reported
 
