@@ -36,7 +36,7 @@ from eshpc.sim.disturbances import StepForce
 from eshpc.state import NR, NX, X
 from eshpc.study.experiments import late_swing_deg, swing_angle_deg
 from eshpc.study.flights import fly
-from eshpc.study.metrics import flight_summary
+from eshpc.study.metrics import clf_series, flight_summary
 from eshpc.study.parallel import map_flights
 from eshpc.validate import jobs as check_jobs
 
@@ -45,7 +45,7 @@ if TYPE_CHECKING:
     from eshpc.sim.record import Record
     from eshpc.study.trial_store import TrialStore
 
-__all__ = ["PUSH", "ABLATIONS", "swing_energy", "energy_decay_rate", "tilt_gaps", "ablation_flight", "swing_flight",
+__all__ = ["PUSH", "ABLATIONS", "swing_energy", "energy_decay_rate", "tilt_gaps", "cost_terms", "ablation_flight", "swing_flight",
            "swing_study"]
 
 #: the push of the hover experiment: (start, end) [s], 0.6 N on the payload along +x
@@ -155,3 +155,27 @@ def swing_study(ablations: Iterable[str] = tuple(ABLATIONS), twins: Iterable[int
             raise ValueError(f"unknown ablation {a!r}; valid: {', '.join(ABLATIONS)}")
         specs += [{"ablation": a, "twin": int(k), "duration": duration} for k in twins]
     return map_flights(swing_flight, specs, jobs=check_jobs(jobs), store=store, progress=progress, desc="swing")
+
+
+def cost_terms(record: Record, reference: FlatReference, cfg: MpcConfig = MpcConfig(),
+               params: SystemParams = SystemParams()) -> dict:
+    """What each term of ES-HPC-MPC's objective weighs at each control step of a flight, as the
+    node-0 stage of its OCP counts them (:mod:`eshpc.control.mpc.ocp`): the ES-CLF cost's blocks
+    ``dt scale V_xQ``, ``dt scale V_q``, ``dt scale s V_xL``, the input cost
+    ``dt/2 (u - u_ref)^T R (u - u_ref)`` of the applied input, and the slack penalties of the CLF row at
+    node 0 and the CBF row at node 1 (``rho_1 delta + rho_2 delta^2 / 2``, NaN at a step without
+    them). Returns the control times ``t`` and one array per term."""
+    c = record.controller
+    tc = np.asarray(c["t"], float)
+    k = np.clip(np.searchsorted(record.t, tc), 0, len(record) - 1)
+    series = clf_series(record, reference, params, cfg.gains)
+    scale = cfg.dt * cfg.clf_cost_scale
+    s = np.asarray(record.s, float)[k]
+    du = record.u[np.clip(np.searchsorted(record.t, tc, side="right") - 1, 0, len(record) - 1)] - reference.table(tc)["u"]
+    R = np.asarray(cfg.input_weight, float)
+    out = {"t": tc, "V_xQ": scale * series["V_xQ"][k], "V_q": scale * series["V_q"][k],
+           "V_xL": scale * s * series["V_xL"][k], "input": 0.5 * cfg.dt * np.sum(R * du**2, axis=1)}
+    for row, node, (lin, quad) in (("clf", "0", cfg.clf_slack), ("cbf", "1", cfg.cbf_slack)):
+        d = np.asarray(c.get(f"slack_{row}{node}", np.full(len(tc), np.nan)), float)
+        out[f"{row}_slack"] = lin * d + 0.5 * quad * d**2
+    return out

@@ -64,3 +64,24 @@ def test_unknown_ablations_are_refused():
         ablation_flight("no such thing")
     with pytest.raises(ValueError, match="unknown ablation"):
         swing_study(["no such thing"])
+
+
+def test_the_cost_terms_add_up_to_the_scaled_clf_and_the_input_cost():
+    """The three blocks sum to dt x scale x V of clf_series (the same V the MPC minimises), and the
+    input term is dt/2 (u - u_ref)^T R (u - u_ref) by hand at one step."""
+    from eshpc.control.mpc import MpcConfig
+    from eshpc.study.metrics import clf_series
+    from eshpc.study.swing import cost_terms
+
+    cfg = MpcConfig(clf_cost_scale=3.0)
+    rec, ref = ablation_flight("ES-HPC-MPC of record", 0, 2.0)
+    ct = cost_terms(rec, ref, cfg)
+    tc = ct["t"]
+    k = np.clip(np.searchsorted(rec.t, tc), 0, len(rec) - 1)
+    V = clf_series(rec, ref, P, cfg.gains)["V"][k]
+    np.testing.assert_allclose(ct["V_xQ"] + ct["V_q"] + ct["V_xL"], cfg.dt * 3.0 * V, rtol=1e-9, atol=1e-15)
+    j = len(tc) // 2 + 7
+    u = rec.u[np.searchsorted(rec.t, tc[j], side="right") - 1]
+    du = u - ref.table([tc[j]])["u"][0]
+    assert ct["input"][j] == pytest.approx(0.5 * cfg.dt * float(np.dot(cfg.input_weight, du**2)), rel=1e-12)
+    assert np.all(np.isfinite(ct["clf_slack"])) and np.all(ct["clf_slack"] >= 0)
