@@ -58,7 +58,7 @@ if TYPE_CHECKING:
     from eshpc.study.trial_store import TrialStore
 
 __all__ = ["ENFORCED_CLF_PENALTY", "V_FLOOR", "PENALTIES", "NODES", "SOLVERS", "SCENARIOS", "enforced_config", "flight_spec",
-           "fly_spec", "enforcement_report", "enforced_flight", "enforced_clf_study", "SCENARIO_GROUPS",
+           "fly_spec", "zero_slack_runs", "enforcement_report", "enforced_flight", "enforced_clf_study", "SCENARIO_GROUPS",
            "summary_rows", "HOLDS_SHARE", "EXACT_RELAXED_SHARE", "DEAD_SWING_DEG", "stability_verdicts"]
 
 #: the enforced CLF slack's linear penalty: five decades above the configuration of record's 0.01
@@ -154,6 +154,21 @@ def enforced_flight(spec: dict, params: SystemParams = SystemParams()) -> tuple[
     return rec, ref, cfg, window
 
 
+def zero_slack_runs(zero: np.ndarray, V: np.ndarray) -> list[tuple[int, int]]:
+    """``(first, last)`` step indices of every run of at least 2 consecutive steps with ``zero``
+    true whose first V is above :data:`V_FLOOR`: the runs :func:`enforcement_report` checks
+    against the guaranteed envelope."""
+    runs, i, n = [], 0, len(zero)
+    while i < n:
+        j = i
+        while zero[i] and j + 1 < n and zero[j + 1]:
+            j += 1
+        if j > i and V[i] > V_FLOOR:
+            runs.append((i, j))
+        i = j + 1
+    return runs
+
+
 def enforcement_report(record: Record, reference: FlatReference, cfg: MpcConfig,
                        params: SystemParams = SystemParams()) -> dict:
     """What the CLF row did in one flight, per control step:
@@ -185,15 +200,9 @@ def enforcement_report(record: Record, reference: FlatReference, cfg: MpcConfig,
     ach = m.achievable
     rate = guaranteed_rate(cfg.gains, params, cfg.decay_gamma, 1)
     ratios = []
-    i = 0
-    while i < len(tc):
-        j = i
-        while zero[i] and j + 1 < len(tc) and zero[j + 1]:
-            j += 1
-        if j > i and m.V[i] > V_FLOOR:
-            env = m.V[i] * np.exp(-rate * (tc[i:j + 1] - tc[i]))
-            ratios.append(float(np.max(m.V[i:j + 1] / env)))
-        i = j + 1
+    for i, j in zero_slack_runs(zero, m.V):
+        env = m.V[i] * np.exp(-rate * (tc[i:j + 1] - tc[i]))
+        ratios.append(float(np.max(m.V[i:j + 1] / env)))
     return {"steps": int(len(tc)), "zero_slack_share": float(zero.mean()), "achievable_share": float(ach.mean()),
             "achievable_relaxed_share": float(np.mean(ach & ok & ~zero)),
             "max_slack": float(np.nanmax(slack)) if ok.any() else math.nan,
