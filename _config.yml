@@ -42,6 +42,7 @@ sphinx:
   local_extensions:            # the tools package, found from the book's root
     tools.ipynb_download: ./   # each notebook page downloadable as .ipynb, generated at build time
     tools.latex_macros: ./     # the PDF gets the MathJax macros below as LaTeX \newcommands
+    tools.paper_refs: ./       # {paper}`21` -> "paper (21)": the paper's equation numbers, never the book's
   extra_extensions:
     - sphinx-mathjax-offline   # MathJax served from _static: the book renders math with no network
     - sphinx.ext.autodoc       # the API reference (book/api.md) is generated from the docstrings

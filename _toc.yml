@@ -2,6 +2,10 @@
 format: jb-book
 root: book/intro
 parts:
+  - caption: For a course
+    chapters:
+      - file: book/course
+      - file: book/primers
   - caption: The model
     chapters:
       - file: book/hybrid_dynamics

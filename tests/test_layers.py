@@ -16,7 +16,7 @@ import pytest
 PKG = Path(__file__).resolve().parents[1] / "eshpc"
 
 #: layer of each top-level part of the package, lowest first
-LAYERS = {"params": 0, "state": 0, "runmode": 0, "validate": 0, "atomic": 0, "numerics": 0,
+LAYERS = {"params": 0, "state": 0, "runmode": 0, "validate": 0, "atomic": 0, "numerics": 0, "paper": 0,
           "model": 1, "reference": 2, "sim": 3, "control": 4, "estimation": 5,
           "teaching": 5, "study": 6, "viz": 7, "__main__": 8, "__init__": 8}
 

@@ -92,6 +92,62 @@ def test_typed_number_check_can_fail():
     assert allowed and set(allowed) <= pages
 
 
+def test_equation_citation_check_can_fail():
+    """A typed "eq. (21)" and a paper label cited as "eq. `label`" are reported; the book's {eq}
+    links, the {paper} role's output and code that shows the syntax are not."""
+    html = ('<html><body><article>'
+            '<p>typed eq. (21) here, and eqs. <code>translation_error_quad</code> there.</p>'
+            '<p>the book\'s <a class="reference internal" href="#equation-eq-x">eq. (3)</a>, the paper\'s '
+            '<a class="reference internal" href="paper_map.html#paper-map"><span class="std std-ref">paper (21)</span></a>, '
+            'syntax <code>eq. (3)</code>, a label named but not cited: <code>attitude_error_quad</code>.</p>'
+            '<div class="cell"><pre>eq. (7)</pre></div></article></body></html>')
+    found = check_book.paper_citations("book/mpc", html)
+    assert len(found) == 2, found
+    assert "'eq. (21)'" in found[0] and "translation_error_quad" in found[1]
+
+
+def test_verdict_check_can_fail(tmp_path):
+    """A typed verdict in a sentence that pastes a computed value is reported; a glued verdict, a
+    verdict in a sentence about nothing computed, and an allow-listed one backed by an assert are not."""
+    html = ('<html><body><article>'
+            '<p>The swing is <span class="pasted-text">18°</span> and the barrier never lets it decay. '
+            'A definition: a CBF never lets h turn negative. '
+            'Glued: the controller <span class="pasted-text">does not recover</span> (RMSE <span class="pasted-text">4 cm</span>).</p>'
+            '<p>In this reproduction switching the CBF off does not make the swing decay.</p>'
+            '<p>The cost damps it in every twin (<span class="pasted-text">1.4°</span>).</p>'
+            '</article></body></html>')
+    found = check_book.typed_verdicts("book/mpc", html, [])
+    assert len(found) == 3, found
+    assert "(never)" in found[0] and "(does not)" in found[1] and "(every)" in found[2]
+    allowed = [("book/mpc", "in every twin", "assert: cost_damps.always")]
+    assert len(check_book.typed_verdicts("book/mpc", html, allowed)) == 2
+    page = tmp_path / "book" / "mpc.md"
+    page.parent.mkdir()
+    page.write_text("text\n\n```{code-cell} ipython3\nassert cost_damps.always, 'why'\n```\n")
+    assert check_book.verdict_backing("book/mpc", "assert: cost_damps.always", tmp_path) is None
+    assert "no assert" in check_book.verdict_backing("book/mpc", "assert: cost_beats.always", tmp_path)
+    assert check_book.verdict_backing("book/mpc", "because I say so", tmp_path)
+    assert check_book.verdict_allowlist_problems() == []   # the real allow-list: every reason is backed
+
+
+def test_raw_output_check_can_fail():
+    """Reprs, unrounded numbers and commit labels in what a page shows are reported; the code a
+    cell shows and formatted numbers are not."""
+    html = ('<html><body><article>'
+            '<div class="cell"><div class="cell_input"><pre>ClfGains(c_1=1.0)</pre></div>'
+            '<div class="cell_output"><pre>ClfGains(c_1=1.066574585635359, k_l=0.49852)</pre>'
+            '<pre>xdot at hover: 1.7763568394002505e-15</pre><pre>[-0. -0. 0.406]</pre>'
+            "<pre>{'a': 1}</pre><pre>slice(12, 16, None)</pre></div></div>"
+            '<p>recorded at commit 3110e9d, build 3110e9d-dirty; RMSE 4.06 cm, 1.2e-15 m</p>'
+            '</article></body></html>')
+    found = check_book.raw_outputs("book/mpc", html)
+    kinds = {f.split("shows ", 1)[1].split(" «")[0] for f in found}
+    matched = [f.split("«", 1)[1].split("»")[0] for f in found]
+    assert {"an object's repr (Name(field=...))", "an unformatted long number", "a numpy array print ([-0. 0.4])",
+            "a dict repr", "a slice repr", "a commit label"} <= kinds, found
+    assert not any("4.06" in m or "1.2e-15" in m or "1.0)" in m for m in matched), matched
+
+
 def _browser():
     if CHROMIUM is None:
         if os.environ.get("CI"):
