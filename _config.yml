@@ -51,6 +51,7 @@ sphinx:
     html_static_path: ["book/_static"]   # animations are written to book/_static/anim by the pages
     html_css_files: ["eshpc.css"]
     nb_render_markdown_format: myst
+    math_eqref_format: "eq. ({number})"    # the book's equations read "eq. (3)", the paper's "paper (21)" ({paper} role)
     autodoc_member_order: bysource
     autodoc_typehints: description          # hints shown as parameter types, not in long signatures
     autodoc_typehints_format: short

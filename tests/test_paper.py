@@ -37,3 +37,17 @@ def test_the_role_prints_the_paper_prefix():
     assert paper_text("22, 23, lyapunov_translation_load") == "paper (22), (23) and (25)"
     with pytest.raises(KeyError):
         paper_text(" , ")
+
+
+def test_the_book_cites_its_own_equations_through_eq_alone():
+    """``math_eqref_format`` prints "eq. (3)" for every ``{eq}``, so prose that types "eq." before it
+    would read "eq. eq. (3)"; and the format must be the one the notation page describes."""
+    import re
+
+    from tests.helpers import ROOT
+
+    assert 'math_eqref_format: "eq. ({number})"' in (ROOT / "_config.yml").read_text(encoding="utf-8")
+    for page in sorted((ROOT / "book").glob("*.md")):
+        prose = re.sub(r"```\{code-cell\}.*?```", "", page.read_text(encoding="utf-8"), flags=re.S)
+        doubled = re.findall(r"\b[Ee]qs?\.\s+\{eq\}", prose)
+        assert not doubled, f"{page.name}: write {{eq}}`label` alone, the format adds 'eq.'"

@@ -179,7 +179,8 @@ def paper_citations(page: str, html: str) -> list[str]:
 ALLOWED_VERDICTS = ROOT / "tools" / "book_verdicts_allowed.txt"
 #: the words of a yes/no statement about a result
 VERDICT = re.compile(r"\b(never|always|does not|do not|did not|doesn't|don't|cannot|keeps?|stays?|holds?|"
-                     r"fails?|none|nowhere|every|no flight|not once)\b", re.I)
+                     r"fails?|none|nowhere|no flight|not once|"
+                     r"every(?: one of)?(?: [\w-]+){0,2} (?:twins?|flights?|trials?|seeds?|runs?|scenarios?|speeds?))\b", re.I)
 #: what makes a sentence a statement about a computed result: it pastes a computed value, or
 #: it says that this build, page or reproduction found or measured it
 RESULT = re.compile(r"⟦glue⟧|\b(this build|in this reproduction|this reproduction|the chapter finds|"
@@ -238,11 +239,14 @@ def typed_verdicts(page: str, html: str, allowed: list[tuple[str, str, str]] | N
             el.decompose()
     for el in main.select(".pasted-text, .pasted-inline"):
         el.replace_with(" ⟦glue⟧ ")
+    for el in main.find_all("a"):  # a link's text is a page's title, not a statement
+        el.replace_with(" ⟦ref⟧ ")
     found = []
     for block in _prose_blocks(main):
         text = " ".join(block.get_text(" ").split())
         for sentence in SENTENCE_END.split(text):
-            words = sorted({w.lower() for w in VERDICT.findall(sentence)})
+            words = sorted({w.lower().split()[0] if w.lower().startswith("every") else w.lower()
+                            for w in VERDICT.findall(sentence)})
             if not words or not RESULT.search(sentence):
                 continue
             if any(phrase.lower() in sentence.lower() for phrase, _ in mine):
@@ -268,7 +272,7 @@ RAW_OUTPUT = [
     (re.compile(r"\bslice\(\d+, \d+, None\)"), "a slice repr"),
     (re.compile(r"\b(?:SX|MX)?Function\(|\bSXFunction\b|\bMXFunction\b|<casadi"), "a CasADi function repr"),
     (re.compile(r" object at 0x[0-9a-f]+"), "an object's address"),
-    (re.compile(r"\barray\(\["), "a numpy array repr"),
+    (re.compile(r"(?<!np\.)\barray\(\["), "a numpy array repr"),
     (re.compile(r"\[\s*-?\d+\.(?=\s)"), "a numpy array print ([-0. 0.4])"),
     (re.compile(r"\{'[\w ]+': "), "a dict repr"),
     (re.compile(r"(?<![\w.])-?\d+\.\d{7,}(?:e[-+]?\d+)?"), "an unformatted long number"),
@@ -281,8 +285,11 @@ def raw_outputs(page: str, html: str) -> list[str]:
     """What the page shows a reader in Python's words: reprs, long unrounded numbers, commit
     labels, in what cells print and in the prose (not in the code a cell shows)."""
     main = _main(html)
-    for sel in ("div.cell_input", "div.highlight", "script", "style", "nav", "span.math", "div.math"):
+    for sel in ("div.cell_input", "script", "style", "nav", "span.math", "div.math"):
         for el in main.select(sel):
+            el.decompose()
+    for el in main.find_all(["code", "pre"]):  # code the prose quotes on purpose; a cell's output stays
+        if el.find_parent("div", class_="cell_output") is None:
             el.decompose()
     text = main.get_text(" ")
     found = []

@@ -24,7 +24,7 @@ from eshpc.control.mpc.rti import condensing_path
 from eshpc.params import SystemParams
 from eshpc.reference.flatness import flat_reference
 from eshpc.reference.trajectories import Lissajous
-from eshpc.sim.disturbances import StepForce
+from eshpc.sim.disturbances import DEFAULT_PUSH_START_S, StepForce
 from eshpc.sim.plant import Plant
 from eshpc.sim.runner import simulate
 from eshpc.study.flights import fly
@@ -170,8 +170,9 @@ def run_bench(quick: bool = False, progress: bool = True) -> dict:
     log = (lambda m: print(m, file=sys.stderr, flush=True)) if progress else (lambda m: None)
     result = {"budget_ms": BUDGET_MS, "machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
                                                   "processor": platform.processor() or platform.machine()},
-              "environment": environment_info(), "flight": "Lissajous 2.4 m/s, 0.6 N payload push, "
-                                                            f"{duration:.0f} s at 150 Hz"}
+              "environment": environment_info(), "flight": f"the Lissajous at 2.4 m/s for {duration:.0f} s at 150 Hz, "
+              + (f"with the 0.6 N payload push at {DEFAULT_PUSH_START_S:g} s" if duration > DEFAULT_PUSH_START_S
+                 else f"before its 0.6 N payload push (at {DEFAULT_PUSH_START_S:g} s)")}
 
     result["condensing"] = condensing_path()
     with tempfile.TemporaryDirectory() as cache:

@@ -39,6 +39,7 @@ import numpy as np
 from eshpc.control.lyapunov import guaranteed_rate
 from eshpc.control.mpc import MpcConfig
 from eshpc.control.mpc.rti import ACTIVE_SLACK_TOL
+from eshpc.paper import printed_number
 from eshpc.params import SystemParams
 from eshpc.reference.trajectories import Hover, Lissajous, StraightLine
 from eshpc.runmode import fast_or_full
@@ -289,7 +290,7 @@ def stability_verdicts(rti: Iterable[dict], ipopt: Iterable[dict], swing: Iterab
     """The verdicts on the paper's two stability claims, by the rules in each row's *rule*, from
     :func:`enforced_clf_study`'s RTI and IPOPT results and :func:`eshpc.study.swing.swing_study`'s.
 
-    1. Section VI-A: "we enforce the derivative of the CLF to satisfy the inequality" (eq. (29)).
+    1. Section VI-A: "we enforce the derivative of the CLF to satisfy the inequality" (paper (29)).
     2. Section VI-B: "our approach guarantees [...] exponential stability, even during slack-to-taut
        transitions"."""
     rti = [r for r in rti if "error" not in r]
@@ -315,13 +316,13 @@ def stability_verdicts(rti: Iterable[dict], ipopt: Iterable[dict], swing: Iterab
     envelope_ok = runs > 0 and broken == 0
     v2 = "reproduced" if (dies and envelope_ok) else ("partly" if (dies or envelope_ok) else "not reproduced")
     return [
-        {"claim": "the MPC enforces the CLF decay condition (Sec. VI-A, eq. (29))",
+        {"claim": f"the MPC enforces the CLF decay condition (Sec. VI-A, paper ({printed_number('lyapunov_inequality_dot')}))",
          "rule": f"reproduced: the row of record holds with zero slack at {HOLDS_SHARE:.0%} of the steps of every "
-                 f"flight; partly: enforced (an exact penalty), it is relaxed at no more than {EXACT_RELAXED_SHARE:.0%} "
-                 "of the steps where it can hold",
+                 f"flight; partly: enforced (slack penalty {ENFORCED_CLF_PENALTY:g}), it is relaxed at no more than "
+                 f"{EXACT_RELAXED_SHARE:.0%} of the steps where it is feasible",
          "this reproduction": f"of record: zero slack at {rec_holds:.0%} of the steps in the worst flight; enforced: "
-                              f"relaxed at up to {enf_relaxed:.1%} of the steps where it can hold, which are as few as "
-                              f"{enf_feasible:.0%} of a flight's",
+                              f"relaxed at up to {enf_relaxed:.1%} of the steps where it is feasible, which are as few "
+                              f"as {enf_feasible:.0%} of a flight's steps",
          "verdict": v1},
         {"claim": "exponential stability, even during slack-to-taut transitions (Sec. VI-B)",
          "rule": f"reproduced: the swing dies out after the hover push (late swing below {DEAD_SWING_DEG:g} deg in every "

@@ -19,7 +19,7 @@ the flight is given and the package's code hash, and read back instead of flown 
 
 Every function flies rounding twin ``twin`` of its flights (default ``$ESHPC_TWIN``, 0: the
 flights themselves) and, with ``sensitivity`` (the default), the next twin as well: each flight's
-summary then says how far the two end apart (``twin_gap_m``) and when they part
+summary then says the largest distance between the two payloads over the flight (``twin_gap_m``) and when they part
 (``twin_parted_s``), and ``chaotic`` marks a flight whose outcome rounding can change
 (:mod:`eshpc.study.twins`).
 """
@@ -36,6 +36,7 @@ import numpy as np
 from eshpc.atomic import write_text
 from eshpc.validate import state_kind
 from eshpc.study.metrics import cbf_series, clf_series, flight_summary
+from eshpc.study.twins import PARTED_M
 from eshpc.model.camera import CameraIntrinsics, render_payload_image
 from eshpc.runmode import fast_or_full
 from eshpc.sim.disturbances import PayloadMotion, StepForce
@@ -99,6 +100,16 @@ class ExperimentFlight:
         return self.record.x[:, X.vL] - ref
 
 
+def _distance(x: float) -> str:
+    """A distance in the unit that reads best: nm, µm, cm or m."""
+    if not np.isfinite(x):
+        return "not measured"
+    for scale, unit, limit in ((1e9, "nm", 1e-6), (1e6, "µm", 1e-3), (1e2, "cm", 1.0)):
+        if abs(x) < limit:
+            return f"{scale * x:.{0 if unit in ('nm', 'µm') else 1}f} {unit}"
+    return f"{x:.2f} m"
+
+
 @dataclass
 class Experiment:
     """Flights of one experiment plus the settings that define it."""
@@ -110,7 +121,8 @@ class Experiment:
     windows: list = field(default_factory=list)  # (start, end, label) of the disturbances [s]
 
     def table(self) -> list[dict]:
-        """One row of numbers per flight."""
+        """One row of numbers per flight (what the CLI saves as JSON; :meth:`reader_table` is the
+        same for a page)."""
         rows = []
         for key, f in self.flights.items():
             s = f.summary
@@ -119,6 +131,22 @@ class Experiment:
                          "slack share": round(s["slack_share"], 3), "impacts": s["impacts"],
                          "QP fallbacks": s["fallbacks"], "median step [ms]": round(s["median_step_ms"], 2),
                          **({"twin gap [m]": float(f"{s['twin_gap_m']:.2g}"), "chaotic": s["chaotic"]}
+                            if "twin_gap_m" in s else {})})
+        return rows
+
+    def reader_table(self) -> list[dict]:
+        """:meth:`table` formatted for a reader: units in the headers, yes/no for the booleans,
+        percentages, and the twin columns named for what they are (the largest distance between
+        the twins' payloads over the flight; whether they part by more than ``PARTED_M``)."""
+        rows = []
+        for key, f in self.flights.items():
+            s = f.summary
+            rows.append({"controller": f.label, "payload RMSE [cm]": f"{100 * s['payload_rmse_m']:.1f}",
+                         "smallest h [m²]": f"{s['min_h']:.4f}", "h < 0 at some time": "yes" if s["violation"] else "no",
+                         "slack time": f"{s['slack_share']:.1%}", "impacts": s["impacts"],
+                         "QP fallbacks": s["fallbacks"], "median step [ms]": f"{s['median_step_ms']:.2f}",
+                         **({"largest twin gap": _distance(s["twin_gap_m"]),
+                             f"chaotic (twins > {100 * PARTED_M:g} cm apart)": "yes" if s["chaotic"] else "no"}
                             if "twin_gap_m" in s else {})})
         return rows
 
@@ -430,7 +458,7 @@ def _verdict_rows(line: Experiment | None, step: Experiment | None, manip: Exper
                     "result": f"{sum(settled)}/{len(settled)} pushes" + ("" if slack else " (no slack occurred)"),
                     "verdict": _v(all(settled) and slack, any(settled))})
         out.append({"experiment": "line with pushes", "claim": "the perception constraint is maintained",
-                    "test": "min h >= 0 over the flight", "result": f"min h = {h.min():.4f}",
+                    "test": "min h >= 0 over the flight", "result": f"min h = {h.min():.4f} m²",
                     "verdict": _v(h.min() >= 0, h.min() > -0.01)})
         vis = _visible_share(f)
         out.append({"experiment": "line with pushes", "claim": "the camera images always contain the payload",
@@ -438,7 +466,7 @@ def _verdict_rows(line: Experiment | None, step: Experiment | None, manip: Exper
                     "result": f"{100 * vis:.1f} % of samples", "verdict": _v(vis == 1.0, vis > 0.95)})
     if step is not None:
         a, s = step_numbers(step.flights["aspect_K"]), step_numbers(step.flights["symmetric_K"])
-        out.append({"experiment": "infeasible step", "claim": "the controller raises omega_z to turn the camera's "
+        out.append({"experiment": "infeasible step", "claim": "the controller raises the yaw rate ω_z to turn the camera's "
                     "wide axis into the motion",
                     "test": f"heading change in [{HEADING_MIN:g}, {HEADING_MAX:g}] deg with the aspect-ratio K AND "
                             f"largest tilt <= {TILT_UPRIGHT:g} deg (partly: [10, {HEADING_MAX:g}] deg, tilt <= "
@@ -451,13 +479,13 @@ def _verdict_rows(line: Experiment | None, step: Experiment | None, manip: Exper
         below = (h < 0).sum() / a.record.metadata["plant_rate_hz"]
         out.append({"experiment": "infeasible step", "claim": "the perception constraint is met during the move",
                     "test": "min h >= 0 (aspect-ratio K); partly: below 0 for less than 0.2 s",
-                    "result": f"min h = {h.min():.4f}, {1e3 * below:.0f} ms below 0",
+                    "result": f"min h = {h.min():.4f} m², {1e3 * below:.0f} ms below 0",
                     "verdict": _v(h.min() >= 0, below < 0.2)})
     if manip is not None:
         es = manip.flights["es-hpc-mpc"]
         h = es.cbf()["h"]
         out.append({"experiment": "payload manipulation", "claim": "the payload stays in the field of view",
-                    "test": "min h >= 0 while the payload is moved", "result": f"min h = {h.min():.4f}",
+                    "test": "min h >= 0 while the payload is moved", "result": f"min h = {h.min():.4f} m²",
                     "verdict": _v(h.min() >= 0, _visible_share(es) == 1.0)})
         if "baseline" in manip.flights:
             def follow(f: ExperimentFlight) -> float:

@@ -103,7 +103,7 @@ class Share:
 
     def text(self) -> str:
         lo, hi = self.interval
-        return f"{self.k} of {self.n} twins ({100 * self.value:.0f} %, 95 % CI {100 * lo:.0f}-{100 * hi:.0f} %)"
+        return f"{self.k} of {self.n} twins ({100 * self.value:.0f} %, Wilson 95 % interval {100 * lo:.0f}–{100 * hi:.0f} %)"
 
 
 @dataclass(frozen=True)
@@ -153,7 +153,7 @@ class TwinOutcome:
         return Share(sum(bool(claim(a, b)) for a, b in zip(self.values, other.values)), len(self.values))
 
     def text(self, fmt: str = ".1f", unit: str = "") -> str:
-        """'median 142.5 (34.2-174.8) deg over 8 twins'."""
-        u = f" {unit}" if unit else ""
+        """'median 142.5° (range 34.2–174.8°) over 8 twins' (a degree sign sticks to its number)."""
+        u = unit if unit == "°" else f" {unit}" if unit else ""
         return (f"median {self.median:{fmt}}{u} (range {self.low:{fmt}}-{self.high:{fmt}}{u}) "
                 f"over {len(self.values)} twins")

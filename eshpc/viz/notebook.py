@@ -15,7 +15,7 @@ if TYPE_CHECKING:
     from eshpc.study.trial_store import TrialStore
 
 __all__ = ["study_store", "mode_banner", "animation_path", "animation_bundle", "show_animation", "markdown_table", "glue_table", "table_markdown",
-           "documented_at"]
+           "documented_at", "sci"]
 
 
 def _in_book() -> bool:
@@ -150,3 +150,17 @@ def documented_at(module: str, name: str) -> str:
         if not hasattr(sub, "__path__") and name in getattr(sub, "__all__", ()) and getattr(sub, name) is obj:
             return f"{info.name}.{name}"
     raise LookupError(f"{module}.{name} is data re-exported from no submodule that lists it in __all__")
+
+
+_SUPERSCRIPT = str.maketrans("-0123456789", "⁻⁰¹²³⁴⁵⁶⁷⁸⁹")
+
+
+def sci(x: float, digits: int = 1) -> str:
+    """A number for prose in scientific notation, as a reader writes it: ``sci(5.2e-9)`` is
+    "5 × 10⁻⁹" (``digits`` significant digits), not Python's "5e-09". Zero, NaN and the
+    infinities are written as such."""
+    x = float(x)
+    if x == 0 or x != x or x in (float("inf"), float("-inf")):
+        return "0" if x == 0 else str(x)
+    mantissa, exponent = f"{x:.{max(digits, 1) - 1}e}".split("e")
+    return f"{mantissa} × 10{str(int(exponent)).translate(_SUPERSCRIPT)}"

@@ -138,14 +138,15 @@ def test_raw_output_check_can_fail():
             '<div class="cell_output"><pre>ClfGains(c_1=1.066574585635359, k_l=0.49852)</pre>'
             '<pre>xdot at hover: 1.7763568394002505e-15</pre><pre>[-0. -0. 0.406]</pre>'
             "<pre>{'a': 1}</pre><pre>slice(12, 16, None)</pre></div></div>"
-            '<p>recorded at commit 3110e9d, build 3110e9d-dirty; RMSE 4.06 cm, 1.2e-15 m</p>'
+            '<p>recorded at commit 3110e9d, build 3110e9d-dirty; RMSE 4.06 cm, 1.2e-15 m; the API '
+            '<code>MpcConfig(clf_cost_scale=100.0)</code> quoted</p><pre>Plant(ground=0.0)</pre>'
             '</article></body></html>')
     found = check_book.raw_outputs("book/mpc", html)
     kinds = {f.split("shows ", 1)[1].split(" «")[0] for f in found}
     matched = [f.split("«", 1)[1].split("»")[0] for f in found]
     assert {"an object's repr (Name(field=...))", "an unformatted long number", "a numpy array print ([-0. 0.4])",
             "a dict repr", "a slice repr", "a commit label"} <= kinds, found
-    assert not any("4.06" in m or "1.2e-15" in m or "1.0)" in m for m in matched), matched
+    assert not any("4.06" in m or "1.2e-15" in m or "1.0)" in m or "MpcConfig" in m or "Plant" in m for m in matched), matched
 
 
 def _browser():

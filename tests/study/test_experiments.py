@@ -118,3 +118,15 @@ def test_stored_experiment_flights_are_the_flown_ones_and_a_changed_one_is_flown
     victim.write_bytes(victim.read_bytes()[:100])
     with pytest.raises(AssertionError, match="flown although stored"):
         ex.hover_push(duration=1.2, state="ideal", store=store)
+
+
+@pytest.mark.slow
+def test_the_reader_table_is_the_numeric_table_formatted(pushes):
+    """The page's table says the same as the saved one: same flights, the RMSE in cm, yes/no for
+    the booleans, no Python reprs."""
+    numeric, reader = pushes.table(), pushes.reader_table()
+    assert [r["controller"] for r in numeric] == [r["controller"] for r in reader]
+    for n, r in zip(numeric, reader):
+        assert float(r["payload RMSE [cm]"]) == pytest.approx(100 * n["payload RMSE [m]"], abs=0.06)
+        assert r["h < 0 at some time"] == ("yes" if n["h < 0 at some time"] else "no")
+        assert not any(isinstance(v, (bool, list, dict)) for v in r.values())

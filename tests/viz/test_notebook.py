@@ -116,3 +116,12 @@ def test_study_store_is_kept_only_in_a_book_build_or_where_asked(tmp_path, monke
     assert study_store("table1").directory.parts[-3:] == ("_build", ".eshpc-trials", "table1")
     monkeypatch.setenv("ESHPC_STUDY_STORE", str(tmp_path))
     assert study_store("limit-map").directory == tmp_path / "limit-map"
+
+
+def test_sci_writes_powers_of_ten_as_a_reader_does():
+    from eshpc.viz.notebook import sci
+
+    assert sci(5.2e-9) == "5 × 10⁻⁹"
+    assert sci(1234.5, 2) == "1.2 × 10³"
+    assert sci(-2.5e-3, 2) == "-2.5 × 10⁻³"
+    assert sci(0.0) == "0" and sci(float("nan")) == "nan"
