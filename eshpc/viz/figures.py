@@ -50,7 +50,7 @@ def _windows(ax, exp: Experiment, label=True):
 
 def lissajous_disturbance_figure(exp: Experiment) -> Figure:
     """(a) top view of each controller against the reference, (b) ES-CLF V, (c) payload
-    position error, (d) barrier h; the force window shaded."""
+    position error (log scale), (d) barrier h; the force window shaded."""
     fig = plt.figure(figsize=(11, 7), layout="constrained")
     gs = fig.add_gridspec(3, 2, width_ratios=[1.0, 1.25])
     ax_top = fig.add_subplot(gs[:, 0])
@@ -67,7 +67,7 @@ def lissajous_disturbance_figure(exp: Experiment) -> Figure:
             ax_top.plot(x[win, 0], x[win, 1], color=WINDOW, lw=4, alpha=0.8, zorder=0)
         V = f.clf()["V"]
         ax_v.semilogy(f.record.t, np.maximum(V, 1e-8), color=c, label=f.label)
-        ax_e.plot(f.record.t, 100 * np.linalg.norm(f.payload_error(), axis=1), color=c, label=f.label)
+        ax_e.semilogy(f.record.t, 100 * np.linalg.norm(f.payload_error(), axis=1), color=c, label=f.label)
         ax_h.plot(f.record.t, f.cbf()["h"], color=c, label=f.label)
     ax_top.plot([], [], color=WINDOW, lw=4, label="force applied")
     ax_top.set_xlabel("x [m]")
@@ -238,14 +238,14 @@ def payload_manipulation_figure(exp: Experiment) -> Figure:
 
 
 def hover_push_figure(exp: Experiment) -> Figure:
-    """Cable angle from the vertical, camera angle to the payload (h) and quadrotor tilt
-    after the push, per controller."""
+    """Cable angle from the vertical, payload position error (log scale: one controller's error
+    is centimetres while another's is metres) and the barrier h after the push, per controller."""
     fig, axs = plt.subplots(3, 1, figsize=(10, 7), sharex=True, layout="constrained")
     for key, f in exp.flights.items():
         c = _color(key, f)
         t = f.record.t
         axs[0].plot(t, swing_angle_deg(f.record), color=c, label=f.label)
-        axs[1].plot(t, 100 * np.linalg.norm(f.payload_error(), axis=1), color=c, label=f.label)
+        axs[1].semilogy(t, 100 * np.linalg.norm(f.payload_error(), axis=1), color=c, label=f.label)
         axs[2].plot(t, f.cbf()["h"], color=c, label=f.label)
     axs[0].set_ylabel("cable angle from vertical [deg]")
     axs[1].set_ylabel(r"$\|x_L - x_{L,d}\|$ [cm]")
@@ -262,7 +262,9 @@ def hover_push_figure(exp: Experiment) -> Figure:
 
 def table1_figure(rows: Iterable[dict[str, Any]]) -> Figure:
     """Table I as bars: payload RMSE (mean +- std over trials) per scenario and controller,
-    this reproduction beside the paper's, and the violation rates."""
+    this reproduction beside the paper's, and the violation rates. The RMSE axis is logarithmic:
+    a few flights that lose the reference carry a mean far above the others, and a linear axis
+    would flatten every other bar."""
     by = {(r["scenario"], r["controller"]): r for r in rows}
     controllers = [c for c in ("es-hpc-mpc", "baseline", "geometric") if any(k[1] == c for k in by)]
     fig, (ax, ax2) = plt.subplots(1, 2, figsize=(12, 4.2), layout="constrained", gridspec_kw={"width_ratios": [2, 1]})
@@ -277,8 +279,9 @@ def table1_figure(rows: Iterable[dict[str, Any]]) -> Figure:
 
     for j, c in enumerate(controllers):
         m, e = percent(c, "rmse_mean_m"), percent(c, "rmse_std_m")
-        # an RMSE is not negative: a spread wider than the mean (one flight flown away) stops at zero
-        ax.bar(xs + j * width, m, width, yerr=[np.minimum(e, m), e], color=COLORS[c],
+        # an RMSE is positive: on the log axis a spread wider than the mean (one flight flown away)
+        # stops at a tenth of the mean
+        ax.bar(xs + j * width, m, width, yerr=[np.minimum(e, 0.9 * m), e], color=COLORS[c],
                label=f"{c} (this reproduction)", capsize=2)
         ax.plot(xs + j * width, percent(c, "rmse_median_m"), "k.", ms=7,
                 label="median over trials" if j == 0 else None)
@@ -286,15 +289,16 @@ def table1_figure(rows: Iterable[dict[str, Any]]) -> Figure:
     for j, c in enumerate(paper, start=len(controllers)):
         m = [100 * PAPER_TABLE1[s][c][0] for s in SCENARIOS]
         e = [100 * PAPER_TABLE1[s][c][1] for s in SCENARIOS]
-        ax.bar(xs + j * width, m, width, yerr=e, color=COLORS[c], alpha=0.35, hatch="//", capsize=2,
-               label=f"{c} (paper)")
+        ax.bar(xs + j * width, m, width, yerr=[np.minimum(e, 0.9 * np.asarray(m)), e], color=COLORS[c], alpha=0.35,
+               hatch="//", capsize=2, label=f"{c} (paper)")
         v = [100 * PAPER_TABLE1[s][c][2] for s in SCENARIOS]
         ax2.bar(xs + j * width, v, width, color=COLORS[c], alpha=0.35, hatch="//", label=f"{c} (paper)")
     for a in (ax, ax2):
         a.set_xticks(xs + width * (bars - 1) / 2, ["ideal", "mass\n+50 %", "force\n0.6 N", "moment\n0.04 N m"])
         a.grid(alpha=0.3, axis="y")
         a.set_xlabel("scenario")
-    ax.set_ylabel("payload position RMSE [cm]")
+    ax.set_ylabel("payload position RMSE [cm], log scale")
+    ax.set_yscale("log")
     ax.set_title("Table I: tracking (mean $\\pm$ std over trials, dots the median)")
     ax.legend(fontsize=7, ncol=2)
     ax2.set_ylabel("trials with $h(x) < 0$ [%]")
