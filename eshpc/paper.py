@@ -33,7 +33,7 @@ class PaperEquation(NamedTuple):
 #: every numbered equation of the paper in printed order, then the labelled unnumbered display
 EQUATIONS: tuple[PaperEquation, ...] = tuple(PaperEquation(n, lab, sec, what, book, tuple(names)) for n, lab, sec, what, book, names in [
 
-    ("1", "hybrid_system_dynamics", "III-A", "quaternion kinematics, $\\dot{\\mathbf x}_Q = \\mathbf v_Q$ (the book adds the paper's missing $\\frac12$)",
+    ("1", "hybrid_system_dynamics", "III-A", "kinematics, $\\dot{\\mathbf x}_Q = \\mathbf v_Q$ and the quaternion's $\\dot{\\mathbf q}$ (the book adds the paper's missing $\\frac12$)",
      "{eq}`eq-quat-kinematics`", ["eshpc.model.dynamics.dynamics_expr", "eshpc.model.so3.hamilton_plus"]),
     ("2", "quad_translation_dynamics", "III-A", "quadrotor translation", "{eq}`eq-quad-dynamics`",
      ["eshpc.model.dynamics.dynamics_expr"]),

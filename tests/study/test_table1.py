@@ -287,3 +287,12 @@ def test_the_verdict_rules_use_the_intervals():
     assert v["ES-HPC-MPC keeps the payload in view in every trial (0 % violations everywhere)"] == "not reproduced"
     assert v["0.6 N force: the baseline loses the payload from view, ES-HPC-MPC does not"] == "not reproduced"
     assert v["0.04 N m moment: the baseline loses the payload from view, ES-HPC-MPC does not"].startswith("partly")
+    # neither violates in a few trials: the baseline's wide interval still holds the paper's 10 %,
+    # but that does not show the baseline losing the payload
+    few = [dict(r, violation_rate=0.0, violation_ci95=[0.0, 0.5]) for r in rows]
+    v = {x["claim"]: x["verdict"] for x in verdicts(few)}
+    assert v["0.04 N m moment: the baseline loses the payload from view, ES-HPC-MPC does not"].startswith("inconclusive")
+    both = [dict(r, violation_rate=0.1, violation_ci95=[0.05, 0.2]) if r["controller"] == "baseline" else
+            dict(r, violation_rate=0.0, violation_ci95=[0.0, 0.05]) for r in rows]
+    v = {x["claim"]: x["verdict"] for x in verdicts(both)}
+    assert v["0.04 N m moment: the baseline loses the payload from view, ES-HPC-MPC does not"] == "reproduced"

@@ -176,8 +176,11 @@ def verdicts(rows: Iterable[dict], variant: str = "default") -> list[dict]:
     inside that interval or within :data:`TRACKING_TOLERANCE_PTS` of it, *partly* when only the
     sign agrees, *not reproduced* with the opposite sign. A violation claim is *reproduced* when
     the paper's rate lies in the Wilson 95 % interval of the measured one (for a rate of 0 %: no
-    trial violated); the claim that only the baseline loses the payload is *partly* reproduced
-    when the baseline violates more often, else *not reproduced*. ``variant`` selects the rows
+    trial violated); the claim that only the baseline loses the payload is *reproduced* when the
+    baseline violates more often than ES-HPC-MPC and both rates agree with the paper's in that
+    sense, *partly* when the baseline only violates more often, *inconclusive* when neither
+    violates more often but the baseline's interval still holds the paper's rate (too few trials to
+    tell), else *not reproduced*. ``variant`` selects the rows
     (the settings of record, or e.g. ``tuned``)."""
     by = {(r["scenario"], r["controller"]): r for r in rows if r.get("variant", "default") == variant}
     names = {"ideal": "ideal model", "mass": "payload mass +50 %", "force": "0.6 N force", "moment": "0.04 N m moment"}
@@ -210,9 +213,14 @@ def verdicts(rows: Iterable[dict], variant: str = "default") -> list[dict]:
             paper_b = PAPER_TABLE1[s]["baseline"][2]
             worse = bl_rates[s] > es_rates[s]
             both = covers(by[(s, "baseline")], paper_b) and covers(by[(s, "es-hpc-mpc")], 0.0)
+            lo, hi = by[(s, "baseline")].get("violation_ci95") or (math.nan, math.nan)
+            band = f" [{100 * lo:.0f}, {100 * hi:.0f}]" if np.isfinite(lo) and np.isfinite(hi) else ""
             out.append({"claim": f"{names[s]}: the baseline loses the payload from view, ES-HPC-MPC does not",
                         "paper": f"baseline {100 * paper_b:.0f} %, ES-HPC-MPC 0 %",
-                        "this reproduction": f"baseline {100 * bl_rates[s]:.0f} %, ES-HPC-MPC {100 * es_rates[s]:.0f} %",
-                        "verdict": ("reproduced" if both else
-                                    "partly (the baseline violates more)" if worse else "not reproduced")})
+                        "this reproduction": (f"baseline {100 * bl_rates[s]:.0f} %{band}, ES-HPC-MPC {100 * es_rates[s]:.0f} % "
+                                              f"({by[(s, 'baseline')].get('trials', '?')} trials each)"),
+                        "verdict": ("reproduced" if worse and both else
+                                    "partly (the baseline violates more)" if worse else
+                                    "inconclusive (neither violates more; too few trials to tell)" if both else
+                                    "not reproduced")})
     return out
