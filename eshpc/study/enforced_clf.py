@@ -317,7 +317,8 @@ def stability_verdicts(rti: Iterable[dict], ipopt: Iterable[dict], swing: Iterab
     v2 = "reproduced" if (dies and envelope_ok) else ("partly" if (dies or envelope_ok) else "not reproduced")
     return [
         {"claim": f"the MPC enforces the CLF decay condition (Sec. VI-A, paper ({printed_number('lyapunov_inequality_dot')}))",
-         "rule": f"reproduced: the row of record holds with zero slack at {HOLDS_SHARE:.0%} of the steps of every "
+         "rule": f"reproduced: the CLF row as the configuration of record flies it (slack-relaxed, penalty "
+                 f"{PENALTIES['of record'][0]:g}) holds with zero slack at {HOLDS_SHARE:.0%} of the steps of every "
                  f"flight; partly: enforced (slack penalty {ENFORCED_CLF_PENALTY:g}), it is relaxed at no more than "
                  f"{EXACT_RELAXED_SHARE:.0%} of the steps where it is feasible",
          "this reproduction": f"of record: zero slack at {rec_holds:.0%} of the steps in the worst flight; enforced: "
@@ -326,7 +327,8 @@ def stability_verdicts(rti: Iterable[dict], ipopt: Iterable[dict], swing: Iterab
          "verdict": v1},
         {"claim": "exponential stability, even during slack-to-taut transitions (Sec. VI-B)",
          "rule": f"reproduced: the swing dies out after the hover push (late swing below {DEAD_SWING_DEG:g} deg in every "
-                 "twin) and V stays under its guaranteed envelope in every zero-slack run of the enforced flights; "
+                 "twin) and V stays under its guaranteed envelope in every zero-slack run (a stretch of a flight over "
+                 "which the CLF slack stays zero) of the enforced flights; "
                  "partly: one of the two",
          "this reproduction": f"late swing {min(late):.0f} to {max(late):.0f} deg over {len(late)} twins; V above its "
                               f"envelope in {broken} of {runs} zero-slack runs",

@@ -75,3 +75,12 @@ def test_stability_verdicts_follow_their_rules():
     assert [r["verdict"] for r in v] == ["not reproduced", "partly"]  # a relaxed converged row: not exact
     with pytest.raises(ValueError, match="needs finished"):
         ec.stability_verdicts([], [], swing_dead)
+
+
+def test_the_thresholds_are_the_values_the_page_states():
+    """The page's prose names the verdict thresholds by value (99 %, 5 %, 5 degrees, 10^-6 W):
+    a change of a constant must change the prose too."""
+    from eshpc.control.mpc.rti import ACTIVE_SLACK_TOL
+    from eshpc.study.enforced_clf import DEAD_SWING_DEG, EXACT_RELAXED_SHARE, HOLDS_SHARE
+
+    assert (HOLDS_SHARE, EXACT_RELAXED_SHARE, DEAD_SWING_DEG, ACTIVE_SLACK_TOL) == (0.99, 0.05, 5.0, 1e-6)
