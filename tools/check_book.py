@@ -104,28 +104,6 @@ def allowed_numbers(path: Path = ALLOWED_NUMBERS) -> dict[str, set[str]]:
     return out
 
 
-def typed_numbers(page: str, html: str, allowed: dict[str, set[str]] | None = None) -> list[str]:
-    """The decimal numbers the prose of ``page`` types (not glued, not allowed), with context."""
-    from bs4 import BeautifulSoup
-
-    allowed = allowed_numbers() if allowed is None else allowed
-    soup = BeautifulSoup(html, "html.parser")
-    main = soup.find("article") or soup.find("main") or soup
-    for sel in NOT_PROSE:
-        for el in main.select(sel):
-            el.decompose()
-    found = []
-    for block in main.find_all(["p", "li", "td", "th", "dt", "dd", "h1", "h2", "h3", "h4", "figcaption"]):
-        if block.find(["p", "li", "td", "th"]):  # its own paragraphs are read on their own
-            continue
-        text = " ".join(block.get_text(" ").split())
-        for m in DECIMAL.finditer(text):
-            if m.group() not in allowed.get(page, set()):
-                ctx = text[max(0, m.start() - 40):m.end() + 30]
-                found.append(f"{page}: typed number {m.group()} in prose: ...{ctx}...")
-    return found
-
-
 def _main(html: str):
     from bs4 import BeautifulSoup
 
@@ -137,6 +115,23 @@ def _prose_blocks(main) -> list:
     """The innermost prose blocks of a page (paragraphs, list items, cells of typed tables...)."""
     return [b for b in main.find_all(["p", "li", "td", "th", "dt", "dd", "h1", "h2", "h3", "h4", "figcaption"])
             if not b.find(["p", "li", "td", "th"])]
+
+
+def typed_numbers(page: str, html: str, allowed: dict[str, set[str]] | None = None) -> list[str]:
+    """The decimal numbers the prose of ``page`` types (not glued, not allowed), with context."""
+    allowed = allowed_numbers() if allowed is None else allowed
+    main = _main(html)
+    for sel in NOT_PROSE:
+        for el in main.select(sel):
+            el.decompose()
+    found = []
+    for block in _prose_blocks(main):
+        text = " ".join(block.get_text(" ").split())
+        for m in DECIMAL.finditer(text):
+            if m.group() not in allowed.get(page, set()):
+                ctx = text[max(0, m.start() - 40):m.end() + 30]
+                found.append(f"{page}: typed number {m.group()} in prose: ...{ctx}...")
+    return found
 
 
 # -- the paper's equation numbers -------------------------------------------------------------
