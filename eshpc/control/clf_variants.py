@@ -31,6 +31,7 @@ the same linear programme as :func:`eshpc.control.lyapunov.decay_margin`.
 from __future__ import annotations
 
 import functools
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
@@ -39,7 +40,7 @@ import numpy as np
 
 from eshpc.control.actuators import RotorLimits
 from eshpc.control.lyapunov import (ClfGains, DecayMargin, LoopBandwidths, bound_matrices, box_minimum, clf_expressions,
-                                    clf_gains_for)
+                                    clf_gains_for, guaranteed_rate)
 from eshpc.control.payload_geometric import GeometricGains
 from eshpc.model.dynamics import dynamics_expr
 from eshpc.model.so3 import attitude_errors, quat_to_rot
@@ -47,7 +48,7 @@ from eshpc.params import SystemParams
 from eshpc.state import NR, NU, NX, X
 
 __all__ = ["ClfVariant", "CLF_VARIANTS", "commanded_force_expr", "commanded_attitude_expr",
-           "coupled_decay_matrix", "W_ATT_GRID", "coupled_gains", "variant_condition", "variant_margin", "reference_jerk"]
+           "coupled_decay_matrix", "coupled_cross_terms", "variant_expressions", "variant_guaranteed_rate", "W_ATT_GRID", "coupled_gains", "variant_condition", "variant_margin", "reference_jerk"]
 
 _E3 = ca.DM([0.0, 0.0, 1.0])
 
@@ -136,49 +137,73 @@ def coupled_decay_matrix(gains: ClfGains, params: SystemParams, thrust_bound: fl
     M = np.zeros((6, 6))
     for b, sl in (("W1", slice(0, 2)), ("W2", slice(2, 4)), ("W3", slice(4, 6))):
         M[sl, sl] = W[b]
-    cq = thrust_bound * np.array([gains.c_1 / params.m_Q, 1.0])
-    cl = thrust_bound * params.m_L / (params.m_Q + params.m_L) * np.array([gains.c_3 / params.m_L, 1.0])
-    M[0:2, 2] -= cq / 2
-    M[2, 0:2] -= cq / 2
-    M[4:6, 2] -= cl / 2
-    M[2, 4:6] -= cl / 2
+    wq0, wq1, wl0, wl1 = coupled_cross_terms(gains, params, thrust_bound)
+    for i, w in ((0, wq0), (1, wq1), (4, wl0), (5, wl1)):
+        M[i, 2] = M[2, i] = w
     return M
+
+
+def coupled_cross_terms(gains, params: SystemParams, thrust_bound) -> tuple:
+    """The cross entries of W_c (:func:`coupled_decay_matrix`) between e_R and the vehicle's
+    (e_xQ, e_vQ) and the payload's (e_xL, e_vL) errors: ``(w_q0, w_q1, w_l0, w_l1)``, each the
+    matrix entry (so ``z^T W_c z`` gains ``2 w z_i z_R``). ``gains`` and ``thrust_bound`` may be
+    numbers or CasADi symbols (the MPC's parametric stage)."""
+    B = thrust_bound
+    bl = B * params.m_L / (params.m_Q + params.m_L)
+    return -B * gains.c_1 / params.m_Q / 2, -B / 2, -bl * gains.c_3 / params.m_L / 2, -bl / 2
+
+
+def variant_expressions(variant: ClfVariant, params: SystemParams, gains, x, r, r_dot, s, eps: float = 0.0,
+                        W: dict | None = None, thrust_bound=None, geometric=GeometricGains()) -> dict:
+    """The variant's V, its blocks, its attitude errors e_R and e_w, z and the demanded decay
+    ``demand`` (``|z|^2_W``, or ``z^T S W_c S z`` with S = diag(1, 1, 1, 1, s, s) for the coupled
+    decay) as CasADi expressions, as :func:`~eshpc.control.lyapunov.clf_expressions` gives them for
+    the paper's V, which the ``"flat"``/``"block"`` variant returns unchanged. ``gains``, ``W``,
+    ``thrust_bound`` (default :meth:`ClfVariant.bound`) and ``geometric`` (the force law's gains,
+    for R_c) may hold CasADi symbols: the MPC's parametric stage builds its CLF row from this one
+    formula. For the commanded attitude V depends on ``r_dot`` (through R_c), so its time
+    derivative needs the reference's jerk (:func:`variant_condition`)."""
+    ex = clf_expressions(params, gains, x, r, s, eps, W=W)
+    out = dict(ex)
+    if variant.attitude == "commanded":
+        R, J = quat_to_rot(x[X.q]), ca.DM(params.J)
+        Rc = commanded_attitude_expr(params, geometric, x, r, r_dot, s)
+        e_R, e_w = attitude_errors(R, Rc, x[X.omega], r[X.omega])
+        psi = 0.5 * (3 - ca.trace(ca.mtimes(Rc.T, R)))
+        V_q = gains.k_R * psi + 0.5 * ca.dot(e_w, ca.mtimes(J, e_w)) + gains.c_2 * ca.dot(e_R, e_w)
+        norm = (lambda v: ca.sqrt(ca.dot(v, v) + eps * eps) - eps) if eps > 0 else ca.norm_2
+        z = ex["z"]
+        out.update(e_R=e_R, e_w=e_w, Psi=psi, V_q=V_q, V=ex["V_xQ"] + V_q + s * ex["V_xL"],
+                   z=ca.vertcat(z[0], z[1], norm(e_R), norm(e_w), z[4], z[5]))
+    z = out["z"]
+    Wb = bound_matrices(gains, params) if W is None else W
+
+    def quad(M, a, b):
+        return M[0, 0] * a * a + 2 * M[0, 1] * a * b + M[1, 1] * b * b
+
+    demand = quad(Wb["W1"], z[0], z[1]) + quad(Wb["W2"], z[2], z[3]) + s * quad(Wb["W3"], z[4], z[5])
+    if variant.decay == "coupled":
+        B = variant.bound(params) if thrust_bound is None else thrust_bound
+        wq0, wq1, wl0, wl1 = coupled_cross_terms(gains, params, B)
+        demand = demand + 2 * z[2] * (wq0 * z[0] + wq1 * z[1]) + 2 * s * z[2] * (wl0 * z[4] + wl1 * z[5])
+    out["demand"] = demand
+    return out
 
 
 @functools.lru_cache(maxsize=32)
 def variant_condition(variant: ClfVariant, params: SystemParams, gains: ClfGains, gamma: float, eps: float,
                       geometric: GeometricGains = GeometricGains()) -> ca.Function:
     """``(x, r, r_dot, r_ddot, s) -> (a, b, V, demand)`` with ``V-dot + gamma demand = a + b . u``
-    for the variant's V and its demanded decay ``demand`` (``|z|^2_W`` or ``z^T W_c z``). V-dot is
-    the Lie derivative through the hybrid model, the reference's rate and, for the commanded
-    attitude, the rate of the reference's accelerations (``r_ddot``; only its v_L and v_Q
-    entries, the payload's and the vehicle's jerk, enter)."""
+    for the variant's V and its demanded decay ``demand`` (``|z|^2_W`` or ``z^T W_c z``;
+    :func:`variant_expressions`). V-dot is the Lie derivative through the hybrid model, the
+    reference's rate and, for the commanded attitude, the rate of the reference's accelerations
+    (``r_ddot``; only its v_L and v_Q entries, the payload's and the vehicle's jerk, enter)."""
     if not (isinstance(gamma, (int, float)) and 0 < gamma <= 1):
         raise ValueError(f"gamma must lie in (0, 1], got {gamma!r}")
     x, u = ca.SX.sym("x", NX), ca.SX.sym("u", NU)
     r, rd, rdd, s = ca.SX.sym("r", NR), ca.SX.sym("r_dot", NR), ca.SX.sym("r_ddot", NR), ca.SX.sym("s")
-    ex = clf_expressions(params, gains, x, r, s, eps)
-    V, z = ex["V"], ex["z"]
-    if variant.attitude == "commanded":
-        R, J = quat_to_rot(x[X.q]), ca.DM(params.J)
-        Rc = commanded_attitude_expr(params, geometric, x, r, rd, s)
-        e_R, e_w = attitude_errors(R, Rc, x[X.omega], r[X.omega])
-        psi = 0.5 * (3 - ca.trace(ca.mtimes(Rc.T, R)))
-        V_q = gains.k_R * psi + 0.5 * ca.dot(e_w, ca.mtimes(J, e_w)) + gains.c_2 * ca.dot(e_R, e_w)
-        V = ex["V_xQ"] + V_q + s * ex["V_xL"]
-        norm = (lambda v: ca.sqrt(ca.dot(v, v) + eps * eps) - eps) if eps > 0 else ca.norm_2
-        z = ca.vertcat(z[0], z[1], norm(e_R), norm(e_w), z[4], z[5])
-    if variant.decay == "coupled":
-        Wc = coupled_decay_matrix(gains, params, variant.bound(params))
-        S = ca.diag(ca.vertcat(1, 1, 1, 1, s, s))  # the payload's rows and columns only in taut mode
-        demand = ca.mtimes([z.T, S, ca.DM(Wc), S, z])
-    else:
-        W = bound_matrices(gains, params)
-
-        def quad(M, a, b):
-            return M[0, 0] * a * a + 2 * M[0, 1] * a * b + M[1, 1] * b * b
-
-        demand = quad(W["W1"], z[0], z[1]) + quad(W["W2"], z[2], z[3]) + s * quad(W["W3"], z[4], z[5])
+    ex = variant_expressions(variant, params, gains, x, r, rd, s, eps, geometric=geometric)
+    V, demand = ex["V"], ex["demand"]
     xdot = dynamics_expr(params, x, u, s)
     row = ca.mtimes(ca.jacobian(V, x), xdot) + ca.mtimes(ca.jacobian(V, r), rd) + ca.mtimes(ca.jacobian(V, rd), rdd) \
         + gamma * demand
@@ -218,6 +243,31 @@ def variant_margin(variant: ClfVariant, x, r, r_dot, r_ddot, s, *, params: Syste
     a, b, V, demand = (np.asarray(v) for v in fn(x.T, *cols, s))
     margin, thrusts = box_minimum(a.reshape(K), b.T, limits)
     return DecayMargin(margin=margin, thrusts=thrusts, V=V.reshape(K), demanded=gamma * demand.reshape(K))
+
+
+def variant_guaranteed_rate(variant: ClfVariant, gains: ClfGains, params: SystemParams, gamma: float = 1.0,
+                            mode: int = 1) -> float:
+    """The decay rate [1/s] of the variant's V that its CLF row certifies while it holds with zero
+    slack, as :func:`~eshpc.control.lyapunov.guaranteed_rate` for the paper's: V-dot <= -gamma
+    demand <= -gamma lambda_min(W) |z|^2 and V <= lambda_max(Q_upper) |z|^2. The commanded attitude
+    changes only which attitude e_R is measured against, so the paper's bounds and rate hold
+    for it; the coupled decay's lambda_min is W_c's (its payload rows dropped in slack mode,
+    ``mode`` 0), and a W_c that is not positive definite certifies nothing: the rate is then
+    NaN."""
+    if variant.decay == "block":
+        return guaranteed_rate(gains, params, gamma, mode)
+    if mode not in (0, 1):
+        raise ValueError(f"mode must be 1 (taut) or 0 (slack), got {mode!r}")
+    if not (isinstance(gamma, (int, float)) and 0 < gamma <= 1):
+        raise ValueError(f"gamma must lie in (0, 1], got {gamma!r}")
+    Wc = coupled_decay_matrix(gains, params, variant.bound(params))
+    keep = slice(0, 6 if mode == 1 else 4)
+    w = float(np.linalg.eigvalsh(Wc[keep, keep]).min())
+    if w <= 0:
+        return math.nan
+    m = bound_matrices(gains, params)
+    q = max(float(np.linalg.eigvalsh(m[b]).max()) for b in ("Q1_upper", "Q2_upper", "L1_upper")[:3 if mode == 1 else 2])
+    return gamma * w / q
 
 
 #: the attitude bandwidths [rad/s] :func:`coupled_gains` tries, in order: 22 (the gains of record) to 120, steps of 2

@@ -19,6 +19,13 @@ whenever the tracking cost prefers it. Here it is flown as a constraint:
   convergence (:class:`eshpc.control.mpc.ipopt.IpoptSolver`), which separates the formulation from
   the solver.
 
+* **Which V.** The paper's (:data:`eshpc.control.clf_variants.CLF_VARIANTS` ``"paper"``) and the
+  other structures of V that the *Stability* page maps (``variant``): the attitude measured against
+  the one the geometric force law commands, the decay with the thrust-tilt cross terms, and both.
+  Each is flown as the MPC's cost and row (:attr:`eshpc.control.mpc.MpcConfig.clf_variant`); a
+  coupled decay gets the gains of :func:`eshpc.control.clf_variants.coupled_gains` (the least
+  attitude bandwidth that makes its W_c positive definite), the others the gains of record.
+
 Each flight reports the share of control steps with zero slack, the share at which the row is
 feasible at all, and V against the envelope the row guarantees while its slack is zero
 (:func:`eshpc.control.lyapunov.guaranteed_rate`). The scenarios (:data:`SCENARIOS`) are the hover
@@ -36,7 +43,7 @@ from typing import TYPE_CHECKING, Iterable
 
 import numpy as np
 
-from eshpc.control.lyapunov import guaranteed_rate
+from eshpc.control.clf_variants import CLF_VARIANTS, coupled_gains, variant_guaranteed_rate
 from eshpc.control.mpc import MpcConfig
 from eshpc.control.mpc.rti import ACTIVE_SLACK_TOL
 from eshpc.paper import printed_number
@@ -58,7 +65,8 @@ if TYPE_CHECKING:
     from eshpc.sim.record import Record
     from eshpc.study.trial_store import TrialStore
 
-__all__ = ["ENFORCED_CLF_PENALTY", "V_FLOOR", "PENALTIES", "NODES", "SOLVERS", "SCENARIOS", "enforced_config", "flight_spec",
+__all__ = ["ENFORCED_CLF_PENALTY", "V_FLOOR", "PENALTIES", "NODES", "SOLVERS", "SCENARIOS", "VARIANTS", "enforced_config",
+           "flight_spec",
            "fly_spec", "zero_slack_runs", "enforcement_report", "enforced_flight", "enforced_clf_study", "SCENARIO_GROUPS",
            "summary_rows", "HOLDS_SHARE", "EXACT_RELAXED_SHARE", "DEAD_SWING_DEG", "stability_verdicts"]
 
@@ -79,34 +87,47 @@ SCENARIOS = ("hover push", "Table I ideal", "Table I mass", "Table I force", "Ta
              "Lissajous push", "line with pushes")
 #: Table I's speeds flown here [m/s] (its grid's first, middle and last)
 TABLE1_SPEEDS = (1.5, 2.5, 3.5)
+#: the structures of V flown, by name (:data:`eshpc.control.clf_variants.CLF_VARIANTS`): the paper's first
+VARIANTS = tuple(CLF_VARIANTS)
 
 
-def enforced_config(penalty: str, nodes: str, base: MpcConfig = MpcConfig()) -> MpcConfig:
-    """``base`` with the CLF slack penalty ``PENALTIES[penalty]`` and the row at ``NODES[nodes]``."""
+def enforced_config(penalty: str, nodes: str, base: MpcConfig = MpcConfig(), variant: str = "paper",
+                    params: SystemParams = SystemParams()) -> MpcConfig:
+    """``base`` with the CLF slack penalty ``PENALTIES[penalty]``, the row at ``NODES[nodes]`` and the
+    structure of V ``CLF_VARIANTS[variant]``; a coupled decay with the gains of
+    :func:`~eshpc.control.clf_variants.coupled_gains` (``base``'s own gains make its W_c indefinite)."""
     if penalty not in PENALTIES:
         raise ValueError(f"unknown penalty {penalty!r}; valid: {', '.join(PENALTIES)}")
     if nodes not in NODES:
         raise ValueError(f"unknown nodes {nodes!r}; valid: {', '.join(NODES)}")
-    return replace(base, clf_slack=PENALTIES[penalty], clf_nodes=NODES[nodes])
+    if variant not in CLF_VARIANTS:
+        raise ValueError(f"unknown variant {variant!r}; valid: {', '.join(CLF_VARIANTS)}")
+    v = CLF_VARIANTS[variant]
+    gains = coupled_gains(params, v.thrust_bound)[0] if v.decay == "coupled" else base.gains
+    return replace(base, clf_slack=PENALTIES[penalty], clf_nodes=NODES[nodes], clf_variant=v, gains=gains)
 
 
 def flight_spec(scenario: str, penalty: str, nodes: str, solver: str = "rti", *, speed: float | None = None,
-                twin: int = 0, duration: float | None = None) -> dict:
+                twin: int = 0, duration: float | None = None, variant: str = "paper") -> dict:
     """The JSON description of one flight of the study (what :func:`fly_spec` flies and the store
     keys by). ``speed`` is for the Table I scenarios (one of :data:`TABLE1_SPEEDS`); ``duration``
-    [s] shortens or lengthens the scenario's flight (default: the scenario's own)."""
+    [s] shortens or lengthens the scenario's flight (default: the scenario's own); ``variant``: the
+    structure of V (:data:`VARIANTS`)."""
     if scenario not in SCENARIOS:
         raise ValueError(f"unknown scenario {scenario!r}; valid: {', '.join(SCENARIOS)}")
     if solver not in SOLVERS:
         raise ValueError(f"unknown solver {solver!r}; valid: {', '.join(SOLVERS)}")
-    enforced_config(penalty, nodes)  # checks both names
+    enforced_config(penalty, nodes, variant=variant)  # checks the three names
     if scenario.startswith("Table I") and speed not in TABLE1_SPEEDS:
         raise ValueError(f"a Table I scenario needs speed in {TABLE1_SPEEDS}, got {speed!r}")
     if duration is not None and not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
         raise ValueError(f"duration must be a positive number of seconds, got {duration!r}")
-    return {"scenario": scenario, "penalty": penalty, "nodes": nodes, "solver": solver,
+    spec = {"scenario": scenario, "penalty": penalty, "nodes": nodes, "solver": solver,
             "speed": speed if scenario.startswith("Table I") else None, "twin": int(twin),
             "duration": _duration(scenario) if duration is None else float(duration)}
+    if variant != "paper":  # the paper's V keeps the specs (and stored flights) it had before variants were flown
+        spec["variant"] = variant
+    return spec
 
 
 def _duration(scenario: str) -> float:
@@ -148,7 +169,7 @@ def _fly_arguments(spec: dict) -> tuple:
 
 def enforced_flight(spec: dict, params: SystemParams = SystemParams()) -> tuple[Record, FlatReference, MpcConfig, tuple]:
     """Fly one spec: (record, reference, the MPC's configuration, the push window (start, end) [s])."""
-    cfg = enforced_config(spec["penalty"], spec["nodes"])
+    cfg = enforced_config(spec["penalty"], spec["nodes"], variant=spec.get("variant", "paper"), params=params)
     traj, kw, window = _fly_arguments(spec)
     rec, ref = fly("es-hpc-mpc", traj, duration=spec["duration"], params=params, twin=spec["twin"],
                    controller_options={"cfg": cfg, "verbose": False, "solver": spec["solver"]}, **kw)
@@ -176,13 +197,14 @@ def enforcement_report(record: Record, reference: FlatReference, cfg: MpcConfig,
 
     * ``zero_slack_share``: the row at node 0 held with zero slack (slack <= ACTIVE_SLACK_TOL);
     * ``achievable_share``: the decay condition could hold at the step's measured state (margin
-      <= 0 over the rotor box): the hard row at node 0 was feasible;
+      <= 0 over the rotor box): the hard row at node 0 was feasible (for ``cfg``'s structure of V,
+      :attr:`~eshpc.control.mpc.MpcConfig.clf_variant`);
     * ``achievable_relaxed_share``: it could hold, yet the slack was not zero; 0 for an exact
       penalty solved to convergence;
     * ``envelope_ratio_max``: over every run of at least 2 consecutive zero-slack steps whose
       first V is above :data:`V_FLOOR`, the largest ``V_k / (V_i exp(-rate (t_k - t_i)))``, V at the
       state the controller was given at step k, i the run's first step, rate
-      :func:`~eshpc.control.lyapunov.guaranteed_rate` (taut); <= 1 where the certificate holds
+      :func:`~eshpc.control.clf_variants.variant_guaranteed_rate` (taut); <= 1 where the certificate holds
       (the row is imposed at the steps and the input held between them, and V jumps at impacts);
       ``envelope_runs`` such runs, ``envelope_broken_runs`` those with a ratio above 1.001.
     """
@@ -193,15 +215,16 @@ def enforcement_report(record: Record, reference: FlatReference, cfg: MpcConfig,
     s0 = np.asarray(c["mode"], float) if "mode" in c else np.asarray(record.s, float)[k]
     if "mode" in c:  # a step whose solve failed recorded its mode too; NaN only if none did
         s0 = np.where(np.isfinite(s0), s0, np.asarray(record.s, float)[k])
+    variant = None if cfg.clf_variant == CLF_VARIANTS["paper"] else cfg.clf_variant
     m = margins_at(x0, reference, tc, s0, gains=cfg.gains, gamma=cfg.decay_gamma, eps=cfg.eps_norm, params=params,
-                   limits=cfg.limits)
+                   limits=cfg.limits, variant=variant)
     slack = np.asarray(c["slack_clf0"], float)
     ok = np.isfinite(slack)
     zero = ok & (slack <= ACTIVE_SLACK_TOL)
     ach = m.achievable
-    rate = guaranteed_rate(cfg.gains, params, cfg.decay_gamma, 1)
+    rate = variant_guaranteed_rate(cfg.clf_variant, cfg.gains, params, cfg.decay_gamma, 1)
     ratios = []
-    for i, j in zero_slack_runs(zero, m.V):
+    for i, j in (zero_slack_runs(zero, m.V) if math.isfinite(rate) else ()):  # no certified rate: no envelope
         env = m.V[i] * np.exp(-rate * (tc[i:j + 1] - tc[i]))
         ratios.append(float(np.max(m.V[i:j + 1] / env)))
     return {"steps": int(len(tc)), "zero_slack_share": float(zero.mean()), "achievable_share": float(ach.mean()),
@@ -232,15 +255,15 @@ def fly_spec(spec: dict) -> dict:
 def enforced_clf_study(scenarios: Iterable[str] = SCENARIOS, *, penalties: Iterable[str] = tuple(PENALTIES),
                        nodes: Iterable[str] = tuple(NODES), solvers: Iterable[str] = ("rti",),
                        twins: Iterable[int] = (0,), duration: float | None = None,
-                       speeds: Iterable[float] = TABLE1_SPEEDS, jobs: int = 1,
+                       speeds: Iterable[float] = TABLE1_SPEEDS, variants: Iterable[str] = ("paper",), jobs: int = 1,
                        store: TrialStore | None = None, progress: bool = False) -> list[dict]:
-    """Every combination of scenario (Table I's at each of ``speeds``, some of :data:`TABLE1_SPEEDS`), penalty, nodes,
-    solver and rounding twin, flown ``jobs`` at a time (each finished flight kept in ``store`` and
-    reused), for ``duration`` s (default: each scenario's own). Returns :func:`fly_spec`'s dicts in
-    that order."""
-    specs = [flight_spec(sc, p, n, sv, speed=v, twin=k, duration=duration)
+    """Every combination of scenario (Table I's at each of ``speeds``, some of :data:`TABLE1_SPEEDS`), structure
+    of V (``variants``, of :data:`VARIANTS`), penalty, nodes, solver and rounding twin, flown ``jobs`` at a
+    time (each finished flight kept in ``store`` and reused), for ``duration`` s (default: each
+    scenario's own). Returns :func:`fly_spec`'s dicts in that order."""
+    specs = [flight_spec(sc, p, n, sv, speed=v, twin=k, duration=duration, variant=var)
              for sc in scenarios for v in (tuple(speeds) if sc.startswith("Table I") else (None,))
-             for p in penalties for n in nodes for sv in solvers for k in twins]
+             for var in variants for p in penalties for n in nodes for sv in solvers for k in twins]
     return map_flights(fly_spec, specs, jobs=check_jobs(jobs), store=store, progress=progress,
                        desc="enforced CLF")
 
@@ -258,19 +281,22 @@ def _median(v) -> float:
 
 
 def summary_rows(results: Iterable[dict]) -> list[dict]:
-    """One row per (scenario group, penalty, nodes, solver) of :func:`fly_spec` results: the number
+    """One row per (scenario group, structure of V, penalty, nodes, solver) of :func:`fly_spec` results (the
+    column ``V`` only when the results hold more than one structure): the number
     of flights, the median shares of zero-slack, achievable and achievable-but-relaxed steps, the
     median payload RMSE [m], the share of zero-slack runs whose V outgrew its envelope, and the
     outcomes (:data:`eshpc.study.metrics.OUTCOMES`) counted."""
+    results = list(results)
+    several = len({r.get("variant", "paper") for r in results}) > 1
     groups: dict[tuple, list[dict]] = defaultdict(list)
     for r in results:
-        groups[(SCENARIO_GROUPS[r["scenario"]], r["penalty"], r["nodes"], r["solver"])].append(r)
+        groups[(SCENARIO_GROUPS[r["scenario"]], r.get("variant", "paper"), r["penalty"], r["nodes"], r["solver"])].append(r)
     rows = []
-    for (group, penalty, nodes, solver), rs in groups.items():
+    for (group, variant, penalty, nodes, solver), rs in groups.items():
         ok = [r for r in rs if "error" not in r]
         runs = sum(r["envelope_runs"] for r in ok)
         broken = sum(r["envelope_broken_runs"] for r in ok)
-        rows.append({"scenarios": group, "CLF slack": penalty, "row at": nodes, "solver": solver, "flights": len(rs),
+        rows.append({"scenarios": group, **({"V": CLF_VARIANTS[variant].label} if several else {}), "CLF slack": penalty, "row at": nodes, "solver": solver, "flights": len(rs),
                      "zero slack": _median(r["zero_slack_share"] for r in ok),
                      "row feasible": _median(r["achievable_share"] for r in ok),
                      "feasible yet relaxed": _median(r["achievable_relaxed_share"] for r in ok),
@@ -293,8 +319,9 @@ def stability_verdicts(rti: Iterable[dict], ipopt: Iterable[dict], swing: Iterab
     1. Section VI-A: "we enforce the derivative of the CLF to satisfy the inequality" (paper (29)).
     2. Section VI-B: "our approach guarantees [...] exponential stability, even during slack-to-taut
        transitions"."""
-    rti = [r for r in rti if "error" not in r]
-    ipopt = [r for r in ipopt if "error" not in r]
+    # the claims are the paper's, about its V: flights of other structures of V do not enter
+    rti = [r for r in rti if "error" not in r and r.get("variant", "paper") == "paper"]
+    ipopt = [r for r in ipopt if "error" not in r and r.get("variant", "paper") == "paper"]
     swing = [r for r in swing if "error" not in r]
     if not rti or not swing:
         raise ValueError("stability_verdicts needs finished RTI flights and swing flights")

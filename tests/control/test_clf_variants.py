@@ -147,3 +147,25 @@ def test_bad_variants_say_what_is_wrong():
         ClfVariant(decay="full")
     with pytest.raises(ValueError, match="thrust_bound"):
         ClfVariant(thrust_bound=-1.0)
+
+
+def test_the_variant_rate_is_what_its_decay_certifies():
+    """gamma z^T W_c z >= rate z^T Q z for every z (Q the blocks' upper bound matrices), and a W_c
+    that is not positive definite certifies no rate."""
+    from eshpc.control.clf_variants import variant_guaranteed_rate
+    from eshpc.control.lyapunov import bound_matrices, guaranteed_rate
+
+    assert variant_guaranteed_rate(CLF_VARIANTS["commanded"], CFG.gains, P, 0.3) == guaranteed_rate(CFG.gains, P, 0.3)
+    assert np.isnan(variant_guaranteed_rate(CLF_VARIANTS["coupled"], CFG.gains, P))  # W_c indefinite here
+    gains = coupled_gains(P)[0]
+    v = CLF_VARIANTS["coupled"]
+    rate = variant_guaranteed_rate(v, gains, P, 0.5)
+    Wc = coupled_decay_matrix(gains, P, v.bound(P))
+    m = bound_matrices(gains, P)
+    Q = np.zeros((6, 6))
+    for b, sl in (("Q1_upper", slice(0, 2)), ("Q2_upper", slice(2, 4)), ("L1_upper", slice(4, 6))):
+        Q[sl, sl] = m[b]
+    z = np.abs(np.random.default_rng(3).normal(size=(2000, 6)))
+    lhs = 0.5 * np.einsum("ki,ij,kj->k", z, Wc, z)
+    rhs = rate * np.einsum("ki,ij,kj->k", z, Q, z)
+    assert rate > 0 and np.all(lhs >= rhs * (1 - 1e-12))

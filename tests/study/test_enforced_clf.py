@@ -84,3 +84,42 @@ def test_the_thresholds_are_the_values_the_page_states():
     from eshpc.study.enforced_clf import DEAD_SWING_DEG, EXACT_RELAXED_SHARE, HOLDS_SHARE
 
     assert (HOLDS_SHARE, EXACT_RELAXED_SHARE, DEAD_SWING_DEG, ACTIVE_SLACK_TOL) == (0.99, 0.05, 5.0, 1e-6)
+
+
+def test_a_variant_is_in_its_spec_and_the_papers_spec_is_unchanged():
+    assert "variant" not in ec.flight_spec("hover push", "enforced", "node 0")
+    assert ec.flight_spec("hover push", "enforced", "node 0", variant="commanded")["variant"] == "commanded"
+    with pytest.raises(ValueError, match="unknown variant"):
+        ec.flight_spec("hover push", "enforced", "node 0", variant="sideways")
+
+
+def test_a_coupled_variant_flies_gains_whose_decay_matrix_is_positive_definite():
+    import numpy as np
+
+    from eshpc.control.clf_variants import coupled_decay_matrix
+    from eshpc.params import SystemParams
+
+    P = SystemParams()
+    for name in ("coupled", "commanded+coupled"):
+        cfg = ec.enforced_config("enforced", "node 0", variant=name)
+        assert np.linalg.eigvalsh(coupled_decay_matrix(cfg.gains, P, cfg.clf_variant.bound(P))).min() > 0
+    assert ec.enforced_config("enforced", "node 0", variant="commanded").gains == ec.MpcConfig().gains
+
+
+def test_a_commanded_attitude_row_holds_with_zero_slack_only_where_its_own_margin_lets_it(monkeypatch):
+    """The MPC's CLF row and the decay margin's linear programme are built from one V: where the
+    variant's margin is positive no input meets the row, so the zero-slack share is at most the
+    feasible share; enforced, the row is relaxed only where it cannot hold."""
+    monkeypatch.setattr(ec, "_duration", lambda scenario: 3.0)
+    r = ec.fly_spec(ec.flight_spec("hover push", "enforced", "node 0", variant="commanded"))
+    assert "error" not in r, r.get("error")
+    assert 0 < r["achievable_share"] <= 1
+    assert r["zero_slack_share"] <= r["achievable_share"] + 0.05
+    assert r["achievable_relaxed_share"] < 0.05
+
+
+def test_variant_flights_do_not_enter_the_papers_verdicts():
+    swing = [{"ablation": "ES-HPC-MPC of record", "late_swing_deg": 1.0}]
+    good = [_flight("of record", 1.0, 0.0, 1.0), _flight("enforced", 1.0, 0.0, 1.0)]
+    bad = [{**_flight("of record", 0.0, 1.0, 1.0), "variant": "commanded"}]
+    assert ec.stability_verdicts(good + bad, [], swing) == ec.stability_verdicts(good, [], swing)

@@ -21,6 +21,7 @@ from eshpc.control.mpc.ocp import MpcConfig
 from eshpc.control.mpc.rti import QpFailure, RtiSolver
 from eshpc.model.dynamics import hover_input
 from eshpc.control.mpc.ipopt import IpoptSolver
+from eshpc.control.clf_variants import reference_jerk
 
 if TYPE_CHECKING:
     from collections.abc import Iterable
@@ -59,7 +60,10 @@ class MpcController:
             self.solver = IpoptSolver(params, cfg, self.kind, verbose=verbose, **solver_options)
         self.solver_name = solver
         horizon = reference.trajectory.duration + (cfg.N + 2) * cfg.dt + 1.0
-        self._table = reference.table(np.arange(0.0, horizon, 1.0 / self.rate))
+        times = np.arange(0.0, horizon, 1.0 / self.rate)
+        self._table = reference.table(times)
+        if self.solver.needs_jerk:  # a V against the commanded attitude moves with the reference's accelerations
+            self._table["r_ddot"] = reference_jerk(reference, times)
         self._node_offsets = self.n_sub * np.arange(cfg.N + 1)
         self._hover = hover_input(params)
         self._faults: tuple[tuple[str, float, float], ...] = ()
@@ -88,13 +92,16 @@ class MpcController:
             faults.append((kind, float(a), float(b)))
         self._faults = tuple(faults)
 
-    def _solve(self, t: float, x: np.ndarray, s: int, R: np.ndarray, RD: np.ndarray, UREF: np.ndarray) -> np.ndarray:
+    def _solve(self, t: float, x: np.ndarray, s: int, R: np.ndarray, RD: np.ndarray, UREF: np.ndarray,
+               RDD: np.ndarray | None) -> np.ndarray:
         for kind, a, b in self._faults:
             if a <= t < b:
                 if kind == "fail":
                     raise QpFailure("injected failure")
                 return np.full(NU, np.nan)
-        return self.solver.solve(np.asarray(x, float), int(s), R, RD, UREF)
+        if RDD is None:
+            return self.solver.solve(np.asarray(x, float), int(s), R, RD, UREF)
+        return self.solver.solve(np.asarray(x, float), int(s), R, RD, UREF, RDD)
 
     def config(self) -> dict:
         """The MPC's settings, trajectory and build information as a dict (recorded with a flight)."""
@@ -119,8 +126,10 @@ class MpcController:
         if idx[-1] == j + n_sub * self.cfg.N:  # inside the table: every node a basic slice, no copies
             R, RD = self._table["r"][j:idx[-1] + 1:n_sub], self._table["r_dot"][j:idx[-1] + 1:n_sub]
             UREF = self._table["u"][j:idx[-2] + 1:n_sub]
+            RDD = self._table["r_ddot"][j:idx[-1] + 1:n_sub] if "r_ddot" in self._table else None
         else:  # the last nodes past the table's end hold its last row
             R, RD, UREF = self._table["r"][idx], self._table["r_dot"][idx], self._table["u"][idx[:-1]]
+            RDD = self._table["r_ddot"][idx] if "r_ddot" in self._table else None
         if self.solver.X is None or s != self._s_prev:
             # first call, or the cable changed mode: the old plan was predicted with the
             # other model (a slack-mode plan lets the payload fall through the cable length),
@@ -132,7 +141,7 @@ class MpcController:
         self._t_prev = t
         fallback = 0.0
         try:
-            u = self._solve(t, x, s, R, RD, UREF)
+            u = self._solve(t, x, s, R, RD, UREF, RDD)
             if not np.all(np.isfinite(u)):
                 raise FloatingPointError("non-finite input from the QP")
             self._fails = 0

@@ -48,8 +48,11 @@ class IpoptSolver:
         P_RD = ca.MX.sym("RD", NR, N + 1)
         P_UR = ca.MX.sym("UREF", NU, N)
         P_s = ca.MX.sym("s")
+        self.needs_jerk = "r_ddot" in F.name_in()  # a V against the commanded attitude (MpcConfig.clf_variant)
+        P_RDD = ca.MX.sym("RDD", NR, N + 1)
+        jerk = {"r_ddot": P_RDD} if self.needs_jerk else {}
         Ue = ca.horzcat(Us, Us[:, -1])
-        out = F.map(N + 1)(x=Xs, u=Ue, r=P_R, r_dot=P_RD, s=ca.repmat(P_s, 1, N + 1))
+        out = F.map(N + 1)(x=Xs, u=Ue, r=P_R, r_dot=P_RD, s=ca.repmat(P_s, 1, N + 1), **jerk)
         xn, cost, clf, cbf = out["x_next"], out["cost"], out["clf"], out["cbf"]
         Rw = ca.DM(np.diag(cfg.input_weight))
         J = cfg.dt * ca.sum2(cost[:, :N]) + cfg.terminal_weight * cost[:, N]
@@ -77,7 +80,7 @@ class IpoptSolver:
             ubg.append(np.full(nb, np.inf))
         self._nc, self._nb = nc, nb
         w = ca.vertcat(ca.vec(Xs), ca.vec(Us), Dc, Db)
-        p = ca.vertcat(P_x0, ca.vec(P_R), ca.vec(P_RD), ca.vec(P_UR), P_s)
+        p = ca.vertcat(P_x0, ca.vec(P_R), ca.vec(P_RD), ca.vec(P_UR), P_s, *([ca.vec(P_RDD)] if self.needs_jerk else []))
         nlp = {"x": w, "p": p, "f": J, "g": ca.vertcat(*g)}
         opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.tol": tol, "ipopt.max_iter": 200,
                 "ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-4, "expand": True,
@@ -112,12 +115,18 @@ class IpoptSolver:
         """Move the plan forward by ``fraction`` of a stage, as :meth:`RtiSolver.shift`."""
         RtiSolver.shift(self, fraction)
 
-    def solve(self, x0: np.ndarray, s: int, R: np.ndarray, RD: np.ndarray, UREF: np.ndarray) -> np.ndarray:
-        """The first input of the converged plan from ``x0`` in mode ``s``; raises ``RuntimeError`` if IPOPT fails."""
+    def solve(self, x0: np.ndarray, s: int, R: np.ndarray, RD: np.ndarray, UREF: np.ndarray,
+              RDD: np.ndarray | None = None) -> np.ndarray:
+        """The first input of the converged plan from ``x0`` in mode ``s``; raises ``RuntimeError`` if IPOPT fails.
+        ``RDD``: the reference's jerk at the nodes, as :meth:`RtiSolver.solve`."""
         N = self.cfg.N
         t0 = time.perf_counter()
+        if self.needs_jerk and RDD is None:
+            raise ValueError("this ES-CLF measures the attitude against the commanded one and needs the "
+                             "reference's jerk: pass RDD (eshpc.control.clf_variants.reference_jerk)")
         w0 = np.concatenate([self.X.ravel(), self.U.ravel(), np.zeros(2 * N)])
-        p = np.concatenate([x0, R.ravel(), RD.ravel(), UREF.ravel(), [float(s)]])
+        p = np.concatenate([x0, R.ravel(), RD.ravel(), UREF.ravel(), [float(s)],
+                            *([np.asarray(RDD, float).ravel()] if self.needs_jerk else [])])
         args = {"x0": w0, "p": p, "lbx": self._lbw, "ubx": self._ubw, "lbg": self._lbg, "ubg": self._ubg}
         if self._lam is not None:
             args["lam_g0"] = self._lam

@@ -1,7 +1,8 @@
 """The optimal control problems of ES-HPC-MPC (paper eq. MPC) and of the HPA-MPC baseline,
 as per-stage CasADi Functions with one common signature.
 
-Stage function ``(x[22], u[4], r[19], r_dot[19], s) ->``
+Stage function ``(x[22], u[4], r[19], r_dot[19], s) ->`` (and ``r_ddot[19]`` last, the reference's
+jerk, for a V measured against the commanded attitude: :attr:`MpcConfig.clf_variant`)
 
 ::
 
@@ -44,7 +45,9 @@ import casadi as ca
 import numpy as np
 
 from eshpc.control.actuators import RotorLimits
-from eshpc.control.lyapunov import ClfGains, LoopBandwidths, bound_matrices, clf_expressions, clf_gains_for
+from eshpc.control.clf_variants import ClfVariant, variant_expressions
+from eshpc.control.lyapunov import ClfGains, LoopBandwidths, bound_matrices, clf_gains_for
+from eshpc.control.payload_geometric import GeometricGains
 from eshpc.model.dynamics import dynamics_expr
 from eshpc.model.integrators import rk4
 from eshpc.params import SystemParams
@@ -93,6 +96,14 @@ class MpcConfig:
     * clf_cost_scale : factor on the ES-CLF cost V (running and terminal); the constraint
       rows are unchanged. It sets how much the tracking cost weighs against the input
       weights without changing the decay the CLF rows demand.
+    * clf_variant : the structure of the ES-CLF (:class:`eshpc.control.clf_variants.ClfVariant`):
+      which attitude V_q measures against and which decay the CLF row demands. The default is
+      the paper's (the flat reference's R_d, block-diagonal W). With ``attitude="commanded"`` both
+      the cost V and the row use the attitude the geometric force law commands (its gains
+      :class:`~eshpc.control.payload_geometric.GeometricGains` of record), and the stage reads the
+      reference's jerk; with ``decay="coupled"`` the row demands ``z^T W_c z`` with the thrust-tilt
+      cross terms, which certifies a decay only where W_c is positive definite
+      (:func:`eshpc.control.clf_variants.coupled_gains` gives gains for which it is).
     * decay_gamma : factor gamma in (0, 1] on the decay matrices W of the CLF row,
       ``V-dot + gamma |z|^2_W <= 0`` (eq. inequality_constraint_clf). gamma W is still positive definite, so
       a V that satisfies the row still decays exponentially, at the rate gamma lambda_min(W) /
@@ -110,6 +121,7 @@ class MpcConfig:
     terminal_weight: float = 1.0
     clf_cost_scale: float = 1.0
     decay_gamma: float = 1.0
+    clf_variant: ClfVariant = field(default_factory=ClfVariant)
     step_damping: float = 0.0  # Levenberg-Marquardt weight on each RTI step du (per stage, like input_weight)
     clf_nodes: int | None = None  # CLF rows at nodes 0..clf_nodes-1 (None: all N)
     cbf_nodes: int | None = None  # CBF rows at nodes 1..cbf_nodes (None: all N)
@@ -127,6 +139,9 @@ class MpcConfig:
             raise ValueError(f"MpcConfig.clf_cost_scale must be a finite number > 0, got {self.clf_cost_scale!r}")
         if not (isinstance(self.decay_gamma, (int, float)) and 0 < self.decay_gamma <= 1):
             raise ValueError(f"MpcConfig.decay_gamma must lie in (0, 1], got {self.decay_gamma!r}")
+        if not isinstance(self.clf_variant, ClfVariant):
+            raise ValueError(f"MpcConfig.clf_variant must be a ClfVariant (eshpc.control.clf_variants), "
+                             f"got {type(self.clf_variant).__name__}")
         if len(self.input_weight) != 4 or min(self.input_weight) <= 0:
             raise ValueError(f"MpcConfig.input_weight must be 4 positive numbers, got {self.input_weight!r}")
 
@@ -172,12 +187,13 @@ def _pair_residual(U: list, a, b):
     return ca.vertcat(U[0][0] * a + U[0][1] * b, U[1][1] * b)
 
 
-def _es_cost(params, gains, W, scale, eps, x, r, s):
+def _es_cost(params, ex, gains, scale, s):
     """V (exact, times ``scale``) and the Gauss-Newton residual whose ``|.|^2 / 2`` matches it to
-    second order: the error vectors of each V block weighted by the Cholesky factor of the block's
-    quadratic form (k, c, m of V_xQ and V_xL; k_R, c_2, J of V_q with Psi -> |e_R|^2 / 2)."""
+    second order, from the ES-CLF's expressions ``ex``
+    (:func:`eshpc.control.clf_variants.variant_expressions`): the error vectors of each V block
+    weighted by the Cholesky factor of the block's quadratic form (k, c, m of V_xQ and V_xL; k_R,
+    c_2, J of V_q with Psi -> |e_R|^2 / 2)."""
     g = gains
-    ex = clf_expressions(params, g, x, r, s, eps, W=W)
     w = _sqrt(scale)
     U1 = _chol_upper([[g.k_q, g.c_1], [g.c_1, params.m_Q]])
     U3 = _chol_upper([[g.k_l, g.c_3], [g.c_3, params.m_L]])
@@ -192,7 +208,7 @@ def _es_cost(params, gains, W, scale, eps, x, r, s):
         res2,
         s * _pair_residual(U3, ex["e_xL"], ex["e_vL"]),
     )
-    return scale * ex["V"], res, ex
+    return scale * ex["V"], res
 
 
 def _baseline_residual(params, w, x, r, s):
@@ -213,6 +229,8 @@ def _baseline_residual(params, w, x, r, s):
 _BARRIER_NUMBERS = ("r_max", "kappa_x", "kappa_y", "alpha")  # and "depth" for the visibility cone
 _GAIN_NUMBERS = ("k_q", "c_1", "k_R", "c_2", "k_l", "c_3")
 _DECAY_NUMBERS = tuple(f"{b}_{ij}" for b in ("W1", "W2", "W3") for ij in ("00", "01", "11"))
+_GEOMETRIC_NUMBERS = tuple(f"geometric_{k}" for k in ("w_load", "z_load", "w_att", "z_att", "w_quad", "z_quad",
+                                                       "w_cable", "z_cable"))
 _BASELINE_NUMBERS = ("payload_position", "payload_velocity", "quad_position", "quad_velocity",
                      "attitude_x", "attitude_y", "attitude_z", "omega", "perception")
 
@@ -227,7 +245,8 @@ def stage_numbers(params: SystemParams, cfg: MpcConfig, kind: str) -> dict[str, 
     parametric stage's input ``p`` (:func:`parametric_stage_function`): the step dt, the
     barrier's r_max, kappa_x, kappa_y, alpha (and depth), and for ES-HPC-MPC the ES-CLF gains,
     the entries of its decay matrices W1..W3 (:func:`eshpc.control.lyapunov.bound_matrices`), the
-    cost scale and gamma; for the baseline its weights. Everything else a stage depends on is
+    cost scale and gamma, and for its variants (:attr:`MpcConfig.clf_variant`) the force law's
+    gains (commanded attitude) and the thrust bound (coupled decay); for the baseline its weights. Everything else a stage depends on is
     :func:`stage_key`."""
     _check_kind(kind)
     bar = cfg.resolved_barrier(params)
@@ -241,6 +260,12 @@ def stage_numbers(params: SystemParams, cfg: MpcConfig, kind: str) -> dict[str, 
             d[f"{b}_00"], d[f"{b}_01"], d[f"{b}_11"] = (float(W[b][0, 0]), float(W[b][0, 1]), float(W[b][1, 1]))
         d["clf_cost_scale"] = float(cfg.clf_cost_scale)
         d["decay_gamma"] = float(cfg.decay_gamma)
+        variant = cfg.clf_variant
+        if variant.attitude == "commanded":
+            geo = GeometricGains()
+            d.update({k: float(getattr(geo, k.removeprefix("geometric_"))) for k in _GEOMETRIC_NUMBERS})
+        if variant.decay == "coupled":
+            d["thrust_bound"] = variant.bound(params)
     else:
         w = cfg.baseline
         attitude = dict(zip(("attitude_x", "attitude_y", "attitude_z"), w.attitude))  # per body axis
@@ -250,18 +275,27 @@ def stage_numbers(params: SystemParams, cfg: MpcConfig, kind: str) -> dict[str, 
 
 def stage_key(params: SystemParams, cfg: MpcConfig, kind: str) -> tuple:
     """What a stage of ``kind`` depends on besides :func:`stage_numbers`: the vehicle, the kind,
-    the smoothing eps of the CLF's norms (it selects a formula) and whether the barrier is the
-    visibility cone or the cylinder. Configurations with the same key share one parametric stage
-    (one compiled library)."""
+    the smoothing eps of the CLF's norms (it selects a formula), whether the barrier is the
+    visibility cone or the cylinder, and for ES-HPC-MPC the structure of its ES-CLF (the
+    ``(attitude, decay)`` of :attr:`MpcConfig.clf_variant`; the baseline has none). Configurations
+    with the same key share one parametric stage (one compiled library)."""
     _check_kind(kind)
-    return params, kind, float(cfg.eps_norm), cfg.resolved_barrier(params).depth is not None
+    v = cfg.clf_variant if kind == "es-hpc-mpc" else ClfVariant()
+    return params, kind, float(cfg.eps_norm), cfg.resolved_barrier(params).depth is not None, (v.attitude, v.decay)
 
 
-def _stage_outputs(params: SystemParams, kind: str, eps: float, n, x, u, r, rd, s) -> list:
+def _needs_jerk(key: tuple) -> bool:
+    """Whether the stage of ``key`` reads the reference's jerk (``r_ddot``): a V against R_c."""
+    return key[4][0] == "commanded"
+
+
+def _stage_outputs(params: SystemParams, kind: str, eps: float, structure: tuple, n, x, u, r, rd, s, rdd) -> list:
     """The stage's outputs, in the order of ``STAGE_OUTPUTS``, from the numbers ``n`` (name ->
     number or symbol, the names of :func:`stage_numbers`): the one body behind
     :func:`stage_function` and :func:`parametric_stage_function`. It reads no configuration, only
-    ``n``, so that what it depends on is exactly :func:`stage_key` and :func:`stage_numbers`."""
+    ``n`` and the ES-CLF's ``structure`` (``(attitude, decay)``), so that what it depends on is
+    exactly :func:`stage_key` and :func:`stage_numbers`. ``rdd``: the reference's jerk (only
+    read by a V against the commanded attitude)."""
     xn = rk4(lambda y: dynamics_expr(params, y, u, s), x, n["dt"])
     A = ca.jacobian(xn, x)
     B = ca.jacobian(xn, u)
@@ -272,13 +306,19 @@ def _stage_outputs(params: SystemParams, kind: str, eps: float, n, x, u, r, rd, 
     if kind == "es-hpc-mpc":
         gains = SimpleNamespace(**{k: n[k] for k in _GAIN_NUMBERS})
         W = {b: _Sym2(n[f"{b}_00"], n[f"{b}_01"], n[f"{b}_11"]) for b in ("W1", "W2", "W3")}
-        V, res, ex = _es_cost(params, gains, W, n["clf_cost_scale"], eps, x, r, s)
+        variant = ClfVariant(*structure)
+        geo = SimpleNamespace(**{k.removeprefix("geometric_"): n[k] for k in _GEOMETRIC_NUMBERS if k in n})
+        ex = variant_expressions(variant, params, gains, x, r, rd, s, eps, W=W, thrust_bound=n.get("thrust_bound"),
+                                 geometric=geo)
+        V, res = _es_cost(params, ex, gains, n["clf_cost_scale"], s)
         Jr = ca.jacobian(res, x)
         g = ca.jacobian(V, x).T
         H = ca.mtimes(Jr.T, Jr)
         # the row uses V itself, not the scaled cost: the decay demanded is independent of the scale
         Vdot = ca.mtimes(ca.jacobian(ex["V"], x), xdot) + ca.mtimes(ca.jacobian(ex["V"], r), rd)
-        clf = Vdot + n["decay_gamma"] * ex["zWz"]
+        if variant.attitude == "commanded":  # R_c moves with the reference's accelerations
+            Vdot = Vdot + ca.mtimes(ca.jacobian(ex["V"], rd), rdd)
+        clf = Vdot + n["decay_gamma"] * ex["demand"]
     else:
         res = _baseline_residual(params, SimpleNamespace(**{k: n[k] for k in _BASELINE_NUMBERS}), x, r, s)
         Jr = ca.jacobian(res, x)
@@ -302,34 +342,40 @@ class _Sym2:
         return self._m[ij[0]][ij[1]]
 
 
-def _stage_symbols():
-    return (ca.SX.sym("x", NX), ca.SX.sym("u", NU), ca.SX.sym("r", NR), ca.SX.sym("r_dot", NR), ca.SX.sym("s"))
+def _stage_symbols(jerk: bool) -> tuple:
+    """The stage's inputs ``(x, u, r, r_dot, s, r_ddot)`` and their names (``r_ddot`` only when ``jerk``)."""
+    syms = (ca.SX.sym("x", NX), ca.SX.sym("u", NU), ca.SX.sym("r", NR), ca.SX.sym("r_dot", NR), ca.SX.sym("s"),
+            ca.SX.sym("r_ddot", NR))
+    names = ["x", "u", "r", "r_dot", "s"] + (["r_ddot"] if jerk else [])
+    return syms, names
 
 
 @functools.lru_cache(maxsize=16)
 def stage_parts(params: SystemParams, cfg: MpcConfig, kind: str) -> ca.Function:
-    """``(x, u, r, r_dot, s) -> (x_next, cost, clf, cbf)`` without derivatives, for the
+    """``(x, u, r, r_dot, s[, r_ddot]) -> (x_next, cost, clf, cbf)`` without derivatives, for the
     converged (IPOPT) solve of the same OCP: the exact cost V (ES) or the least-squares cost
-    (baseline), the same RK4 step and the same constraint functions."""
+    (baseline), the same RK4 step and the same constraint functions (``r_ddot`` as in
+    :func:`stage_function`)."""
     full = stage_function(params, cfg, kind)
-    x, u, r, rd, s = _stage_symbols()
-    out = full(x=x, u=u, r=r, r_dot=rd, s=s)
-    return ca.Function("stage_parts_" + kind.replace("-", "_"), [x, u, r, rd, s],
-                       [out["x_next"], out["V"], out["clf"], out["cbf"]], ["x", "u", "r", "r_dot", "s"],
-                       ["x_next", "cost", "clf", "cbf"])
+    (x, u, r, rd, s, rdd), names = _stage_symbols(_needs_jerk(stage_key(params, cfg, kind)))
+    args = dict(zip(names, (x, u, r, rd, s, rdd)))
+    out = full(**args)
+    return ca.Function("stage_parts_" + kind.replace("-", "_"), list(args.values()),
+                       [out["x_next"], out["V"], out["clf"], out["cbf"]], names, ["x_next", "cost", "clf", "cbf"])
 
 
 @functools.lru_cache(maxsize=16)
 def stage_function(params: SystemParams, cfg: MpcConfig, kind: str) -> ca.Function:
     """The stage Function ``(x, u, r, r_dot, s) -> STAGE_OUTPUTS`` of ``kind`` 'es-hpc-mpc' or
     'baseline' with ``cfg``'s numbers built in (see module doc): what the book's pages inspect and
-    the converged solve uses. The RTI solver runs :func:`parametric_stage_function` instead, the
-    same body with the numbers as an input."""
+    the converged solve uses. A V against the commanded attitude adds the input ``r_ddot``, the
+    reference's jerk (:func:`eshpc.control.clf_variants.reference_jerk`). The RTI solver runs
+    :func:`parametric_stage_function` instead, the same body with the numbers as an input."""
     key = stage_key(params, cfg, kind)  # checks the kind
-    x, u, r, rd, s = _stage_symbols()
-    outs = _stage_outputs(params, kind, key[2], stage_numbers(params, cfg, kind), x, u, r, rd, s)
+    (x, u, r, rd, s, rdd), names = _stage_symbols(_needs_jerk(key))
+    outs = _stage_outputs(params, kind, key[2], key[4], stage_numbers(params, cfg, kind), x, u, r, rd, s, rdd)
     name = "eshpc_stage_" + kind.replace("-", "_")
-    return ca.Function(name, [x, u, r, rd, s], outs, ["x", "u", "r", "r_dot", "s"], STAGE_OUTPUTS)
+    return ca.Function(name, [x, u, r, rd, s, rdd][:len(names)], outs, names, STAGE_OUTPUTS)
 
 
 @functools.lru_cache(maxsize=16)
@@ -339,10 +385,11 @@ def parametric_stage_function(key: tuple, names: tuple) -> ca.Function:
     Function, hence one compiled library, serves every configuration of the key: the horizon
     sweeps, ablation variants and every trial of a tuning study, which change only numbers,
     compile nothing new."""
-    params, kind, eps, _cone = key
+    params, kind, eps, _cone, structure = key
     syms = {k: ca.SX.sym(k) for k in names}
-    x, u, r, rd, s = _stage_symbols()
-    outs = _stage_outputs(params, kind, eps, syms, x, u, r, rd, s)
+    (x, u, r, rd, s, rdd), inputs = _stage_symbols(_needs_jerk(key))
+    outs = _stage_outputs(params, kind, eps, structure, syms, x, u, r, rd, s, rdd)
     p = ca.vertcat(*syms.values())
     name = "eshpc_pstage_" + kind.replace("-", "_")
-    return ca.Function(name, [x, u, r, rd, s, p], outs, ["x", "u", "r", "r_dot", "s", "p"], STAGE_OUTPUTS)
+    args = [x, u, r, rd, s, rdd][:len(inputs)]
+    return ca.Function(name, [*args[:5], p, *args[5:]], outs, [*inputs[:5], "p", *inputs[5:]], STAGE_OUTPUTS)

@@ -147,6 +147,9 @@ class RtiSolver:
         self._in = {"x": np.zeros((n1, NX)), "u": np.zeros((n1, NU)), "r": np.zeros((n1, NR)),
                     "r_dot": np.zeros((n1, NR)), "s": np.zeros(n1),
                     "p": np.tile(np.fromiter(numbers.values(), float), (n1, 1))}
+        self.needs_jerk = "r_ddot" in self._fn.name_in()  # a V against the commanded attitude (MpcConfig.clf_variant)
+        if self.needs_jerk:
+            self._in["r_ddot"] = np.zeros((n1, NR))
         shapes = {"x_next": (n1, NX), "A": (n1 * NX, NX), "B": (n1 * NU, NX), "g": (n1, NX), "H": (n1 * NX, NX),
                   "clf": (n1,), "clf_x": (n1 * NX,), "clf_u": (n1 * NU,), "cbf": (n1,), "cbf_x": (n1 * NX,),
                   "V": (n1,), "h": (n1,)}
@@ -297,8 +300,16 @@ class RtiSolver:
         self.U = bu_ * self.U[iu] + au * self.U[ju]
 
     # -- one iteration -------------------------------------------------------------
-    def solve(self, x0: np.ndarray, s: int, R: np.ndarray, RD: np.ndarray, UREF: np.ndarray) -> np.ndarray:
-        """The first input of the plan after one RTI step from ``x0`` in mode ``s``; raises :class:`QpFailure`."""
+    def solve(self, x0: np.ndarray, s: int, R: np.ndarray, RD: np.ndarray, UREF: np.ndarray,
+              RDD: np.ndarray | None = None) -> np.ndarray:
+        """The first input of the plan after one RTI step from ``x0`` in mode ``s``; raises :class:`QpFailure`.
+        ``RDD`` (N+1, 19): the reference's jerk at the nodes, needed (only) by a V against the
+        commanded attitude (:attr:`needs_jerk`)."""
+        if self.needs_jerk:
+            if RDD is None:
+                raise ValueError("this ES-CLF measures the attitude against the commanded one and needs the "
+                                 "reference's jerk: pass RDD (eshpc.control.clf_variants.reference_jerk)")
+            self._in["r_ddot"][:] = RDD
         # a diverging plan overflows the condensing products; that is detected below and
         # raised as QpFailure, so numpy's floating-point warnings would only be noise. The
         # compiled path calls no BLAS; the numpy path's small products run on one BLAS thread.
