@@ -417,7 +417,7 @@ def _add_table1(sub) -> None:
                         "trials are paired by speed and seed across controllers")
     s.add_argument("--variant", choices=list(VARIANTS), default=PROTOCOL_VARIANT, metavar="VARIANT",
                    help=f"the controllers' settings (default {PROTOCOL_VARIANT!r}: each MPC flies the configuration "
-                        "its committed equal-budget tuning chose; 'default': the hand-set settings of record; "
+                        "its committed equal-budget tuning chose; 'default': the hand-set configuration of record; "
                         "the others, eshpc.study.table1.VARIANTS: " + ", ".join(v for v in VARIANTS
                                                                               if v not in ("tuned", "default")) + ")")
     s.add_argument("--controllers", nargs="+", choices=("es-hpc-mpc", "baseline", "geometric"),

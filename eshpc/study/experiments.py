@@ -468,17 +468,18 @@ def _verdict_rows(line: Experiment | None, step: Experiment | None, manip: Exper
         a, s = step_numbers(step.flights["aspect_K"]), step_numbers(step.flights["symmetric_K"])
         out.append({"experiment": "infeasible step", "claim": "the controller raises the yaw rate ω_z to turn the camera's "
                     "wide axis into the motion",
-                    "test": f"heading change in [{HEADING_MIN:g}, {HEADING_MAX:g}] deg with the aspect-ratio K AND "
+                    "test": f"heading change in [{HEADING_MIN:g}, {HEADING_MAX:g}] deg with the barrier's aspect-ratio shape matrix K "
+                            f"(the image's ellipse) AND "
                             f"largest tilt <= {TILT_UPRIGHT:g} deg (partly: [10, {HEADING_MAX:g}] deg, tilt <= "
                             f"{TILT_INVERTED:g} deg)",
                     "result": f"peak yaw rate {a['yaw_rate']:.2f} rad/s, heading change {a['heading']:.0f} deg "
-                              f"(symmetric K: {s['heading']:.0f} deg), largest tilt {a['tilt']:.0f} deg",
+                              f"(round barrier, symmetric K: {s['heading']:.0f} deg), largest tilt {a['tilt']:.0f} deg",
                     "verdict": yaw_verdict(a)})
         a = step.flights["aspect_K"]
         h = a.cbf()["h"]
         below = (h < 0).sum() / a.record.metadata["plant_rate_hz"]
         out.append({"experiment": "infeasible step", "claim": "the perception constraint is met during the move",
-                    "test": "min h >= 0 (aspect-ratio K); partly: below 0 for less than 0.2 s",
+                    "test": "min h >= 0 (barrier with the aspect-ratio K); partly: below 0 for less than 0.2 s",
                     "result": f"min h = {h.min():.4f} m², {1e3 * below:.0f} ms below 0",
                     "verdict": _v(h.min() >= 0, below < 0.2)})
     if manip is not None:

@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING
 import matplotlib.pyplot as plt
 import numpy as np
 
-from eshpc.study.experiments import Experiment, camera_images
+from eshpc.study.experiments import LABELS, Experiment, camera_images
 from eshpc.viz.plotting import shade_slack
 from eshpc.state import X
 from eshpc.control.perception import safe_ellipse_pixels
@@ -282,17 +282,17 @@ def table1_figure(rows: Iterable[dict[str, Any]]) -> Figure:
         # an RMSE is positive: on the log axis a spread wider than the mean (one flight flown away)
         # stops at a tenth of the mean
         ax.bar(xs + j * width, m, width, yerr=[np.minimum(e, 0.9 * m), e], color=COLORS[c],
-               label=f"{c} (this reproduction)", capsize=2)
+               label=f"{LABELS.get(c, c)} (this reproduction)", capsize=2)
         ax.plot(xs + j * width, percent(c, "rmse_median_m"), "k.", ms=7,
                 label="median over trials" if j == 0 else None)
-        ax2.bar(xs + j * width, percent(c, "violation_rate"), width, color=COLORS[c], label=c)
+        ax2.bar(xs + j * width, percent(c, "violation_rate"), width, color=COLORS[c], label=LABELS.get(c, c))
     for j, c in enumerate(paper, start=len(controllers)):
         m = [100 * PAPER_TABLE1[s][c][0] for s in SCENARIOS]
         e = [100 * PAPER_TABLE1[s][c][1] for s in SCENARIOS]
         ax.bar(xs + j * width, m, width, yerr=[np.minimum(e, 0.9 * np.asarray(m)), e], color=COLORS[c], alpha=0.35,
-               hatch="//", capsize=2, label=f"{c} (paper)")
+               hatch="//", capsize=2, label=f"{LABELS.get(c, c)} (paper)")
         v = [100 * PAPER_TABLE1[s][c][2] for s in SCENARIOS]
-        ax2.bar(xs + j * width, v, width, color=COLORS[c], alpha=0.35, hatch="//", label=f"{c} (paper)")
+        ax2.bar(xs + j * width, v, width, color=COLORS[c], alpha=0.35, hatch="//", label=f"{LABELS.get(c, c)} (paper)")
     for a in (ax, ax2):
         a.set_xticks(xs + width * (bars - 1) / 2, ["ideal", "mass\n+50 %", "force\n0.6 N", "moment\n0.04 N m"])
         a.grid(alpha=0.3, axis="y")

@@ -2,7 +2,7 @@
 over 1.5-3.5 m/s, four scenarios, each controller; payload RMSE (mean +- std over trials) and
 the perception violation rate (share of trials with h(x) < 0 at some time).
 
-Three rooms: :mod:`~eshpc.study.table1.variants` (departures from the settings of record),
+Three rooms: :mod:`~eshpc.study.table1.variants` (departures from the configuration of record),
 :mod:`~eshpc.study.table1.protocol` (the grid and how it is flown) and
 :mod:`~eshpc.study.table1.report` (aggregation, the paper's table, files, verdicts). Their
 public names, and the study's scenarios and intervals from their own homes

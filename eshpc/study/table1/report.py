@@ -181,7 +181,7 @@ def verdicts(rows: Iterable[dict], variant: str = "default") -> list[dict]:
     sense, *partly* when the baseline only violates more often, *inconclusive* when neither
     violates more often but the baseline's interval still holds the paper's rate (too few trials to
     tell), else *not reproduced*. ``variant`` selects the rows
-    (the settings of record, or e.g. ``tuned``)."""
+    (the configuration of record, or e.g. ``tuned``)."""
     by = {(r["scenario"], r["controller"]): r for r in rows if r.get("variant", "default") == variant}
     names = {"ideal": "ideal model", "mass": "payload mass +50 %", "force": "0.6 N force", "moment": "0.04 N m moment"}
     out = []

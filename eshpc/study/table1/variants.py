@@ -1,4 +1,4 @@
-"""Table I's variants: one departure each from the settings of record (a choice the paper
+"""Table I's variants: one departure each from the configuration of record (a choice the paper
 leaves open, or the committed tuning), and which of them are the same flight as another.
 
 The paper fixes neither the controllers' weights nor several details of its scenarios; each
@@ -26,10 +26,10 @@ __all__ = ["VARIANTS", "variant_options", "LADDER", "tuned_config", "tuned_confi
 SLACK_PUSH_N, SLACK_PUSH_S = 1.5, 0.2
 
 
-#: Departures from the settings of record, for investigating where the reproduction and the
+#: Departures from the configuration of record, for investigating where the reproduction and the
 #: paper disagree (the chapter *Simulation study*). Each is one change; none is the default.
 VARIANTS = {
-    "default": "the settings of record",
+    "default": "the configuration of record",
     "true-state": "fly on the true state instead of the onboard estimate",
     "horizon-N40": "MPC horizon N = 40 (0.8 s) instead of 20 (0.4 s)",
     "horizon-N10-1s": "N = 10 steps of 0.1 s (1 s), like the group's acados payload MPC",
