@@ -324,7 +324,7 @@ def _cmd_tune(args) -> int:
         tset = TuningSet(scenarios=tuple(args.scenario), duration=args.duration, state=args.state,
                          disturbance_start=args.disturbance_start)
         doc = tune(args.controller, args.budget, study=args.study, seed=args.seed, jobs=args.jobs, tuning_set=tset,
-                   out=args.out, progress=not args.json)
+                   out=args.out, progress=not args.json, space=args.space)
     except ValueError as exc:
         raise _UsageError(str(exc)) from None
     except KeyboardInterrupt:
@@ -498,6 +498,11 @@ def _add_tune(sub) -> None:
                    help="the SQLite file of the optuna study (default results/tuning/tuning.db; one study per "
                         "controller inside); an interrupted study resumes from it")
     s.add_argument("--seed", type=_seed, default=0, help="seeds the sampler (default 0); the flights' seeds are fixed")
+    s.add_argument("--space", choices=("record", "wide"), default="record",
+                   help="the search space (eshpc.study.tuning.SPACES): 'record', the one the committed configurations "
+                        "were tuned in (default), or 'wide', which also tunes ES-HPC-MPC's CLF slack from cheap to "
+                        "hard, the nodes of its CLF row, its structure of V and its ES-CLF gains; give each study "
+                        "its own --study file")
     s.add_argument("--scenario", nargs="+", choices=SCENARIOS, default=list(SCENARIOS),
                    help="Table I scenarios of the tuning set (default: all four)")
     s.add_argument("--duration", type=_positive, default=12.0, help="seconds per flight (default 12, as Table I)")

@@ -248,8 +248,8 @@ def variant_margin(variant: ClfVariant, x, r, r_dot, r_ddot, s, *, params: Syste
 def variant_guaranteed_rate(variant: ClfVariant, gains: ClfGains, params: SystemParams, gamma: float = 1.0,
                             mode: int = 1) -> float:
     """The decay rate [1/s] of the variant's V that its CLF row certifies while it holds with zero
-    slack, as :func:`~eshpc.control.lyapunov.guaranteed_rate` for the paper's: V-dot <= -gamma
-    demand <= -gamma lambda_min(W) |z|^2 and V <= lambda_max(Q_upper) |z|^2. The commanded attitude
+    slack, as :func:`~eshpc.control.lyapunov.guaranteed_rate` for the paper's:
+    ``V-dot <= -gamma demand <= -gamma lambda_min(W) |z|^2`` and ``V <= lambda_max(Q_upper) |z|^2``. The commanded attitude
     changes only which attitude e_R is measured against, so the paper's bounds and rate hold
     for it; the coupled decay's lambda_min is W_c's (its payload rows dropped in slack mode,
     ``mode`` 0), and a W_c that is not positive definite certifies nothing: the rate is then

@@ -32,6 +32,19 @@ baseline measures the hands as much as the methods. Here both controllers get th
 
 * the same **selection rule** (:data:`SELECTION_RULE`) on the Pareto front.
 
+Two search spaces (:data:`SPACES`). ``"record"`` (:data:`SEARCH_SPACES`) is the one the committed
+configurations were tuned in. ``"wide"`` (:data:`WIDE_SEARCH_SPACES`, issue #32 item 4) reaches ES-HPC-MPC's
+own ingredients, which ``"record"`` holds fixed: the CLF slack from cheap to effectively hard
+(its linear penalty 1e-3 to 1e4, past :data:`eshpc.study.enforced_clf.ENFORCED_CLF_PENALTY`),
+the nodes carrying the CLF row (``clf_nodes``), the structure of V
+(:data:`eshpc.control.clf_variants.CLF_VARIANTS`, a categorical parameter) and the ES-CLF gains
+inside their positive-definite region: three loop bandwidths, one damping ratio and the cross-gain
+fraction of :func:`eshpc.control.lyapunov.clf_gains_for`, which places every cross gain at that
+fraction of the largest value keeping the V bounds and W positive definite (:func:`wide_gains`
+states the rule for a coupled decay). The baseline's space is the same in both (its own knobs).
+:func:`best_so_far` gives the chosen configuration as a function of the budget, and
+:func:`flattened` the stated rule for "the budget was enough".
+
 A flight that raises, diverges or returns non-finite numbers does not stop the study: it
 scores :data:`RMSE_PENALTY_M` and :data:`H_PENALTY_M2` and is counted in the trial's user
 attributes (``failed_flights``, ``failure_reasons``).
@@ -62,11 +75,13 @@ import time
 import warnings
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from eshpc.atomic import check_output_dir, strict_json, write_text
+from eshpc.control.clf_variants import CLF_VARIANTS, W_ATT_GRID, coupled_decay_matrix
+from eshpc.control.lyapunov import LoopBandwidths, clf_gains_for
 from eshpc.control.mpc import BaselineWeights, MpcConfig
 from eshpc.control.perception import default_barrier
 from eshpc.params import SystemParams
@@ -87,7 +102,8 @@ if TYPE_CHECKING:
     import optuna
 
 __all__ = ["FORMAT", "CONTROLLERS", "TUNING_SPEEDS", "TUNING_SEEDS", "RMSE_PENALTY_M", "H_PENALTY_M2",
-           "OBJECTIVES", "SELECTION_RULE", "Param", "SEARCH_SPACES", "TuningSet", "TuningFlight", "TuningSweep", "TUNING",
+           "OBJECTIVES", "SELECTION_RULE", "Param", "Choice", "SEARCH_SPACES", "WIDE_SEARCH_SPACES", "SPACES", "wide_gains",
+           "best_so_far", "flattened", "FLATTENING_RULE", "TuningSet", "TuningFlight", "TuningSweep", "TUNING",
            "config_from_params", "default_params", "tune", "finished_trials", "pareto_front", "choose",
            "tuning_document", "load_tuning", "load_tuned_config", "pareto_points", "scenario_pareto_points", "front_relation",
            "same_conditions"]
@@ -145,6 +161,29 @@ class Param:
         return asdict(self)
 
 
+@dataclass(frozen=True)
+class Choice:
+    """One tuned choice among ``choices`` (a categorical parameter: names or whole numbers);
+    ``default`` is the value of record; ``doc`` says what it is."""
+
+    choices: tuple
+    default: Any
+    doc: str
+
+    def __post_init__(self) -> None:
+        ch = tuple(self.choices)
+        if len(ch) < 2 or len(set(ch)) != len(ch) or not all(isinstance(c, (str, int)) and not isinstance(c, bool)
+                                                           for c in ch):
+            raise ValueError(f"Choice needs at least two distinct names or whole numbers, got {self.choices!r}")
+        if self.default not in ch:
+            raise ValueError(f"Choice default {self.default!r} is not one of {ch!r}")
+        object.__setattr__(self, "choices", ch)
+
+    def to_dict(self) -> dict:
+        """The choice as a JSON-serialisable dict."""
+        return {"choices": list(self.choices), "default": self.default, "doc": self.doc}
+
+
 def _decade(default: float, doc: str) -> Param:
     """``default`` x0.1 to x10, log-uniform."""
     return Param(default / 10, default * 10, default, doc)
@@ -189,30 +228,101 @@ SEARCH_SPACES: dict[str, dict[str, Param]] = {
 }
 
 
+_LOOPS = LoopBandwidths()
+#: ES-HPC-MPC's wide search space (module doc); the baseline's is its record space
+WIDE_SEARCH_SPACES: dict[str, dict[str, Param | Choice]] = {
+    "es-hpc-mpc": {
+        **{k: p for k, p in SEARCH_SPACES["es-hpc-mpc"].items() if k != "clf_slack_lin"},
+        "clf_slack_lin": Param(1e-3, 1e4, _CFG.clf_slack[0], "linear penalty on the CLF slack [1/W], cheap (1e-3) to "
+                                                             "effectively hard (1e4, above the enforced rule's 1e3)"),
+        "clf_nodes": Choice((1, 5, _CFG.N), _CFG.N, f"nodes 0..n-1 that carry the CLF row ({_CFG.N}: every node)"),
+        "clf_variant": Choice(tuple(CLF_VARIANTS), "paper", "structure of V: the attitude V_q measures against and the "
+                                                           "decay matrix (eshpc.control.clf_variants.CLF_VARIANTS)"),
+        "w_load": Param(0.5, 8.0, _LOOPS.w_load, "payload-loop bandwidth of the ES-CLF gains [rad/s]"),
+        "w_att": Param(8.0, 80.0, _LOOPS.w_att, "attitude-loop bandwidth of the ES-CLF gains [rad/s]"),
+        "w_quad": Param(1.0, 10.0, _LOOPS.w_quad, "quadrotor-loop bandwidth of the ES-CLF gains (slack mode) [rad/s]"),
+        "zeta": Param(0.5, 1.5, _LOOPS.z_load, "damping ratio of the three loops of the ES-CLF gains [-]", log=False),
+        "cross_fraction": Param(0.1, 0.9, 0.5, "each cross gain c_i as a fraction of the largest that keeps the V "
+                                               "bounds and W positive definite [-]", log=False),
+    },
+    "baseline": SEARCH_SPACES["baseline"],
+}
+#: the search spaces by name: "record" (the committed tunings') and "wide"
+SPACES = {"record": SEARCH_SPACES, "wide": WIDE_SEARCH_SPACES}
+
+
 def _controller(controller: str) -> str:
     if controller not in CONTROLLERS:
         raise ValueError(f"cannot tune controller {controller!r}; valid: {', '.join(CONTROLLERS)}")
     return controller
 
 
-def default_params(controller: str) -> dict[str, float]:
+def _space(controller: str, space: str) -> dict:
+    if space not in SPACES:
+        raise ValueError(f"unknown search space {space!r}; valid: {', '.join(SPACES)}")
+    return SPACES[space][_controller(controller)]
+
+
+def default_params(controller: str, space: str = "record") -> dict[str, Any]:
     """The configuration of record as search-space parameters (the first trial of every study)."""
-    return {k: p.default for k, p in SEARCH_SPACES[_controller(controller)].items()}
+    return {k: p.default for k, p in _space(controller, space).items()}
 
 
-def config_from_params(controller: str, params: Mapping[str, float]) -> MpcConfig:
-    """The :class:`~eshpc.control.mpc.MpcConfig` of a point of ``controller``'s search space
-    (every other field at its default). ``default_params(c)`` gives ``MpcConfig()``'s weights."""
-    space = SEARCH_SPACES[_controller(controller)]
-    if set(params) != set(space):
-        raise ValueError(f"{controller} parameters must be exactly {sorted(space)}, got {sorted(params)}")
-    p = {k: finite_number(k, v, positive=True) for k, v in params.items()}
+def wide_gains(params: Mapping[str, Any], system: SystemParams = SystemParams()):
+    """The ES-CLF gains of a point of the wide space: :func:`~eshpc.control.lyapunov.clf_gains_for`
+    of its loops (``w_load``, ``w_att``, ``w_quad``, one damping ratio ``zeta``) with the cross-gain
+    ``cross_fraction``, positive definite by construction. For a coupled decay the attitude
+    bandwidth is raised, when needed, to the least of ``w_att`` and the larger bandwidths of
+    :data:`~eshpc.control.clf_variants.W_ATT_GRID` that makes W_c positive definite (the rule of
+    :func:`~eshpc.control.clf_variants.coupled_gains`); where none does, the grid's last."""
+    z = params["zeta"]
+    loops = LoopBandwidths(w_load=params["w_load"], z_load=z, w_att=params["w_att"], z_att=z, w_quad=params["w_quad"],
+                           z_quad=z)
+    frac = params["cross_fraction"]
+    variant = CLF_VARIANTS[params["clf_variant"]]
+    gains = clf_gains_for(loops, system, fraction=frac)
+    if variant.decay != "coupled":
+        return gains
+    B = variant.bound(system)
+    for w in (loops.w_att, *(w for w in W_ATT_GRID if w > loops.w_att)):
+        gains = clf_gains_for(replace(loops, w_att=float(w)), system, fraction=frac)
+        if np.linalg.eigvalsh(coupled_decay_matrix(gains, system, B)).min() > 0:
+            break
+    return gains
+
+
+def _checked(controller: str, params: Mapping[str, Any], space: str) -> dict:
+    """``params`` checked against ``space``: exactly its names, numbers finite and positive, choices
+    among their choices; raises ValueError saying which is wrong."""
+    sp = _space(controller, space)
+    if set(params) != set(sp):
+        raise ValueError(f"{controller} parameters must be exactly {sorted(sp)}, got {sorted(params)}")
+    out = {}
+    for k, v in params.items():
+        if isinstance(sp[k], Choice):
+            if v not in sp[k].choices or isinstance(v, bool):
+                raise ValueError(f"{k} must be one of {list(sp[k].choices)}, got {v!r}")
+            out[k] = v
+        else:
+            out[k] = finite_number(k, v, positive=True)
+    return out
+
+
+def config_from_params(controller: str, params: Mapping[str, Any], space: str = "record") -> MpcConfig:
+    """The :class:`~eshpc.control.mpc.MpcConfig` of a point of ``controller``'s search space ``space``
+    (:data:`SPACES`; every other field at its default). ``default_params(c)`` gives ``MpcConfig()``'s
+    weights; in the wide space also its CLF nodes, structure of V and gains."""
+    p = _checked(controller, params, space)
     inputs = (p["input_thrust"], p["input_torque"], p["input_torque"], p["input_torque"])
     if controller == "es-hpc-mpc":
-        return MpcConfig(clf_cost_scale=p["clf_cost_scale"], decay_gamma=p["decay_gamma"],
-                         clf_slack=(p["clf_slack_lin"], p["clf_slack_quad"]),
-                         cbf_slack=(p["cbf_slack_lin"], p["cbf_slack_quad"]), input_weight=inputs,
-                         barrier=replace(default_barrier(SystemParams()), alpha=p["cbf_alpha"]))
+        cfg = MpcConfig(clf_cost_scale=p["clf_cost_scale"], decay_gamma=p["decay_gamma"],
+                        clf_slack=(p["clf_slack_lin"], p["clf_slack_quad"]),
+                        cbf_slack=(p["cbf_slack_lin"], p["cbf_slack_quad"]), input_weight=inputs,
+                        barrier=replace(default_barrier(SystemParams()), alpha=p["cbf_alpha"]))
+        if space == "wide":
+            cfg = replace(cfg, clf_nodes=None if p["clf_nodes"] >= cfg.N else int(p["clf_nodes"]),
+                          clf_variant=CLF_VARIANTS[p["clf_variant"]], gains=wide_gains(p))
+        return cfg
     w = BaselineWeights(payload_position=p["payload_position"], payload_velocity=p["payload_velocity"],
                         quad_position=p["quad_position"], quad_velocity=p["quad_velocity"],
                         attitude=(p["attitude_roll_pitch"], p["attitude_roll_pitch"], p["attitude_yaw"]),
@@ -382,20 +492,24 @@ def _sampler(seed: int, k: int) -> optuna.samplers.BaseSampler:
         return optuna.samplers.TPESampler(seed=s, multivariate=True, constant_liar=False)
 
 
-def _distributions(controller: str) -> dict:
+def _distributions(controller: str, space: str = "record") -> dict:
     import optuna
 
-    return {k: optuna.distributions.FloatDistribution(p.low, p.high, log=p.log)
-            for k, p in SEARCH_SPACES[controller].items()}
+    return {k: (optuna.distributions.CategoricalDistribution(p.choices) if isinstance(p, Choice) else
+                optuna.distributions.FloatDistribution(p.low, p.high, log=p.log))
+            for k, p in _space(controller, space).items()}
 
 
-def _settings(controller: str, seed: int, tuning_set: TuningSet) -> dict:
-    """What a study is bound to: a rerun with other settings must use another study file."""
+def _settings(controller: str, seed: int, tuning_set: TuningSet, space: str = "record") -> dict:
+    """What a study is bound to: a rerun with other settings must use another study file. (The
+    record space's settings are those its committed studies were started with.)"""
     return {"controller": controller, "seed": seed, "tuning_set": tuning_set.to_dict(),
-            "search_space": {k: p.to_dict() for k, p in SEARCH_SPACES[controller].items()}}
+            "search_space": {k: p.to_dict() for k, p in _space(controller, space).items()},
+            **({"space": space} if space != "record" else {})}
 
 
-def _open_study(path: Path | str, controller: str, seed: int, tuning_set: TuningSet, create: bool = True):
+def _open_study(path: Path | str, controller: str, seed: int, tuning_set: TuningSet, create: bool = True,
+                space: str = "record"):
     import optuna
 
     path = Path(path)
@@ -410,11 +524,11 @@ def _open_study(path: Path | str, controller: str, seed: int, tuning_set: Tuning
     except Exception as exc:  # noqa: BLE001 - sqlalchemy's DatabaseError and the like: not a study file
         reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise ValueError(f"cannot open {path} as an optuna SQLite study: {reason}") from None
-    want = json.loads(json.dumps(_settings(controller, seed, tuning_set)))
+    want = json.loads(json.dumps(_settings(controller, seed, tuning_set, space)))
     have = study.user_attrs.get("eshpc_tuning")
     if have is None and not study.trials:
         study.set_user_attr("eshpc_tuning", want)
-        study.enqueue_trial(default_params(controller))
+        study.enqueue_trial(default_params(controller, space))
     elif have != want:
         diff = [k for k in want if (have or {}).get(k) != want[k]] or ["settings"]
         raise ValueError(f"study {path} ({_study_name(controller)}) was started with another {', '.join(diff)}; "
@@ -443,7 +557,8 @@ def finished_trials(path: Path | str, controller: str) -> int:
 
 
 def tune(controller: str, budget: int, *, study: Path | str, seed: int = 0, jobs: int = 1,
-         tuning_set: TuningSet = TuningSet(), out: Path | str | None = None, progress: bool = True) -> dict:
+         tuning_set: TuningSet = TuningSet(), out: Path | str | None = None, progress: bool = True,
+         space: str = "record") -> dict:
     """Run ``controller``'s study in the SQLite file ``study`` until ``budget`` trials have
     finished (those already there count), choose a configuration from the Pareto front
     (:data:`SELECTION_RULE`) and save the result (:func:`tuning_document`) atomically as JSON
@@ -452,11 +567,12 @@ def tune(controller: str, budget: int, *, study: Path | str, seed: int = 0, jobs
 
     ``jobs`` flies each trial's tuning flights in parallel; trials run one after another (see
     the module doc: this keeps a seeded study reproducible). Ctrl-C marks the running trial
-    failed (it does not count) and raises ``KeyboardInterrupt``; the same call continues."""
+    failed (it does not count) and raises ``KeyboardInterrupt``; the same call continues. ``space``: the search space (:data:`SPACES`)."""
     import optuna
     from optuna.trial import TrialState
 
     controller = _controller(controller)
+    _space(controller, space)
     budget = whole_number("budget", budget, 1)
     seed, jobs = check_seed(seed), check_jobs(jobs)
     study_path = Path(study)
@@ -470,9 +586,9 @@ def tune(controller: str, budget: int, *, study: Path | str, seed: int = 0, jobs
     start = time.perf_counter()
     new = 0
     try:
-        st = _open_study(study_path, controller, seed, tuning_set)
+        st = _open_study(study_path, controller, seed, tuning_set, space=space)
         done = len(_complete(st))
-        dists = _distributions(controller)
+        dists = _distributions(controller, space)
         bar = None
         if progress and done < budget:
             from tqdm.auto import tqdm
@@ -484,7 +600,7 @@ def tune(controller: str, budget: int, *, study: Path | str, seed: int = 0, jobs
                 trial = st.ask(fixed_distributions=dists)
                 try:
                     t0 = time.perf_counter()
-                    cfg = config_from_params(controller, trial.params)
+                    cfg = config_from_params(controller, trial.params, space)
                     flights = tuning_set.flights(controller, cfg)
                     try:
                         compile_controllers([(controller, {"cfg": cfg})])  # once, before the workers load it
@@ -507,7 +623,7 @@ def tune(controller: str, budget: int, *, study: Path | str, seed: int = 0, jobs
         finally:
             if bar is not None:
                 bar.close()
-        doc = tuning_document(st, controller, budget, seed, tuning_set, study_path)
+        doc = tuning_document(st, controller, budget, seed, tuning_set, study_path, space)
     finally:
         optuna.logging.set_verbosity(verbosity)
     doc["new_trials"] = new
@@ -565,7 +681,7 @@ def _scenario_values(t) -> dict:
 
 
 def tuning_document(study, controller: str, budget: int, seed: int, tuning_set: TuningSet,
-                    study_path: Path | str) -> dict:
+                    study_path: Path | str, space: str = "record") -> dict:
     """The result of a study, as saved: settings, search space, the chosen configuration and
     its objective values, the whole Pareto front, the configuration of record's values, failed
     flights, times and provenance. Only the first ``budget`` finished trials are used, so the
@@ -573,7 +689,7 @@ def tuning_document(study, controller: str, budget: int, seed: int, tuning_set: 
     trials = _complete(study)[:budget]
     front = pareto_front(trials)
     best = choose(front)
-    defaults = default_params(controller)
+    defaults = default_params(controller, space)
     default_trial = next((t for t in trials if t.params == defaults), None)
     env = environment_info()
     return {
@@ -583,9 +699,10 @@ def tuning_document(study, controller: str, budget: int, seed: int, tuning_set: 
         "tuning_set": tuning_set.to_dict(),
         "objectives": [{"name": n, "unit": u, "meaning": m, "direction": "minimize"} for n, u, m in OBJECTIVES],
         "penalties": {"payload_rmse_m": RMSE_PENALTY_M, "neg_min_h_m2": H_PENALTY_M2},
-        "search_space": {k: p.to_dict() for k, p in SEARCH_SPACES[controller].items()},
+        "search_space": {k: p.to_dict() for k, p in _space(controller, space).items()},
+        **({"space": space} if space != "record" else {}),
         "selection_rule": SELECTION_RULE,
-        "chosen": {**_trial_entry(best), "mpc_config": config_from_params(controller, best.params).to_dict()},
+        "chosen": {**_trial_entry(best), "mpc_config": config_from_params(controller, best.params, space).to_dict()},
         "default": _trial_entry(default_trial) if default_trial is not None else None,
         "pareto_front": [_trial_entry(t) for t in front],
         "trials": [{"trial": t.number, "values": {name: float(v) for (name, _, _), v in zip(OBJECTIVES, t.values)},
@@ -620,12 +737,19 @@ def load_tuning(path: Path | str) -> dict:
     chosen = doc.get("chosen")
     if not isinstance(chosen, dict) or not isinstance(chosen.get("params"), dict):
         raise ValueError(f"{p}: 'chosen.params' must be an object of parameters")
-    params, space = chosen["params"], SEARCH_SPACES[controller]
+    space_name = doc.get("space", "record")
+    if space_name not in SPACES:
+        raise ValueError(f"{p}: 'space' must be one of {', '.join(SPACES)}, got {space_name!r}")
+    params, space = chosen["params"], SPACES[space_name][controller]
     if set(params) != set(space):
         missing, extra = sorted(set(space) - set(params)), sorted(set(params) - set(space))
         raise ValueError(f"{p}: 'chosen.params' do not match the {controller} search space"
                          + (f"; missing {missing}" if missing else "") + (f"; unknown {extra}" if extra else ""))
     for k, v in params.items():
+        if isinstance(space[k], Choice):
+            if isinstance(v, bool) or v not in space[k].choices:
+                raise ValueError(f"{p}: 'chosen.params.{k}' must be one of {list(space[k].choices)}, got {v!r}")
+            continue
         ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
         if not ok or not (space[k].low * (1 - 1e-9) <= v <= space[k].high * (1 + 1e-9)):
             raise ValueError(f"{p}: 'chosen.params.{k}' must be a number in [{space[k].low:g}, {space[k].high:g}], "
@@ -641,7 +765,7 @@ def load_tuned_config(path: Path | str) -> MpcConfig:
     ``controller``."""
     doc = load_tuning(path)
     try:
-        return config_from_params(doc["controller"], doc["chosen"]["params"])
+        return config_from_params(doc["controller"], doc["chosen"]["params"], doc.get("space", "record"))
     except ValueError as exc:
         raise ValueError(f"{path}: {exc}") from None
 
@@ -690,3 +814,42 @@ def same_conditions(*docs: Mapping) -> None:
         if len(set(vals)) > 1:
             raise ValueError(f"the tuning results differ in {key}: " + ", ".join(
                 f"{d.get('controller')}: {d.get(key)!r}" for d in docs))
+
+
+# -- was the budget enough? ---------------------------------------------------------------------
+
+#: when a study's budget counts as enough (:func:`flattened`)
+FLATTENING_RULE = ("the configuration chosen from the first k trials (SELECTION_RULE) is followed as k grows; the budget "
+                   "n counts as enough when, over the last quarter of it (k from 3n/4 to n), the chosen configuration "
+                   "keeps the same violation status on the tuning set and its payload RMSE falls by less than 2 %")
+
+
+def best_so_far(doc: Mapping) -> list[dict]:
+    """The chosen configuration (:data:`SELECTION_RULE`) of the first k trials of a saved result, for
+    k = 1 .. trials used: ``{"k", "trial", "payload_rmse_m", "neg_min_h_m2"}`` each. The Pareto front
+    is kept incrementally (a trial once dominated never returns to it)."""
+    from types import SimpleNamespace  # local: only this reader needs a stand-in for optuna's trials
+
+    rows = sorted(doc.get("trials") or (), key=lambda r: r["trial"])
+    if not rows:
+        raise ValueError("the tuning result has no per-trial values; rerun its 'python -m eshpc tune' command")
+    front, out = [], []
+    for k, r in enumerate(rows, start=1):
+        t = SimpleNamespace(number=r["trial"], values=(float(r["values"]["payload_rmse_m"]),
+                                                       float(r["values"]["neg_min_h_m2"])))
+        front = pareto_front(front + [t])
+        best = choose(front)
+        out.append({"k": k, "trial": best.number, "payload_rmse_m": best.values[0], "neg_min_h_m2": best.values[1]})
+    return out
+
+
+def flattened(curve: Sequence[Mapping], tail: float = 0.25, rel_tol: float = 0.02) -> bool:
+    """:data:`FLATTENING_RULE` on a :func:`best_so_far` curve (``tail``: the last share of the budget
+    looked at; ``rel_tol``: the relative RMSE improvement that still counts as flat). False for a
+    curve of fewer than 8 trials: too short to say."""
+    n = len(curve)
+    if n < 8:
+        return False
+    a, b = curve[int(math.ceil((1 - tail) * n)) - 1], curve[-1]
+    same_status = (a["neg_min_h_m2"] <= 0) == (b["neg_min_h_m2"] <= 0)
+    return bool(same_status and b["payload_rmse_m"] >= (1 - rel_tol) * a["payload_rmse_m"])

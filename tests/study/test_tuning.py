@@ -266,3 +266,76 @@ def test_a_speeds_scenarios_share_their_start_with_the_same_results():
     for f in flights:
         alone = sweep.fly_item(tuning.TUNING, f)
         assert {k: v for k, v in together[f].items() if k != "wall_s"} == {k: v for k, v in alone.items() if k != "wall_s"}
+
+
+# -- the wide search space (issue #32 item 4) -------------------------------------------------------
+
+def test_the_wide_space_reaches_the_methods_own_knobs_and_starts_from_the_configuration_of_record():
+    from eshpc.study.tuning import Choice, SPACES, WIDE_SEARCH_SPACES
+
+    wide = WIDE_SEARCH_SPACES["es-hpc-mpc"]
+    assert wide["clf_slack_lin"].low <= 1e-3 and wide["clf_slack_lin"].high >= 1e4  # cheap to effectively hard
+    assert isinstance(wide["clf_variant"], Choice) and set(wide["clf_variant"].choices) == {
+        "paper", "commanded", "coupled", "commanded+coupled"}
+    assert SPACES["wide"]["baseline"] is SEARCH_SPACES["baseline"]  # the baseline keeps its own knobs
+    # the first trial of a wide study is the configuration of record itself, gains included
+    assert config_from_params("es-hpc-mpc", default_params("es-hpc-mpc", "wide"), "wide") == \
+        config_from_params("es-hpc-mpc", default_params("es-hpc-mpc"))
+    assert config_from_params("es-hpc-mpc", default_params("es-hpc-mpc", "wide"), "wide").gains == MpcConfig().gains
+
+
+def test_every_point_of_the_wide_space_has_positive_definite_bounds_and_decay():
+    """Sampled corners and random points: the V bounds (Q lower) and the decay matrices W are positive
+    definite (an independent check of the gains rule: eigenvalues of the matrices the paper prints),
+    and a coupled decay's W_c too."""
+    import numpy as np
+
+    from eshpc.control.clf_variants import coupled_decay_matrix
+    from eshpc.control.lyapunov import bound_matrices
+    from eshpc.params import SystemParams
+    from eshpc.study.tuning import WIDE_SEARCH_SPACES, Choice
+
+    P = SystemParams()
+    space = WIDE_SEARCH_SPACES["es-hpc-mpc"]
+    rng = np.random.default_rng(7)
+    for _ in range(60):
+        p = {k: (v.choices[rng.integers(len(v.choices))] if isinstance(v, Choice) else
+                 float(np.exp(rng.uniform(np.log(v.low), np.log(v.high)))) if v.log else float(rng.uniform(v.low, v.high)))
+             for k, v in space.items()}
+        cfg = config_from_params("es-hpc-mpc", p, "wide")
+        m = bound_matrices(cfg.gains, P)
+        for name in ("Q1_lower", "Q2_lower", "L1_lower", "W1", "W2", "W3"):
+            assert np.linalg.eigvalsh(m[name]).min() > 0, (name, p)
+        if cfg.clf_variant.decay == "coupled" and p["w_att"] < 100:
+            assert np.linalg.eigvalsh(coupled_decay_matrix(cfg.gains, P, cfg.clf_variant.bound(P))).min() > 0, p
+        assert cfg.clf_nodes == (None if p["clf_nodes"] == cfg.N else p["clf_nodes"])
+
+
+def test_a_choice_outside_its_choices_says_what_is_valid():
+    bad = {**default_params("es-hpc-mpc", "wide"), "clf_variant": "sideways"}
+    with pytest.raises(ValueError, match="clf_variant must be one of"):
+        config_from_params("es-hpc-mpc", bad, "wide")
+    with pytest.raises(ValueError, match="unknown search space"):
+        default_params("es-hpc-mpc", "huge")
+
+
+def test_the_record_space_binds_a_study_to_the_settings_it_always_had():
+    from eshpc.study.tuning import _settings
+
+    assert "space" not in _settings("baseline", 0, TuningSet())
+    assert _settings("baseline", 0, TuningSet(), "wide")["space"] == "wide"  # a wide study is another study
+
+
+def test_best_so_far_follows_the_selection_rule_and_flattening_is_a_stated_rule():
+    from eshpc.study.tuning import best_so_far, flattened
+
+    vals = [(0.30, 0.01), (0.20, -0.01), (0.25, -0.02), (0.10, 0.05), (0.15, -0.03), (0.149, -0.01),
+            (0.16, -0.05), (0.149, -0.01), (0.148, -0.02), (0.1475, -0.02), (0.2, 0.0), (0.3, -0.1)]
+    doc = {"trials": [{"trial": i, "values": {"payload_rmse_m": a, "neg_min_h_m2": b}} for i, (a, b) in enumerate(vals)]}
+    curve = best_so_far(doc)
+    # by hand: trial 0 alone (a violation: the least -min h), then the safe ones by RMSE
+    assert [c["trial"] for c in curve] == [0, 1, 1, 1, 4, 5, 5, 5, 8, 9, 9, 9]
+    assert flattened(curve)  # 0.148 -> 0.1475 over the last quarter: under 2 %
+    assert not flattened(curve[:6])  # too short to say
+    steep = [{**c, "payload_rmse_m": 1.0 / c["k"]} for c in curve]
+    assert not flattened(steep)
