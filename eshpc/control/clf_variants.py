@@ -78,7 +78,9 @@ class ClfVariant:
 
     @property
     def label(self) -> str:
-        return f"{self.attitude} R_d, {self.decay} W"
+        """For a reader: which attitude, which decay matrix."""
+        return ({"flat": "flat R_d", "commanded": "commanded R_c"}[self.attitude] + ", "
+                + {"block": "block-diagonal W", "coupled": "coupled W_c"}[self.decay])
 
 
 #: the four structures compared on the *Stability* page: the paper's first

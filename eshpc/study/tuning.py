@@ -103,7 +103,7 @@ if TYPE_CHECKING:
 
 __all__ = ["FORMAT", "CONTROLLERS", "TUNING_SPEEDS", "TUNING_SEEDS", "RMSE_PENALTY_M", "H_PENALTY_M2",
            "OBJECTIVES", "SELECTION_RULE", "Param", "Choice", "SEARCH_SPACES", "WIDE_SEARCH_SPACES", "SPACES", "wide_gains",
-           "best_so_far", "flattened", "FLATTENING_RULE", "TuningSet", "TuningFlight", "TuningSweep", "TUNING",
+           "best_so_far", "flattened", "FLATTENING_RULE", "study_row", "TuningSet", "TuningFlight", "TuningSweep", "TUNING",
            "config_from_params", "default_params", "tune", "finished_trials", "pareto_front", "choose",
            "tuning_document", "load_tuning", "load_tuned_config", "pareto_points", "scenario_pareto_points", "front_relation",
            "same_conditions"]
@@ -853,3 +853,22 @@ def flattened(curve: Sequence[Mapping], tail: float = 0.25, rel_tol: float = 0.0
     a, b = curve[int(math.ceil((1 - tail) * n)) - 1], curve[-1]
     same_status = (a["neg_min_h_m2"] <= 0) == (b["neg_min_h_m2"] <= 0)
     return bool(same_status and b["payload_rmse_m"] >= (1 - rel_tol) * a["payload_rmse_m"])
+
+
+def study_row(doc: Mapping) -> dict:
+    """One saved result as a row for a reader: controller, search space, sampler seed, trials used,
+    the chosen trial, its payload RMSE [cm] and -min h [m^2] on the tuning set, whether it kept the
+    payload in view, whether the budget counts as enough (:func:`flattened`) and, for a wide
+    ES-HPC-MPC study, the chosen structure of V, CLF nodes and CLF slack penalty."""
+    ch = doc["chosen"]
+    row = {"controller": doc["controller"], "space": doc.get("space", "record"), "seed": doc["seed"],
+           "trials": doc["trials_used"], "chosen trial": ch["trial"],
+           "payload RMSE [cm]": 100 * float(ch["values"]["payload_rmse_m"]),
+           "-min h [m²]": float(ch["values"]["neg_min_h_m2"]),
+           "in view": bool(ch["values"]["neg_min_h_m2"] <= 0),
+           "budget enough": flattened(best_so_far(doc))}
+    if doc["controller"] == "es-hpc-mpc" and doc.get("space") == "wide":
+        p = ch["params"]
+        row.update({"V": CLF_VARIANTS[p["clf_variant"]].label, "CLF nodes": p["clf_nodes"],
+                    "CLF slack penalty": float(p["clf_slack_lin"])})
+    return row

@@ -24,7 +24,7 @@ from eshpc.study.robustness import FAULTS
 from eshpc.study.table1 import PAPER_TABLE1, SCENARIOS
 
 if TYPE_CHECKING:
-    from collections.abc import Iterable, Sequence
+    from collections.abc import Iterable, Mapping, Sequence
     from typing import Any
 
     from matplotlib.axes import Axes
@@ -32,7 +32,8 @@ if TYPE_CHECKING:
 
 __all__ = ["lissajous_disturbance_figure", "line_with_pushes_figure", "infeasible_step_figure",
            "payload_manipulation_figure", "camera_strip_figure", "table1_figure", "hover_push_figure",
-           "fault_figure", "limit_map_figure", "detector_chatter_figure", "pareto_fronts", "FIGURES"]
+           "fault_figure", "limit_map_figure", "detector_chatter_figure", "pareto_fronts", "best_so_far_curves",
+           "FIGURES"]
 
 COLORS = {"es-hpc-mpc": "tab:blue", "baseline": "tab:orange", "geometric": "tab:green",
           "aspect_K": "tab:blue", "symmetric_K": "tab:purple", "es-no-cbf": "tab:cyan"}
@@ -403,6 +404,29 @@ def detector_chatter_figure(r: dict[str, Any]) -> Figure:
     sw = r["switches"]
     fig.suptitle("Mode detector at its threshold: switches " + ", ".join(f"{k} {v}" for k, v in sw.items()))
     return fig
+
+
+def best_so_far_curves(ax: Axes, curves: dict[str, Sequence[Mapping]], controllers: dict[str, str] | None = None) -> Axes:
+    """The payload RMSE [cm] of the configuration each study would choose after k trials, against k
+    (:func:`eshpc.study.tuning.best_so_far`), one line per study (``controllers``: label -> the
+    study's controller, which colours it); filled markers where that
+    configuration kept the payload in view on the tuning set, open where it did not. A flat tail is
+    what :func:`eshpc.study.tuning.flattened` asks for."""
+    for name, curve in curves.items():
+        k = np.array([c["k"] for c in curve])
+        y = 100 * np.array([c["payload_rmse_m"] for c in curve])
+        safe = np.array([c["neg_min_h_m2"] <= 0 for c in curve])
+        color = COLORS.get((controllers or {}).get(name, ""))
+        (line,) = ax.step(k, y, where="post", lw=1.2, color=color, label=name)
+        ax.plot(k[safe], y[safe], ".", color=line.get_color(), ms=4)
+        ax.plot(k[~safe], y[~safe], "o", mfc="none", color=line.get_color(), ms=4)
+    ax.set_yscale("log")
+    ax.set_xlabel("trials finished (budget so far)")
+    ax.set_ylabel("chosen configuration's payload RMSE [cm], log scale")
+    ax.set_title("best so far: filled, payload kept in view; open, not", fontsize=10)
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    return ax
 
 
 def pareto_fronts(ax: Axes, fronts: dict[str, Sequence[tuple[float, float]]],

@@ -339,3 +339,16 @@ def test_best_so_far_follows_the_selection_rule_and_flattening_is_a_stated_rule(
     assert not flattened(curve[:6])  # too short to say
     steep = [{**c, "payload_rmse_m": 1.0 / c["k"]} for c in curve]
     assert not flattened(steep)
+
+
+def test_a_study_row_reads_the_chosen_configuration_and_the_budget_rule(tmp_path):
+    from eshpc.study.tuning import study_row
+
+    params = {**default_params("es-hpc-mpc", "wide"), "clf_variant": "commanded", "clf_nodes": 1}
+    trials = [{"trial": i, "values": {"payload_rmse_m": 0.1 - 0.001 * min(i, 3), "neg_min_h_m2": -0.01}}
+              for i in range(12)]
+    doc = {"controller": "es-hpc-mpc", "space": "wide", "seed": 2, "trials_used": 12, "trials": trials,
+           "chosen": {"trial": 3, "params": params, "values": trials[3]["values"]}}
+    row = study_row(doc)
+    assert row["V"] == "commanded R_c, block-diagonal W" and row["CLF nodes"] == 1 and row["in view"]
+    assert row["payload RMSE [cm]"] == pytest.approx(9.7) and row["budget enough"]

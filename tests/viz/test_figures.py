@@ -29,3 +29,19 @@ def test_pareto_fronts_draws_both_controllers_labelled():
     xs = sorted(x for line in ax.lines if line.get_marker() == "o" for x in line.get_xdata())
     assert xs[0] == pytest.approx(4.0) and xs[-1] == pytest.approx(7.0)  # RMSE drawn in cm
     plt.close(fig)
+
+
+def test_best_so_far_curves_draw_cm_on_a_log_axis_and_mark_the_safe_budgets():
+    import matplotlib.pyplot as plt
+
+    from eshpc.viz.figures import best_so_far_curves
+
+    fig, ax = plt.subplots()
+    curve = [{"k": 1, "payload_rmse_m": 0.2, "neg_min_h_m2": 0.1}, {"k": 2, "payload_rmse_m": 0.05, "neg_min_h_m2": -0.01}]
+    best_so_far_curves(ax, {"ES-HPC-MPC, seed 0": curve}, {"ES-HPC-MPC, seed 0": "es-hpc-mpc"})
+    labelled(fig)
+    assert ax.get_yscale() == "log" and "[cm]" in ax.get_ylabel()
+    filled = [ln for ln in ax.lines if ln.get_marker() == "."]
+    hollow = [ln for ln in ax.lines if ln.get_marker() == "o"]
+    assert list(filled[0].get_ydata()) == pytest.approx([5.0]) and list(hollow[0].get_ydata()) == pytest.approx([20.0])
+    plt.close(fig)
