@@ -282,7 +282,7 @@ def _median(v) -> float:
 
 def summary_rows(results: Iterable[dict]) -> list[dict]:
     """One row per (scenario group, structure of V, penalty, nodes, solver) of :func:`fly_spec` results (the
-    column ``V`` only when the results hold more than one structure): the number
+    column ``V``, the structure's name in :data:`VARIANTS`, only when the results hold more than one): the number
     of flights, the median shares of zero-slack, achievable and achievable-but-relaxed steps, the
     median payload RMSE [m], the share of zero-slack runs whose V outgrew its envelope, and the
     outcomes (:data:`eshpc.study.metrics.OUTCOMES`) counted."""
@@ -296,7 +296,7 @@ def summary_rows(results: Iterable[dict]) -> list[dict]:
         ok = [r for r in rs if "error" not in r]
         runs = sum(r["envelope_runs"] for r in ok)
         broken = sum(r["envelope_broken_runs"] for r in ok)
-        rows.append({"scenarios": group, **({"V": CLF_VARIANTS[variant].label} if several else {}), "CLF slack": penalty, "row at": nodes, "solver": solver, "flights": len(rs),
+        rows.append({"scenarios": group, **({"V": variant} if several else {}), "CLF slack": penalty, "row at": nodes, "solver": solver, "flights": len(rs),
                      "zero slack": _median(r["zero_slack_share"] for r in ok),
                      "row feasible": _median(r["achievable_share"] for r in ok),
                      "feasible yet relaxed": _median(r["achievable_relaxed_share"] for r in ok),
