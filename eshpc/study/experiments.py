@@ -60,7 +60,7 @@ if TYPE_CHECKING:
 
     from numpy.typing import ArrayLike
 
-__all__ = ["ExperimentFlight", "Experiment", "lissajous_disturbance", "line_with_pushes", "infeasible_step",
+__all__ = ["ExperimentFlight", "Experiment", "readable_distance", "lissajous_disturbance", "line_with_pushes", "infeasible_step",
            "payload_manipulation", "symmetric_barrier", "camera_images", "heading_deg",
            "robot_verdicts", "step_numbers", "yaw_verdict", "tilt_deg", "hover_push", "hover_push_over_twins", "swing_angle_deg", "late_swing_deg",
            "EXPERIMENTS"]
@@ -100,8 +100,9 @@ class ExperimentFlight:
         return self.record.x[:, X.vL] - ref
 
 
-def _distance(x: float) -> str:
-    """A distance in the unit that reads best: nm, µm, cm or m."""
+def readable_distance(x: float) -> str:
+    """A distance [m] for a reader, in the unit that reads best: nm, µm, cm or m ("not measured"
+    when it is not finite)."""
     if not np.isfinite(x):
         return "not measured"
     for scale, unit, limit in ((1e9, "nm", 1e-6), (1e6, "µm", 1e-3), (1e2, "cm", 1.0)):
@@ -145,7 +146,7 @@ class Experiment:
                          "smallest h [m²]": f"{s['min_h']:.4f}", "h < 0 at some time": "yes" if s["violation"] else "no",
                          "slack time": f"{s['slack_share']:.1%}", "impacts": s["impacts"],
                          "QP fallbacks": s["fallbacks"], "median step [ms]": f"{s['median_step_ms']:.2f}",
-                         **({"largest twin gap": _distance(s["twin_gap_m"]),
+                         **({"largest twin gap": readable_distance(s["twin_gap_m"]),
                              f"chaotic (twins > {100 * PARTED_M:g} cm apart)": "yes" if s["chaotic"] else "no"}
                             if "twin_gap_m" in s else {})})
         return rows

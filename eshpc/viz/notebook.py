@@ -157,10 +157,13 @@ _SUPERSCRIPT = str.maketrans("-0123456789", "⁻⁰¹²³⁴⁵⁶⁷⁸⁹")
 
 def sci(x: float, digits: int = 1) -> str:
     """A number for prose in scientific notation, as a reader writes it: ``sci(5.2e-9)`` is
-    "5 × 10⁻⁹" (``digits`` significant digits), not Python's "5e-09". Zero, NaN and the
-    infinities are written as such."""
+    "5 × 10⁻⁹" (``digits`` significant digits), not Python's "5e-09", and ``sci(1e-9)`` is
+    "10⁻⁹". Zero, NaN and the infinities are written as such."""
     x = float(x)
     if x == 0 or x != x or x in (float("inf"), float("-inf")):
         return "0" if x == 0 else str(x)
     mantissa, exponent = f"{x:.{max(digits, 1) - 1}e}".split("e")
-    return f"{mantissa} × 10{str(int(exponent)).translate(_SUPERSCRIPT)}"
+    power = f"10{str(int(exponent)).translate(_SUPERSCRIPT)}"
+    if mantissa.lstrip("-") == "1":  # "10⁻⁹", not "1 × 10⁻⁹"; with more digits asked, they are shown
+        return ("-" if mantissa.startswith("-") else "") + power
+    return f"{mantissa} × {power}"

@@ -125,3 +125,4 @@ def test_sci_writes_powers_of_ten_as_a_reader_does():
     assert sci(1234.5, 2) == "1.2 × 10³"
     assert sci(-2.5e-3, 2) == "-2.5 × 10⁻³"
     assert sci(0.0) == "0" and sci(float("nan")) == "nan"
+    assert sci(1e-9) == "10⁻⁹" and sci(-1e3) == "-10³" and sci(1.04e-9, 2) == "1.0 × 10⁻⁹"
