@@ -277,15 +277,15 @@ W_ATT_GRID = tuple(float(w) for w in range(22, 121, 2))
 
 
 def coupled_gains(params: SystemParams, thrust_bound: float | None = None, loops: LoopBandwidths = LoopBandwidths(),
-                  w_att_grid: Sequence[float] = W_ATT_GRID) -> tuple[ClfGains, float]:
+                  w_att_grid: Sequence[float] = W_ATT_GRID, fraction: float = 0.5) -> tuple[ClfGains, float]:
     """The ES-CLF gains of :func:`~eshpc.control.lyapunov.clf_gains_for` with the least attitude
     bandwidth ``w_att`` [rad/s] on ``w_att_grid`` (default :data:`W_ATT_GRID`; the other
     loops as ``loops``) for which the coupled decay matrix W_c is positive definite, and that
-    bandwidth: the stated rule by which the coupled variant gets gains it can certify with.
-    Raises ``ValueError`` when no bandwidth on the grid makes W_c positive definite."""
+    bandwidth: the stated rule by which the coupled variant gets gains it can certify with
+    (``fraction``: the cross-gain fraction of ``clf_gains_for``). Raises ``ValueError`` when no bandwidth on the grid makes W_c positive definite."""
     B = ClfVariant(decay="coupled", thrust_bound=thrust_bound).bound(params)
     for w in w_att_grid:
-        g = clf_gains_for(replace(loops, w_att=float(w)), params)
+        g = clf_gains_for(replace(loops, w_att=float(w)), params, fraction=fraction)
         if np.linalg.eigvalsh(coupled_decay_matrix(g, params, B)).min() > 0:
             return g, float(w)
     raise ValueError(f"no attitude bandwidth in {w_att_grid[0]:g}..{w_att_grid[-1]:g} rad/s makes the coupled decay "

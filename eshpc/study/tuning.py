@@ -80,7 +80,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from eshpc.atomic import check_output_dir, strict_json, write_text
-from eshpc.control.clf_variants import CLF_VARIANTS, W_ATT_GRID, coupled_decay_matrix
+from eshpc.control.clf_variants import CLF_VARIANTS, W_ATT_GRID, coupled_gains
 from eshpc.control.lyapunov import LoopBandwidths, clf_gains_for
 from eshpc.control.mpc import BaselineWeights, MpcConfig
 from eshpc.control.perception import default_barrier
@@ -178,6 +178,10 @@ class Choice:
         if self.default not in ch:
             raise ValueError(f"Choice default {self.default!r} is not one of {ch!r}")
         object.__setattr__(self, "choices", ch)
+
+    def admits(self, value: Any) -> bool:
+        """Whether ``value`` is one of the choices (a bool is not the whole number it equals)."""
+        return not isinstance(value, bool) and value in self.choices
 
     def to_dict(self) -> dict:
         """The choice as a JSON-serialisable dict."""
@@ -280,15 +284,13 @@ def wide_gains(params: Mapping[str, Any], system: SystemParams = SystemParams())
                            z_quad=z)
     frac = params["cross_fraction"]
     variant = CLF_VARIANTS[params["clf_variant"]]
-    gains = clf_gains_for(loops, system, fraction=frac)
     if variant.decay != "coupled":
-        return gains
-    B = variant.bound(system)
-    for w in (loops.w_att, *(w for w in W_ATT_GRID if w > loops.w_att)):
-        gains = clf_gains_for(replace(loops, w_att=float(w)), system, fraction=frac)
-        if np.linalg.eigvalsh(coupled_decay_matrix(gains, system, B)).min() > 0:
-            break
-    return gains
+        return clf_gains_for(loops, system, fraction=frac)
+    grid = (loops.w_att, *(w for w in W_ATT_GRID if w > loops.w_att))
+    try:
+        return coupled_gains(system, variant.thrust_bound, loops, grid, fraction=frac)[0]
+    except ValueError:  # no bandwidth on the grid certifies: fly the grid's last
+        return clf_gains_for(replace(loops, w_att=float(grid[-1])), system, fraction=frac)
 
 
 def _checked(controller: str, params: Mapping[str, Any], space: str) -> dict:
@@ -300,7 +302,7 @@ def _checked(controller: str, params: Mapping[str, Any], space: str) -> dict:
     out = {}
     for k, v in params.items():
         if isinstance(sp[k], Choice):
-            if v not in sp[k].choices or isinstance(v, bool):
+            if not sp[k].admits(v):
                 raise ValueError(f"{k} must be one of {list(sp[k].choices)}, got {v!r}")
             out[k] = v
         else:
@@ -747,7 +749,7 @@ def load_tuning(path: Path | str) -> dict:
                          + (f"; missing {missing}" if missing else "") + (f"; unknown {extra}" if extra else ""))
     for k, v in params.items():
         if isinstance(space[k], Choice):
-            if isinstance(v, bool) or v not in space[k].choices:
+            if not space[k].admits(v):
                 raise ValueError(f"{p}: 'chosen.params.{k}' must be one of {list(space[k].choices)}, got {v!r}")
             continue
         ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)

@@ -99,7 +99,7 @@ class MpcController:
                 if kind == "fail":
                     raise QpFailure("injected failure")
                 return np.full(NU, np.nan)
-        if RDD is None:
+        if RDD is None:  # the paper's V: the five-argument call that solvers (and wrappers of them) take
             return self.solver.solve(np.asarray(x, float), int(s), R, RD, UREF)
         return self.solver.solve(np.asarray(x, float), int(s), R, RD, UREF, RDD)
 
