@@ -24,8 +24,8 @@ from eshpc.study.experiments import EXPERIMENTS
 from eshpc.study.flights import CONTROLLERS, DISTURBANCES, TRAJECTORY_NAMES, fly
 from eshpc.study.metrics import flight_summary
 from eshpc.study.table1 import (PROTOCOL_CONTROLLERS, PROTOCOL_SEEDS, PROTOCOL_VARIANT, SCENARIOS, TABLE1_PUSH_START_S,
-                                VARIANTS, aggregate, load_rows, protocol_trials, run_table1, table1_markdown, trials,
-                                write_results)
+                                TUNED_VARIANTS, VARIANTS, aggregate, load_rows, protocol_trials, run_table1, table1_markdown,
+                                trials, write_results)
 from eshpc.study.trial_store import TrialStore
 from eshpc.study.tuning import TuningSet, finished_trials, tune
 from eshpc.study.twins import twin_gap
@@ -417,9 +417,10 @@ def _add_table1(sub) -> None:
                         "trials are paired by speed and seed across controllers")
     s.add_argument("--variant", choices=list(VARIANTS), default=PROTOCOL_VARIANT, metavar="VARIANT",
                    help=f"the controllers' settings (default {PROTOCOL_VARIANT!r}: each MPC flies the configuration "
-                        "its committed equal-budget tuning chose; 'default': the hand-set configuration of record; "
+                        "its committed equal-budget tuning chose; 'wide-s0', 'wide-s1', ...: what the wide-space study "
+                        "of that sampler seed chose; 'default': the hand-set configuration of record; "
                         "the others, eshpc.study.table1.VARIANTS: " + ", ".join(v for v in VARIANTS
-                                                                              if v not in ("tuned", "default")) + ")")
+                                                                              if v not in TUNED_VARIANTS and v != "default") + ")")
     s.add_argument("--controllers", nargs="+", choices=("es-hpc-mpc", "baseline", "geometric"),
                    default=list(PROTOCOL_CONTROLLERS),
                    help="controllers to fly (default: ES-HPC-MPC and the baseline; 'geometric' adds the "

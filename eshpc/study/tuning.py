@@ -103,7 +103,7 @@ if TYPE_CHECKING:
 
 __all__ = ["FORMAT", "CONTROLLERS", "TUNING_SPEEDS", "TUNING_SEEDS", "RMSE_PENALTY_M", "H_PENALTY_M2",
            "OBJECTIVES", "SELECTION_RULE", "Param", "Choice", "SEARCH_SPACES", "WIDE_SEARCH_SPACES", "SPACES", "wide_gains",
-           "best_so_far", "flattened", "FLATTENING_RULE", "study_row", "TuningSet", "TuningFlight", "TuningSweep", "TUNING",
+           "best_so_far", "flattened", "FLATTENING_RULE", "study_row", "WIDE_STUDY_SEEDS", "TuningSet", "TuningFlight", "TuningSweep", "TUNING",
            "config_from_params", "default_params", "tune", "finished_trials", "pareto_front", "choose",
            "tuning_document", "load_tuning", "load_tuned_config", "pareto_points", "scenario_pareto_points", "front_relation",
            "same_conditions"]
@@ -123,6 +123,10 @@ TUNING_SPEEDS = tuple(float(1.5 + (i + 0.5) * _TABLE1_STEP) for i in (0, 6, 12, 
 #: with ``1000 s + 100 j + i`` (i < 100, j < 1000), at most ``1000 s + 99 999``; these lie above
 #: that for every ``--seed`` below 999 900, so no Table I grid flies them
 TUNING_SEEDS = tuple(1_000_000_000 + i for i in range(len(TUNING_SPEEDS)))
+
+#: the sampler seeds of the wide-space studies (``--space wide``), the same for both controllers:
+#: whether the chosen configuration and Table I's verdict depend on the seed is read across them
+WIDE_STUDY_SEEDS = (0, 1, 2)
 
 #: payload RMSE [m] scored by a flight that raised, diverged or gave non-finite numbers
 RMSE_PENALTY_M = 1.0

@@ -296,3 +296,56 @@ def test_the_verdict_rules_use_the_intervals():
             dict(r, violation_rate=0.0, violation_ci95=[0.0, 0.05]) for r in rows]
     v = {x["claim"]: x["verdict"] for x in verdicts(both)}
     assert v["0.04 N m moment: the baseline loses the payload from view, ES-HPC-MPC does not"] == "reproduced"
+
+
+def test_verdicts_across_lines_up_claims_and_flags_the_ones_that_change():
+    """Two configurations on the same protocol: a tracking claim whose interval moves from holding
+    the paper's reduction to spanning zero changes its verdict; claims whose numbers do not move
+    keep theirs; a configuration without the moment scenario leaves that claim's cell empty, which
+    is not 'the same'."""
+    from eshpc.study.table1 import verdicts_across
+
+    def rows(variant, ideal_ci, scenarios=("ideal", "mass", "force", "moment")):
+        return [{"scenario": s, "controller": c, "variant": variant, "reduction_pct": 50.0,
+                 "reduction_ci95": ideal_ci if s == "ideal" else [45.0, 60.0],
+                 "violation_rate": 0.0 if c == "es-hpc-mpc" else 1.0,
+                 "violation_ci95": [0.0, 0.3] if c == "es-hpc-mpc" else [0.7, 1.0], "trials": 10}
+                for s in scenarios for c in ("es-hpc-mpc", "baseline")]
+
+    a = rows("wide-s0", [30.0, 60.0])  # holds the paper's +35.5 %
+    b = rows("wide-s1", [-10.0, 30.0])  # across 0: inconclusive
+    by = {r["claim"]: r for r in verdicts_across(a + b, {"wide-s0": "seed 0", "wide-s1": "seed 1"})}
+    ideal = next(k for k in by if k.startswith("ideal model"))
+    assert by[ideal]["seed 0"] == "reproduced" and by[ideal]["seed 1"].startswith("inconclusive")
+    assert by[ideal]["same"] is False
+    mass = next(k for k in by if k.startswith("payload mass"))
+    assert by[mass]["same"] is True
+    force_view = "0.6 N force: the baseline loses the payload from view, ES-HPC-MPC does not"
+    assert by[force_view]["seed 0"] == by[force_view]["seed 1"] and by[force_view]["same"] is True
+    c = rows("wide-s2", [45.0, 60.0], scenarios=("ideal", "mass", "force"))
+    by = {r["claim"]: r for r in verdicts_across(a + c, {"wide-s0": "seed 0", "wide-s2": "seed 2"})}
+    moment = next(k for k in by if k.startswith("0.04 N m moment: ES"))
+    assert by[moment]["seed 2"] is None and by[moment]["same"] is False
+
+
+def test_the_wide_variants_fly_each_seeds_committed_choice():
+    """wide-s<k> flies, for each MPC, the configuration of its wide study's JSON of seed k: the
+    chosen structure of V and CLF nodes read back from the file itself; an unknown seed is an error."""
+    from eshpc.control.clf_variants import CLF_VARIANTS
+    from eshpc.study.table1 import TUNED_VARIANTS, tuned_config_path, wide_variant
+    from eshpc.study.tuning import WIDE_STUDY_SEEDS
+
+    for k in WIDE_STUDY_SEEDS:
+        v = wide_variant(k)
+        assert v in TUNED_VARIANTS and v in VARIANTS
+        doc = json.loads(tuned_config_path("es-hpc-mpc", k).read_text())
+        cfg = variant_options(v, "es-hpc-mpc")[1]["cfg"]
+        p = doc["chosen"]["params"]
+        assert (cfg.clf_nodes or cfg.N) == min(p["clf_nodes"], cfg.N)
+        assert cfg.clf_slack[0] == pytest.approx(p["clf_slack_lin"]) and cfg.decay_gamma == pytest.approx(p["decay_gamma"])
+        assert cfg.clf_variant == CLF_VARIANTS[p["clf_variant"]]
+        bl = variant_options(v, "baseline")[1]["cfg"]
+        q = json.loads(tuned_config_path("baseline", k).read_text())["chosen"]["params"]
+        assert bl.baseline.perception == pytest.approx(q["perception"]) and bl.input_weight[0] == pytest.approx(q["input_thrust"])
+    with pytest.raises(ValueError, match="no wide-space study seed"):
+        wide_variant(7)

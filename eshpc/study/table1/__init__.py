@@ -13,14 +13,15 @@ from eshpc.study.scenarios import (BRANCHING_SCENARIOS, SCENARIOS, TABLE1_PUSH_S
                                     scenario_fly_kwargs)
 from eshpc.study.statistics import BOOTSTRAP_RESAMPLES, mean_interval, reduction_interval, wilson_interval
 from eshpc.study.table1.report import (PAPER_TABLE1, TRACKING_TOLERANCE_PTS, aggregate, load_results, load_rows,
-                                       table1_markdown, verdicts, write_results)
+                                       table1_markdown, verdicts, verdicts_across, write_results)
 from eshpc.study.table1.protocol import (PROTOCOL_CONTROLLERS, PROTOCOL_SEEDS, PROTOCOL_VARIANT, TABLE1, Table1Sweep,
                                          compile_trial_controllers, protocol_trials, run_table1, run_trial, run_variants,
                                          trials)
-from eshpc.study.table1.variants import (DISTURBANCE_VARIANTS, LADDER, SLACK_PUSH_N, SLACK_PUSH_S, VARIANTS, flown_trial,
-                                         tuned_config, tuned_config_path, variant_options)
+from eshpc.study.table1.variants import (DISTURBANCE_VARIANTS, LADDER, SLACK_PUSH_N, SLACK_PUSH_S, TUNED_VARIANTS, VARIANTS,
+                                         flown_trial, tuned_config, tuned_config_path, variant_options, wide_variant)
 
 __all__ = ["PAPER_TABLE1", "PROTOCOL_SEEDS", "PROTOCOL_CONTROLLERS", "PROTOCOL_VARIANT", "protocol_trials",
-           "LADDER", "VARIANTS", "variant_options", "DISTURBANCE_VARIANTS", "tuned_config", "tuned_config_path",
+           "LADDER", "VARIANTS", "TUNED_VARIANTS", "wide_variant", "variant_options", "DISTURBANCE_VARIANTS", "tuned_config", "tuned_config_path",
            "trials", "flown_trial", "Table1Sweep", "TABLE1", "run_trial", "compile_trial_controllers", "run_table1",
-           "run_variants", "TRACKING_TOLERANCE_PTS", "aggregate", "table1_markdown", "write_results", "load_results", "load_rows", "verdicts"]
+           "run_variants", "TRACKING_TOLERANCE_PTS", "aggregate", "table1_markdown", "write_results", "load_results", "load_rows", "verdicts",
+           "verdicts_across"]

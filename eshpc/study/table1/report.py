@@ -21,10 +21,10 @@ from eshpc.study.scenarios import SCENARIOS
 from eshpc.study.statistics import mean_interval, reduction_interval, wilson_interval
 
 if TYPE_CHECKING:
-    from collections.abc import Iterable, Sequence
+    from collections.abc import Iterable, Mapping, Sequence
 
 __all__ = ["PAPER_TABLE1", "aggregate", "table1_markdown", "write_results", "load_results", "load_rows", "verdicts",
-           "TRACKING_TOLERANCE_PTS"]
+           "verdicts_across", "TRACKING_TOLERANCE_PTS"]
 
 #: the paper's Table I: (ES-HPC-MPC mean, std, baseline mean, std, reduction %, violations ES, baseline)
 PAPER_TABLE1 = {
@@ -223,4 +223,24 @@ def verdicts(rows: Iterable[dict], variant: str = "default") -> list[dict]:
                                     "partly (the baseline violates more)" if worse else
                                     "inconclusive (neither violates more; too few trials to tell)" if both else
                                     "not reproduced")})
+    return out
+
+
+def verdicts_across(rows: Iterable[dict], variants: Mapping[str, str]) -> list[dict]:
+    """The claims of :func:`verdicts` side by side for several configurations flown on the same
+    protocol: ``variants`` maps a variant of ``rows`` to its column's name. One row per claim,
+    ``{"claim", <column>: verdict ...}`` (``None`` where a variant lacks the claim's scenarios), and
+    ``"same"``: whether every column gives the claim the same verdict, reading only the verdict's
+    first word (*partly (the baseline violates more)* and *partly* agree)."""
+    rows = list(rows)
+    table: dict[str, dict] = {}
+    for v, col in variants.items():
+        for r in verdicts(rows, variant=v):
+            table.setdefault(r["claim"], {"claim": r["claim"]})[col] = r["verdict"]
+    out = []
+    for claim, r in table.items():
+        cells = [r.get(col) for col in variants.values()]
+        heads = {c.split(" (")[0] for c in cells if c is not None}
+        out.append({"claim": claim, **{col: r.get(col) for col in variants.values()},
+                    "same": None not in cells and len(heads) == 1})
     return out

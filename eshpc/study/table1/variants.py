@@ -17,9 +17,10 @@ from eshpc.control.mpc import MpcConfig
 from eshpc.control.perception import PerceptionBarrier, default_barrier
 from eshpc.params import SystemParams
 from eshpc.study.scenarios import Trial
-from eshpc.study.tuning import load_tuned_config
+from eshpc.study.tuning import WIDE_STUDY_SEEDS, load_tuned_config
 
-__all__ = ["VARIANTS", "variant_options", "LADDER", "tuned_config", "tuned_config_path", "DISTURBANCE_VARIANTS",
+__all__ = ["VARIANTS", "TUNED_VARIANTS", "variant_options", "LADDER", "tuned_config", "tuned_config_path",
+           "wide_variant", "DISTURBANCE_VARIANTS",
            "flown_trial", "SLACK_PUSH_N", "SLACK_PUSH_S"]
 
 #: the slack variant's push: straight up on the payload, above its weight m_L g = 1.01 N
@@ -47,9 +48,26 @@ VARIANTS = {
     "barrier-cylinder": "the paper's literal K = diag(κ_x, κ_y, 0): a cylinder that ignores the depth",
     "barrier-dev-code": "the development code's barrier: a circle, r_max = 0.30 m, K = diag(1, 1, 0), α = 1",
     "cost-only": "ES-HPC-MPC with the ES-CLF cost alone: CLF and CBF slacks ~0, both constraints switched off",
-    "tuned": "each MPC flies the configuration its equal-budget tuning study chose (eshpc/data/tuned-*.json)",
     "push-up-slack": "the force scenario's push straight up (world +z) at 1.5 N for 0.2 s: above m_L g, and above the m_L g (1 + m_L/m_Q) that slackens the cable with the thrust held",
 }
+
+#: The tuned configurations: Table I's protocol flies ``tuned`` (the record search space); each
+#: ``wide-s<k>`` flies what the wide space's study with sampler seed k chose (``WIDE_STUDY_SEEDS``).
+#: They are not single departures from the record, so the ablation leaves them out.
+TUNED_VARIANTS = {
+    "tuned": "each MPC flies the configuration its equal-budget tuning study chose (eshpc/data/tuned-*.json)",
+    **{f"wide-s{k}": f"each MPC flies the configuration its wide-space tuning study with sampler seed {k} chose "
+                     f"(eshpc/data/tuning-wide/tuned-*-s{k}.json)" for k in WIDE_STUDY_SEEDS},
+}
+VARIANTS.update(TUNED_VARIANTS)
+
+
+def wide_variant(seed: int) -> str:
+    """The Table I variant that flies the wide-space studies of sampler seed ``seed``."""
+    name = f"wide-s{seed}"
+    if name not in TUNED_VARIANTS:
+        raise ValueError(f"no wide-space study seed {seed!r}; the studies' seeds are {list(WIDE_STUDY_SEEDS)}")
+    return name
 
 
 def variant_options(variant: str, controller: str) -> tuple[dict, dict]:
@@ -80,8 +98,8 @@ def variant_options(variant: str, controller: str) -> tuple[dict, dict]:
         cfg = MpcConfig(cbf_nodes=1)
     elif variant == "cost-only" and controller == "es-hpc-mpc":
         cfg = MpcConfig(clf_slack=(1e-8, 1e-8), cbf_slack=(1e-6, 1e-6))
-    elif variant == "tuned" and controller in ("es-hpc-mpc", "baseline"):
-        cfg = tuned_config(controller)
+    elif variant in TUNED_VARIANTS and controller in ("es-hpc-mpc", "baseline"):
+        cfg = tuned_config(controller, None if variant == "tuned" else int(variant.removeprefix("wide-s")))
     elif variant == "cbf-alpha-1" and controller == "es-hpc-mpc":
         cfg = MpcConfig(barrier=replace(default_barrier(SystemParams()), alpha=1.0))
     elif variant == "barrier-cylinder" and controller == "es-hpc-mpc":
@@ -99,17 +117,21 @@ LADDER = (("cost-only", "ES-CLF cost only"), ("no-cbf", "+ CLF rows"), ("no-clf-
           ("default", "full (cost + CLF + CBF)"))
 
 
-def tuned_config_path(controller: str) -> Path:
-    """Where the committed tuned configuration of ``controller`` lives (package data)."""
-    return Path(__file__).resolve().parents[2] / "data" / f"tuned-{controller}.json"
+def tuned_config_path(controller: str, wide_seed: int | None = None) -> Path:
+    """Where the committed tuned configuration of ``controller`` lives (package data): the record
+    space's study, or with ``wide_seed`` the wide space's study of that sampler seed."""
+    data = Path(__file__).resolve().parents[2] / "data"
+    return data / f"tuned-{controller}.json" if wide_seed is None else data / "tuning-wide" / f"tuned-{controller}-s{wide_seed}.json"
 
 
-def tuned_config(controller: str):
-    """The :class:`~eshpc.control.mpc.MpcConfig` the committed tuning study chose for ``controller``."""
-    path = tuned_config_path(controller)
+def tuned_config(controller: str, wide_seed: int | None = None):
+    """The :class:`~eshpc.control.mpc.MpcConfig` the committed tuning study chose for ``controller``
+    (the record space's, or with ``wide_seed`` the wide space's study of that sampler seed)."""
+    path = tuned_config_path(controller, wide_seed)
     if not path.is_file():
+        space = "" if wide_seed is None else f" --space wide --seed {wide_seed}"
         raise ValueError(f"no tuned configuration for {controller} at {path}; run "
-                         f"'python -m eshpc tune --controller {controller} --out {path}' (README, Tuning)")
+                         f"'python -m eshpc tune --controller {controller}{space} --out {path}' (README, Tuning)")
     return load_tuned_config(path)
 
 
