@@ -54,20 +54,21 @@ VARIANTS = {
 #: The tuned configurations: Table I's protocol flies ``tuned`` (the record search space); each
 #: ``wide-s<k>`` flies what the wide space's study with sampler seed k chose (``WIDE_STUDY_SEEDS``).
 #: They are not single departures from the record, so the ablation leaves them out.
+_WIDE_SEED = {f"wide-s{k}": k for k in WIDE_STUDY_SEEDS}  # variant name -> sampler seed, the one naming
 TUNED_VARIANTS = {
     "tuned": "each MPC flies the configuration its equal-budget tuning study chose (eshpc/data/tuned-*.json)",
-    **{f"wide-s{k}": f"each MPC flies the configuration its wide-space tuning study with sampler seed {k} chose "
-                     f"(eshpc/data/tuning-wide/tuned-*-s{k}.json)" for k in WIDE_STUDY_SEEDS},
+    **{v: f"each MPC flies the configuration its wide-space tuning study with sampler seed {k} chose "
+          f"(eshpc/data/tuning-wide/tuned-*-s{k}.json)" for v, k in _WIDE_SEED.items()},
 }
 VARIANTS.update(TUNED_VARIANTS)
 
 
 def wide_variant(seed: int) -> str:
     """The Table I variant that flies the wide-space studies of sampler seed ``seed``."""
-    name = f"wide-s{seed}"
-    if name not in TUNED_VARIANTS:
-        raise ValueError(f"no wide-space study seed {seed!r}; the studies' seeds are {list(WIDE_STUDY_SEEDS)}")
-    return name
+    for name, k in _WIDE_SEED.items():
+        if k == seed and not isinstance(seed, bool):
+            return name
+    raise ValueError(f"no wide-space study seed {seed!r}; the studies' seeds are {list(WIDE_STUDY_SEEDS)}")
 
 
 def variant_options(variant: str, controller: str) -> tuple[dict, dict]:
@@ -99,7 +100,7 @@ def variant_options(variant: str, controller: str) -> tuple[dict, dict]:
     elif variant == "cost-only" and controller == "es-hpc-mpc":
         cfg = MpcConfig(clf_slack=(1e-8, 1e-8), cbf_slack=(1e-6, 1e-6))
     elif variant in TUNED_VARIANTS and controller in ("es-hpc-mpc", "baseline"):
-        cfg = tuned_config(controller, None if variant == "tuned" else int(variant.removeprefix("wide-s")))
+        cfg = tuned_config(controller, _WIDE_SEED.get(variant))  # "tuned": no seed, the record space's
     elif variant == "cbf-alpha-1" and controller == "es-hpc-mpc":
         cfg = MpcConfig(barrier=replace(default_barrier(SystemParams()), alpha=1.0))
     elif variant == "barrier-cylinder" and controller == "es-hpc-mpc":
