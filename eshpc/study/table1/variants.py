@@ -51,10 +51,11 @@ VARIANTS = {
     "push-up-slack": "the force scenario's push straight up (world +z) at 1.5 N for 0.2 s: above m_L g, and above the m_L g (1 + m_L/m_Q) that slackens the cable with the thrust held",
 }
 
+_WIDE_SEED = {f"wide-s{k}": k for k in WIDE_STUDY_SEEDS}  # variant name -> sampler seed, the one naming
+
 #: The tuned configurations: Table I's protocol flies ``tuned`` (the record search space); each
 #: ``wide-s<k>`` flies what the wide space's study with sampler seed k chose (``WIDE_STUDY_SEEDS``).
 #: They are not single departures from the record, so the ablation leaves them out.
-_WIDE_SEED = {f"wide-s{k}": k for k in WIDE_STUDY_SEEDS}  # variant name -> sampler seed, the one naming
 TUNED_VARIANTS = {
     "tuned": "each MPC flies the configuration its equal-budget tuning study chose (eshpc/data/tuned-*.json)",
     **{v: f"each MPC flies the configuration its wide-space tuning study with sampler seed {k} chose "
