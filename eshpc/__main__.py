@@ -27,6 +27,7 @@ from eshpc.study.table1 import (PROTOCOL_CONTROLLERS, PROTOCOL_SEEDS, PROTOCOL_V
                                 TUNED_VARIANTS, VARIANTS, aggregate, load_rows, protocol_trials, run_table1, table1_markdown,
                                 trials, write_results)
 from eshpc.study.trial_store import TrialStore
+from eshpc.study.tuned import CONFIGS, DEFAULT_CONFIG
 from eshpc.study.tuning import TuningSet, finished_trials, tune
 from eshpc.study.twins import twin_gap
 
@@ -159,6 +160,7 @@ def _cmd_fly(args) -> int:
     kw = dict(speed=args.speed, disturbance=args.disturbance, magnitude=args.magnitude,
               disturbance_duration=args.disturbance_duration, disturbance_start=args.disturbance_start,
               mass_factor=args.mass_factor, duration=args.duration, seed=args.seed, state=args.state)
+    kw["config"] = args.config
     rec, ref = fly(args.controller, args.trajectory, progress=not args.json, twin=args.twin, **kw)
     summary = flight_summary(rec, ref)
     if args.sensitivity:  # the next twin: how far the flight's outcome is decided by rounding
@@ -263,7 +265,7 @@ def _cmd_experiment(args) -> int:
     from eshpc.viz.plotting import save_figure  # local: matplotlib and meshcat load only for the commands that draw
 
     _out_dir(args.out)
-    exp = EXPERIMENTS[args.name](state=args.state, seed=args.seed, progress=not args.json)
+    exp = EXPERIMENTS[args.name](state=args.state, seed=args.seed, progress=not args.json, config=args.config)
     out = exp.save(args.out)
     summary = {"experiment": args.name, "saved": str(out), "flights": exp.table()}
     if args.figure:
@@ -371,6 +373,15 @@ def _add_inspection(sub) -> None:
     s.set_defaults(func=_cmd_show)
 
 
+def _config_option(s) -> None:
+    """--config: which configuration the MPCs fly (eshpc.study.tuned.CONFIGS)."""
+    s.add_argument("--config", choices=list(CONFIGS), default=DEFAULT_CONFIG, metavar="CONFIG",
+                   help=f"the MPCs' configuration (default {DEFAULT_CONFIG!r}: what their committed equal-budget "
+                        "tuning chose, as in Table I; 'default': the hand-set configuration of record; "
+                        f"{', '.join(c for c in CONFIGS if c.startswith('wide-'))}: what the wide-space study of that "
+                        "sampler seed chose)")
+
+
 def _add_flights(sub) -> None:
     """simulate and fly: one flight each."""
     s = sub.add_parser("simulate", help="fly one of the first chapter's initial states with the SE(3) controller")
@@ -396,6 +407,7 @@ def _add_flights(sub) -> None:
     s.add_argument("--seed", type=_seed, default=0, help="seeds the sensors' noise (the plant is deterministic)")
     s.add_argument("--state", choices=("ideal", "estimated"), default="ideal",
                    help="fly on the true state or on the onboard estimator (IMU+VIO UKF, camera EKF, detector)")
+    _config_option(s)
     s.add_argument("--twin", type=_seed, default=None,
                    help="fly rounding twin K: vehicle and payload start 1e-9 m away (default $ESHPC_TWIN, 0: none)")
     s.add_argument("--sensitivity", action="store_true",
@@ -446,6 +458,7 @@ def _add_experiments(sub) -> None:
                                    "estimator by default, as on the robot.")
     s.add_argument("name", choices=list(EXPERIMENTS))
     s.add_argument("--state", choices=("estimated", "ideal"), default="estimated")
+    _config_option(s)
     s.add_argument("--seed", type=_seed, default=0, help="seeds the sensors' noise")
     s.add_argument("--out", default="results/experiments",
                    help="folder for records, JSON and figure (existing files of this experiment are replaced atomically)")

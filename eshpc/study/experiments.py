@@ -27,7 +27,7 @@ summary then says the largest distance between the two payloads over the flight 
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -42,6 +42,7 @@ from eshpc.runmode import fast_or_full
 from eshpc.sim.disturbances import PayloadMotion, StepForce
 from eshpc.reference.flatness import FlatReference, flat_reference
 from eshpc.study.flights import fly
+from eshpc.study.tuned import DEFAULT_CONFIG, config_name, mpc_config
 from eshpc.study.twins import TwinOutcome, twin_gap, twins_of
 from eshpc.numerics import twin_index
 from eshpc.control.mpc import MpcConfig
@@ -176,11 +177,13 @@ class Experiment:
         return out
 
 
-def symmetric_barrier(params: SystemParams = SystemParams()) -> PerceptionBarrier:
+def symmetric_barrier(params: SystemParams = SystemParams(), alpha: float | None = None) -> PerceptionBarrier:
     """The ablation's barrier: K = diag(1, 1, 0), the circle inscribed in the default
-    ellipse (same r_max, so the image's short half-extent bounds every direction)."""
+    ellipse (same r_max, so the image's short half-extent bounds every direction), with the CBF
+    rate ``alpha`` (default: the default barrier's)."""
     b = default_barrier(params)
-    return PerceptionBarrier(r_max=b.r_max, kappa_x=1.0, kappa_y=1.0, alpha=b.alpha, depth=b.depth)
+    return PerceptionBarrier(r_max=b.r_max, kappa_x=1.0, kappa_y=1.0, alpha=b.alpha if alpha is None else alpha,
+                             depth=b.depth)
 
 
 def camera_images(record: Record, times: ArrayLike, intrinsics: CameraIntrinsics = CameraIntrinsics(),
@@ -191,28 +194,36 @@ def camera_images(record: Record, times: ArrayLike, intrinsics: CameraIntrinsics
 
 
 def _experiment_flight(key, controller, trajectory, *, barrier=None, cfg: MpcConfig | None = None,
-                       label: str | None = None, state="estimated", seed=0, params=SystemParams(), progress=False,
-                       store: TrialStore | None = None, twin: int | None = None, sensitivity: bool = True, **kw) -> tuple[str, ExperimentFlight]:
-    """One flight judged against its own barrier (``cfg.barrier`` or ``barrier``, else the default).
+                       config: str = DEFAULT_CONFIG, label: str | None = None, state="estimated", seed=0,
+                       params=SystemParams(), progress=False, store: TrialStore | None = None, twin: int | None = None,
+                       sensitivity: bool = True, **kw) -> tuple[str, ExperimentFlight]:
+    """One flight of ``controller`` in its configuration ``config`` (:data:`eshpc.study.tuned.CONFIGS`)
+    or in ``cfg``, with ``barrier`` in place of the configuration's when given, judged against its
+    own barrier (the configuration's, else the default).
     With ``store``, its record is read back if this flight (everything :func:`fly` is given) was
     flown by this code before, else flown and kept (:meth:`TrialStore.put_record`).
 
     The flight is rounding twin ``twin`` (default ``$ESHPC_TWIN``); with ``sensitivity`` its next
     twin is flown too and the summary says how far the two end apart and when they part
     (:func:`eshpc.study.twins.twin_gap`: ``twin_gap_m``, ``twin_parted_s``, ``chaotic``)."""
-    cfg = cfg or MpcConfig(barrier=barrier)
+    named = cfg is None and barrier is None  # flown as the configuration ``config`` itself (its name recorded)
+    if cfg is None:
+        cfg = mpc_config(controller, config) or MpcConfig()  # the geometric controller: judged by the default barrier
+    if barrier is not None:
+        cfg = replace(cfg, barrier=barrier)
     barrier = cfg.resolved_barrier(params)
+    options = {"verbose": False} if named else {"verbose": False, "cfg": cfg}
     base = twin_index() if twin is None else int(twin)
 
     def flown(k: int):
-        config = {"controller": controller, "trajectory": trajectory, "cfg": cfg, "state": state, "seed": seed,
-                  "params": params, "twin": k, **kw}
-        rec = store.get_record(config) if store is not None else None
+        spec = {"controller": controller, "trajectory": trajectory, "cfg": cfg, "state": state, "seed": seed,
+                "params": params, "twin": k, **kw}
+        rec = store.get_record(spec) if store is not None else None
         if rec is None:
             rec, ref = fly(controller, trajectory, state=state, seed=seed, params=params, progress=progress,
-                           controller_options={"verbose": False, "cfg": cfg}, twin=k, **kw)
+                           controller_options=options, config=config, twin=k, **kw)
             if store is not None:
-                store.put_record(config, rec)
+                store.put_record(spec, rec)
         else:
             ref = flat_reference(params, trajectory)  # what fly() builds for a Trajectory
         return rec, ref
@@ -229,22 +240,23 @@ def lissajous_disturbance(*, speed: float = 2.4, magnitude: float = 0.6, push_du
                           duration: float | None = None, start: float | None = None, state: str = "estimated",
                           controllers: Sequence[str] = ("es-hpc-mpc", "baseline"), seed: int = 0,
                           progress: bool = False, store: TrialStore | None = None,
-        twin: int | None = None, sensitivity: bool = True) -> Experiment:
+        twin: int | None = None, sensitivity: bool = True, config: str = DEFAULT_CONFIG) -> Experiment:
     """Section VI-B's figure: both controllers on a Lissajous with peak speed ``speed`` and a
     ``magnitude`` N step force on the payload along world +x from ``start`` for
     ``push_duration`` s (defaults: a 12 s flight, force at 6 s; FAST: 7 s, force at 3 s)."""
     state_kind(state)
+    config_name(config)
     duration = fast_or_full(7.0, 12.0) if duration is None else duration
     start = fast_or_full(3.0, 6.0) if start is None else start
     traj = Lissajous(peak_speed=speed, duration=duration)
     push = [StepForce(magnitude, (1.0, 0.0, 0.0), start=start, duration=push_duration)]
     flights = dict(_experiment_flight(c, c, traj, disturbance=push, state=state, seed=seed, progress=progress,
-                           store=store, twin=twin, sensitivity=sensitivity)
+                           store=store, twin=twin, sensitivity=sensitivity, config=config)
                    for c in controllers)
     return Experiment("lissajous_disturbance", f"Lissajous up to {speed} m/s, {magnitude} N step force for "
                       f"{push_duration} s", flights,
                       {"speed": speed, "magnitude": magnitude, "push_duration": push_duration, "duration": duration,
-                       "start": start, "state": state, "seed": seed, "controllers": list(controllers)},
+                       "start": start, "state": state, "seed": seed, "controllers": list(controllers), "config": config},
                       [(start, start + push_duration, f"{magnitude} N push")])
 
 
@@ -252,46 +264,49 @@ def line_with_pushes(*, max_speed: float = 2.0, push_times: Iterable[float] | No
                      push_duration: float = 0.15, state: str = "estimated",
                      controllers: Sequence[str] = ("es-hpc-mpc", "baseline"), seed: int = 0,
                      progress: bool = False, store: TrialStore | None = None,
-        twin: int | None = None, sensitivity: bool = True) -> Experiment:
+        twin: int | None = None, sensitivity: bool = True, config: str = DEFAULT_CONFIG) -> Experiment:
     """Section VI-C1: a straight line along world x accelerating to ``max_speed`` m/s, with
     upward pushes of ``push_force`` N on the payload for ``push_duration`` s at ``push_times``
     (default 2.0 and 4.0 s: during the acceleration and the cruise). The payload weighs
     m_L g = 1.01 N, so a 1.6 N push lifts it at ~5.7 m/s^2: the cable goes slack for a few
     tenths of a second and snaps taut again with an inelastic impact."""
     state_kind(state)
+    config_name(config)
     push_times = (2.0, 4.0) if push_times is None else tuple(push_times)
     traj = StraightLine(max_speed=max_speed, length=max(6.0, 3.2 * max_speed), duration=7.0)
     pushes = [StepForce(push_force, (0.0, 0.0, 1.0), start=t0, duration=push_duration) for t0 in push_times]
     flights = dict(_experiment_flight(c, c, traj, disturbance=pushes, state=state, seed=seed, progress=progress,
-                           store=store, twin=twin, sensitivity=sensitivity)
+                           store=store, twin=twin, sensitivity=sensitivity, config=config)
                    for c in controllers)
     return Experiment("line_with_pushes", f"Straight line up to {max_speed} m/s with upward pushes on the payload",
                       flights, {"max_speed": max_speed, "push_times": list(push_times), "push_force": push_force,
-                                "push_duration": push_duration, "state": state, "seed": seed,
+                                "push_duration": push_duration, "state": state, "seed": seed, "config": config,
                                 "controllers": list(controllers)},
                       [(t0, t0 + push_duration, "push") for t0 in push_times])
 
 
 def infeasible_step(*, distance: float = 1.5, move_time: float = 1.5, state: str = "estimated", seed: int = 0,
                     include_baseline: bool = True, progress: bool = False, store: TrialStore | None = None,
-        twin: int | None = None, sensitivity: bool = True) -> Experiment:
+        twin: int | None = None, sensitivity: bool = True, config: str = DEFAULT_CONFIG) -> Experiment:
     """Section VI-C2: a rest-to-rest move of ``distance`` m in ``move_time`` s along world x
     with the yaw reference fixed at 0, so the payload swings along the body x axis, which
     the downward camera sees along its *short* image axis (camera y = -body x). Flights:
     ES-HPC-MPC with the aspect-ratio K, ES-HPC-MPC with a symmetric K (the ablation), and
     (optionally) the baseline."""
     state_kind(state)
+    config_name(config)
     traj = PointToPoint(distance=distance, move_time=move_time, t0=1.0, duration=fast_or_full(4.0, 5.0))
     p = SystemParams()
-    specs = [("aspect_K", "es-hpc-mpc", default_barrier(p), "ES-HPC-MPC, aspect-ratio K"),
-             ("symmetric_K", "es-hpc-mpc", symmetric_barrier(p), "ES-HPC-MPC, symmetric K")]
+    aspect = (mpc_config("es-hpc-mpc", config)).resolved_barrier(p)  # the configuration's barrier, its CBF rate kept
+    specs = [("aspect_K", "es-hpc-mpc", aspect, "ES-HPC-MPC, aspect-ratio K"),
+             ("symmetric_K", "es-hpc-mpc", symmetric_barrier(p, alpha=aspect.alpha), "ES-HPC-MPC, symmetric K")]
     if include_baseline:
         specs.append(("baseline", "baseline", default_barrier(p), LABELS["baseline"]))
     flights = dict(_experiment_flight(key, c, traj, barrier=b, label=label, state=state, seed=seed, progress=progress,
-                           store=store, twin=twin, sensitivity=sensitivity)
+                           store=store, twin=twin, sensitivity=sensitivity, config=config)
                    for key, c, b, label in specs)
     return Experiment("infeasible_step", f"{distance} m in {move_time} s", flights,
-                      {"distance": distance, "move_time": move_time, "state": state, "seed": seed,
+                      {"distance": distance, "move_time": move_time, "state": state, "seed": seed, "config": config,
                        "barriers": {k: b.to_dict() for k, _, b, _ in specs}},
                       [(1.0, 1.0 + move_time, "move")])
 
@@ -299,43 +314,47 @@ def infeasible_step(*, distance: float = 1.5, move_time: float = 1.5, state: str
 def payload_manipulation(*, offsets: Sequence[Sequence[float]] | None = None, state: str = "estimated",
                          controllers: Sequence[str] = ("es-hpc-mpc", "baseline"), seed: int = 0,
                          progress: bool = False, store: TrialStore | None = None,
-        twin: int | None = None, sensitivity: bool = True) -> Experiment:
+        twin: int | None = None, sensitivity: bool = True, config: str = DEFAULT_CONFIG) -> Experiment:
     """Section VI-C3: hover at (0, 0, 1) m while a gripper grasps the payload at t = 1 s and
     moves it (minimum-jerk segments of 1.5 s, 1 s pauses) up by 0.25 m (the cable goes
     slack), then +0.3 m in x, +0.3 m in y, and back, and releases it."""
     state_kind(state)
+    config_name(config)
     offsets = ((0.0, 0.0, 0.25), (0.3, 0.0, 0.25), (0.3, 0.3, 0.25), (0.0, 0.0, 0.0)) if offsets is None else offsets
     motion = PayloadMotion(offsets=offsets, grasp_time=1.0, segment_time=1.5, hold_time=1.0)
     duration = motion.release_time + 2.0
     traj = Hover(position=(0.0, 0.0, 1.0), duration=duration)
     flights = dict(_experiment_flight(c, c, traj, payload_motion=motion, state=state, seed=seed, progress=progress,
-                           store=store, twin=twin, sensitivity=sensitivity)
+                           store=store, twin=twin, sensitivity=sensitivity, config=config)
                    for c in controllers)
     return Experiment("payload_manipulation", "Hover while a gripper moves the payload", flights,
-                      {"motion": motion.to_dict(), "state": state, "seed": seed, "controllers": list(controllers)},
+                      {"motion": motion.to_dict(), "state": state, "seed": seed, "controllers": list(controllers),
+                       "config": config},
                       [(motion.grasp_time, motion.release_time, "payload held")])
 
 
 def hover_push(*, magnitude: float = 0.6, duration: float | None = None, state: str = "ideal", seed: int = 0,
                progress: bool = False, store: TrialStore | None = None,
-        twin: int | None = None, sensitivity: bool = True) -> Experiment:
+        twin: int | None = None, sensitivity: bool = True, config: str = DEFAULT_CONFIG) -> Experiment:
     """A diagnostic, not a paper experiment: the Table I push (0.6 N on the payload along +x
     for 0.5 s, at t = 1 s) while hovering, for ES-HPC-MPC, ES-HPC-MPC without its barrier
-    (CBF slack penalties ~0) and the baseline. Separates what the barrier does to the swing
+    (CBF slack penalties ~0, the rest of its configuration ``config`` kept) and the baseline. Separates what the barrier does to the swing
     from what the moving reference does."""
     state_kind(state)
+    config_name(config)
     duration = fast_or_full(6.0, 10.0) if duration is None else duration
     traj = Hover(position=(0.0, 0.0, 1.0), duration=duration)
     push = [StepForce(magnitude, (1.0, 0.0, 0.0), start=1.0, duration=0.5)]
+    es = mpc_config("es-hpc-mpc", config)
     flights = dict(_experiment_flight(key, c, traj, cfg=cfg, label=label, disturbance=push, state=state, seed=seed,
-                           progress=progress,
-                           store=store, twin=twin, sensitivity=sensitivity)
-                   for key, c, cfg, label in (("es-hpc-mpc", "es-hpc-mpc", MpcConfig(), "ES-HPC-MPC"),
-                                              ("es-no-cbf", "es-hpc-mpc", MpcConfig(cbf_slack=(1e-6, 1e-6)),
+                                      progress=progress, store=store, twin=twin, sensitivity=sensitivity)
+                   for key, c, cfg, label in (("es-hpc-mpc", "es-hpc-mpc", es, "ES-HPC-MPC"),
+                                              ("es-no-cbf", "es-hpc-mpc", replace(es, cbf_slack=(1e-6, 1e-6)),
                                                "ES-HPC-MPC without CBF"),
-                                              ("baseline", "baseline", MpcConfig(), LABELS["baseline"])))
+                                              ("baseline", "baseline", mpc_config("baseline", config),
+                                               LABELS["baseline"])))
     return Experiment("hover_push", f"Hover, {magnitude} N push on the payload at 1 s", flights,
-                      {"magnitude": magnitude, "duration": duration, "state": state, "seed": seed},
+                      {"magnitude": magnitude, "duration": duration, "state": state, "seed": seed, "config": config},
                       [(1.0, 1.5, f"{magnitude} N push")])
 
 

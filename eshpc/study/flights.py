@@ -1,6 +1,10 @@
 """Named flights for the command line and the experiments: controller, trajectory,
 disturbance and mismatch by name, with the paper's defaults.
 
+The MPCs fly their committed tuned configurations unless told otherwise (``config``, see
+:data:`eshpc.study.tuned.CONFIGS`; ``config="default"`` is the hand-set configuration of record),
+the same as Table I: one controller everywhere. A ``cfg`` in ``controller_options`` wins.
+
 Disturbances (Section VI): ``force`` is a 0.6 N step on the payload along world +x from
 t = 4.0 s for 0.5 s; ``moment`` a 0.04 N m step on the quadrotor about its body x axis at
 the same time. Magnitude, duration and start can be overridden.
@@ -24,6 +28,7 @@ from eshpc.validate import seed as check_seed
 from eshpc.control.mpc import BaselineMpc, EsHpcMpc
 from eshpc.estimation.estimator import StateEstimator
 from eshpc.estimation.sensors import Sensors
+from eshpc.study.tuned import DEFAULT_CONFIG, config_name, mpc_config
 
 if TYPE_CHECKING:
     from collections.abc import Callable, Iterable, Sequence
@@ -104,9 +109,9 @@ def _disturbance(disturbance, magnitude, disturbance_duration, disturbance_start
 
 
 def _flight_meta(controller, traj_name, traj, speed, dist_name, magnitude, disturbance_duration, disturbance_start,
-                 mass_factor, params, state) -> dict:
-    return {"flight": {"controller": controller, "trajectory": traj_name, "trajectory_config": traj.config(),
-                       "speed": speed, "disturbance": dist_name,
+                 mass_factor, params, state, config=DEFAULT_CONFIG) -> dict:
+    return {"flight": {"controller": controller, "config": config, "trajectory": traj_name,
+                       "trajectory_config": traj.config(), "speed": speed, "disturbance": dist_name,
                        "magnitude": magnitude, "disturbance_duration": disturbance_duration,
                        "disturbance_start": disturbance_start, "mass_factor": mass_factor, "state": state},
             "controller_params": params.to_dict()}
@@ -120,8 +125,13 @@ def fly(controller: str = "es-hpc-mpc", trajectory: str | Trajectory = "lissajou
         controller_options: dict | None = None, state: str = "ideal", payload_motion: PayloadMotion | None = None,
         sensor_config: SensorConfig | None = None, estimator_options: dict | None = None,
         controller_hook: Callable[[GeometricPayloadController | MpcController], object] | None = None,
-        twin: int | None = None) -> tuple[Record, FlatReference]:
+        twin: int | None = None, config: str = DEFAULT_CONFIG) -> tuple[Record, FlatReference]:
     """One closed-loop flight; returns (record, reference).
+
+    * config : which configuration an MPC flies (:data:`eshpc.study.tuned.CONFIGS`): ``"tuned"``
+      (default, the committed equal-budget tuning's, as Table I), ``"default"`` (the hand-set
+      configuration of record), ``"wide-s<k>"``. A ``cfg`` in ``controller_options`` overrides it;
+      the record's ``metadata['flight']['config']`` says which was flown (``"custom"`` for a ``cfg``).
 
     * trajectory : a name from ``TRAJECTORY_NAMES`` (with ``speed``, ``duration``) or a
       :class:`~eshpc.reference.trajectories.Trajectory`.
@@ -143,15 +153,24 @@ def fly(controller: str = "es-hpc-mpc", trajectory: str | Trajectory = "lissajou
                           mass_factor=mass_factor, duration=duration, seed=seed, params=params, progress=progress,
                           controller_options=controller_options, state=state, payload_motion=payload_motion,
                           sensor_config=sensor_config, estimator_options=estimator_options,
-                          controller_hook=controller_hook, twin=twin)
+                          controller_hook=controller_hook, twin=twin, config=config)
     return flight.run().record(), ref
 
 
 def _set_up_flight(controller, trajectory, *, speed, disturbance, magnitude, disturbance_duration, disturbance_start,
                    mass_factor, duration, seed, params, progress, controller_options, state, payload_motion,
-                   sensor_config, estimator_options, controller_hook, twin=None) -> tuple[Flight, FlatReference]:
+                   sensor_config, estimator_options, controller_hook, twin=None,
+                   config=DEFAULT_CONFIG) -> tuple[Flight, FlatReference]:
     """:func:`fly`'s flight, set up and not yet flown (:class:`~eshpc.sim.runner.Flight`), and its reference."""
     state_kind(state)
+    config_name(config)
+    options = dict(controller_options or {})
+    if "cfg" in options:
+        config = "custom"
+    elif (cfg := mpc_config(controller, config)) is not None:
+        options["cfg"] = cfg
+    else:
+        config = None  # not an MPC: nothing to configure
     seed = check_seed(seed)
     mass_factor = finite_number("mass_factor", mass_factor, positive=True)
     if isinstance(trajectory, Trajectory):
@@ -160,12 +179,12 @@ def _set_up_flight(controller, trajectory, *, speed, disturbance, magnitude, dis
         traj, traj_name = make_trajectory(trajectory, speed, duration), trajectory
     dists, dist_name = _disturbance(disturbance, magnitude, disturbance_duration, disturbance_start)
     ref = flat_reference(params, traj)
-    ctrl = make_controller(controller, params, ref, **(controller_options or {}))
+    ctrl = make_controller(controller, params, ref, **options)
     if controller_hook is not None:
         controller_hook(ctrl)
     plant = Plant(params.replace(m_L=params.m_L * mass_factor), disturbances=dists, payload_motion=payload_motion)
     meta = _flight_meta(controller, traj_name, traj, speed, dist_name, magnitude, disturbance_duration,
-                        disturbance_start, mass_factor, params, state)
+                        disturbance_start, mass_factor, params, state, config)
     estimator = None
     if state == "estimated":
         sensors = Sensors(params, seed=seed) if sensor_config is None else Sensors(params, sensor_config, seed=seed)
@@ -200,7 +219,7 @@ def fly_branches(controller: str = "es-hpc-mpc", trajectory: str | Trajectory = 
                 "disturbance_start": DEFAULT_PUSH_START_S}
     args = {"speed": None, "mass_factor": 1.0, "duration": None, "seed": 0, "params": SystemParams(), "progress": False,
             "controller_options": None, "state": "ideal", "payload_motion": None, "sensor_config": None,
-            "estimator_options": None, "controller_hook": None, "twin": None}
+            "estimator_options": None, "controller_hook": None, "twin": None, "config": DEFAULT_CONFIG}
     unknown = set(common) - set(args)
     if unknown:
         raise TypeError(f"fly_branches got unexpected arguments {sorted(unknown)}")
@@ -217,6 +236,7 @@ def fly_branches(controller: str = "es-hpc-mpc", trajectory: str | Trajectory = 
         f.metadata = {**trunk.metadata, **_flight_meta(controller, trunk.metadata["flight"]["trajectory"],
                                                        ref.trajectory, args["speed"], name, sp["magnitude"],
                                                        sp["disturbance_duration"], sp["disturbance_start"],
-                                                       args["mass_factor"], args["params"], args["state"])}
+                                                       args["mass_factor"], args["params"], args["state"],
+                                                       trunk.metadata["flight"]["config"])}
         out.append((f.run().record(), ref))
     return out

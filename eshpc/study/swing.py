@@ -38,6 +38,7 @@ from eshpc.study.experiments import late_swing_deg, swing_angle_deg
 from eshpc.study.flights import fly
 from eshpc.study.metrics import clf_series, flight_summary
 from eshpc.study.parallel import map_flights
+from eshpc.study.tuned import WIDE_STUDY_SEEDS, mpc_config
 from eshpc.validate import jobs as check_jobs
 
 if TYPE_CHECKING:
@@ -45,29 +46,38 @@ if TYPE_CHECKING:
     from eshpc.sim.record import Record
     from eshpc.study.trial_store import TrialStore
 
-__all__ = ["PUSH", "ABLATIONS", "swing_energy", "energy_decay_rate", "tilt_gaps", "cost_terms", "ablation_flight", "swing_flight",
+__all__ = ["PUSH", "ABLATIONS", "TUNED_ABLATIONS", "swing_energy", "energy_decay_rate", "tilt_gaps", "cost_terms", "ablation_flight", "swing_flight",
            "swing_study"]
 
 #: the push of the hover experiment: (start, end) [s], 0.6 N on the payload along +x
 PUSH = (1.0, 1.5)
 
-#: name -> (controller, MpcConfig overrides, solver options): ES-HPC-MPC of record, with one of its
-#: ingredients removed or rescaled, and the baseline. "ES-CLF cost xK" multiplies the running and
-#: terminal V (``clf_cost_scale``) and so divides the relative weight of the inputs and of both
-#: slack penalties by K; "input weight /10" divides only the inputs'
+#: name -> (controller, the configuration it starts from (:data:`eshpc.study.tuned.CONFIGS`), MpcConfig
+#: overrides, solver options): ES-HPC-MPC of record with one of its ingredients removed or rescaled,
+#: the baseline of record, and every tuned configuration the book flies (the record space's and the
+#: wide space's of each sampler seed, both controllers), so that the hover push's swing of each is
+#: measured the same way. "ES-CLF cost xK" multiplies the running and terminal V
+#: (``clf_cost_scale``) and so divides the relative weight of the inputs and of both slack
+#: penalties by K; "input weight /10" divides only the inputs'
 ABLATIONS = {
-    "ES-HPC-MPC of record": ("es-hpc-mpc", {}, {}),
-    "without the CBF row": ("es-hpc-mpc", {}, {"constrain_cbf": False}),
-    "without the CLF row": ("es-hpc-mpc", {}, {"constrain_clf": False}),
-    "without both rows": ("es-hpc-mpc", {}, {"constrain_clf": False, "constrain_cbf": False}),
-    "without both rows, input weight /10": ("es-hpc-mpc", {"input_weight": tuple(w / 10 for w in MpcConfig().input_weight)},
+    "ES-HPC-MPC of record": ("es-hpc-mpc", "default", {}, {}),
+    "without the CBF row": ("es-hpc-mpc", "default", {}, {"constrain_cbf": False}),
+    "without the CLF row": ("es-hpc-mpc", "default", {}, {"constrain_clf": False}),
+    "without both rows": ("es-hpc-mpc", "default", {}, {"constrain_clf": False, "constrain_cbf": False}),
+    "without both rows, input weight /10": ("es-hpc-mpc", "default",
+                                            {"input_weight": tuple(w / 10 for w in MpcConfig().input_weight)},
                                             {"constrain_clf": False, "constrain_cbf": False}),
-    "input weight /10": ("es-hpc-mpc", {"input_weight": tuple(w / 10 for w in MpcConfig().input_weight)}, {}),
-    "ES-CLF cost x10": ("es-hpc-mpc", {"clf_cost_scale": 10.0}, {}),
-    "ES-CLF cost x100": ("es-hpc-mpc", {"clf_cost_scale": 100.0}, {}),
-    "CLF row enforced at node 0": ("es-hpc-mpc", {"clf_slack": (1e3, MpcConfig().clf_slack[1]), "clf_nodes": 1}, {}),
-    "baseline (HPA-MPC)": ("baseline", {}, {}),
+    "input weight /10": ("es-hpc-mpc", "default", {"input_weight": tuple(w / 10 for w in MpcConfig().input_weight)}, {}),
+    "ES-CLF cost x10": ("es-hpc-mpc", "default", {"clf_cost_scale": 10.0}, {}),
+    "ES-CLF cost x100": ("es-hpc-mpc", "default", {"clf_cost_scale": 100.0}, {}),
+    "CLF row enforced at node 0": ("es-hpc-mpc", "default", {"clf_slack": (1e3, MpcConfig().clf_slack[1]), "clf_nodes": 1}, {}),
+    "baseline (HPA-MPC)": ("baseline", "default", {}, {}),
+    **{f"{label}, {config}": (controller, config, {}, {}) for config in ("tuned", *(f"wide-s{k}" for k in WIDE_STUDY_SEEDS))
+       for controller, label in (("es-hpc-mpc", "ES-HPC-MPC"), ("baseline", "baseline"))},
 }
+#: the rows of :data:`ABLATIONS` that are a committed tuned configuration, flown as it is
+TUNED_ABLATIONS = tuple(a for a, (_, config, overrides, options) in ABLATIONS.items()
+                        if config != "default" and not overrides and not options)
 
 
 def swing_energy(record: Record, params: SystemParams = SystemParams()) -> np.ndarray:
@@ -109,12 +119,12 @@ def tilt_gaps(record: Record, reference: FlatReference, params: SystemParams = S
 
 
 def ablation_flight(name: str, twin: int = 0, duration: float | None = None) -> tuple[Record, FlatReference]:
-    """Fly the hover push with ablation ``name`` (:data:`ABLATIONS`) as rounding twin ``twin``,
-    for ``duration`` s (default 10 s, FAST 6 s), on the true state."""
+    """Fly the hover push with ablation ``name`` (:data:`ABLATIONS`: a configuration, changed or as
+    it is) as rounding twin ``twin``, for ``duration`` s (default 10 s, FAST 6 s), on the true state."""
     if name not in ABLATIONS:
         raise ValueError(f"unknown ablation {name!r}; valid: {', '.join(ABLATIONS)}")
-    controller, overrides, options = ABLATIONS[name]
-    cfg = replace(MpcConfig(), **overrides)
+    controller, config, overrides, options = ABLATIONS[name]
+    cfg = replace(mpc_config(controller, config), **overrides)
     duration = fast_or_full(6.0, 10.0) if duration is None else float(duration)
     return fly(controller, Hover(position=(0.0, 0.0, 1.0), duration=duration),
                disturbance=[StepForce(0.6, (1.0, 0.0, 0.0), start=PUSH[0], duration=PUSH[1] - PUSH[0])],

@@ -49,13 +49,14 @@ def test_manipulation_holds_the_payload_with_a_slack_cable():
 @pytest.mark.slow
 @pytest.mark.claim
 def test_the_barrier_is_not_what_keeps_the_payload_swinging_after_a_push():
-    """The book's explanation of ES-HPC-MPC's poor recovery (chapters Simulation study and
-    Findings), in every rounding twin: without its CBF the swing does not decay, while the
-    baseline's cost damps it; with the CBF the flight is chaotic (its twins part), so the
-    book states that flight's swing as a distribution and asserts nothing about one twin."""
+    """The book's explanation of the poor recovery of ES-HPC-MPC of record (chapters The ES-CLF,
+    enforced, and Findings), in every rounding twin: without its CBF the swing does not decay,
+    while the baseline's cost damps it; with the CBF the flight is chaotic (its twins part), so
+    the book states that flight's swing as a distribution and asserts nothing about one twin.
+    The configuration of record, named: the tuned ones are what a flight flies by default."""
     from eshpc.study.experiments import hover_push_over_twins
 
-    exp, late = hover_push_over_twins(3, duration=6.0)
+    exp, late = hover_push_over_twins(3, duration=6.0, config="default")
     es, nocbf, base = late["es-hpc-mpc"], late["es-no-cbf"], late["baseline"]
     assert es.paired_share(base, lambda a, b: a > 3 * b).always, late
     assert nocbf.paired_share(base, lambda a, b: a > 3 * b).always, late
@@ -72,10 +73,12 @@ def test_the_barrier_is_not_what_keeps_the_payload_swinging_after_a_push():
 def test_the_aspect_ratio_barrier_turns_the_vehicle_during_the_fast_move():
     """Section VI-C2's mechanism: the aspect-ratio K makes the MPC yaw (tens of degrees) so
     the swing falls on the image's wide axis; the swing is along the short axis at zero yaw.
-    Checked on the flight and on its rounding twin."""
+    Checked on the flight and on its rounding twin, in the configuration of record (CBF rate
+    20 1/s). The tuned configuration's barrier is faster (about 180 1/s) and does not need the
+    turn: its heading changes by a few degrees (the robot-experiments chapter says which)."""
     from eshpc.study.experiments import heading_deg
 
-    exp = infeasible_step(state="ideal", include_baseline=False)
+    exp = infeasible_step(state="ideal", include_baseline=False, config="default")
     f = exp.flights["aspect_K"]
     for rec in (f.record, f.twin):
         turn = np.abs(heading_deg(rec)).max()

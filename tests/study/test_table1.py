@@ -8,6 +8,7 @@ import numpy as np
 
 import pytest
 
+from eshpc.control.mpc import MpcConfig
 from eshpc.study.table1 import PAPER_TABLE1, VARIANTS, Trial, aggregate, run_trial, trials, variant_options, write_results
 
 
@@ -68,10 +69,10 @@ def test_same_seed_same_numbers_in_serial_and_parallel():
 
 def test_variants_are_single_changes_and_validated():
     assert "default" in VARIANTS
-    assert variant_options("default", "es-hpc-mpc") == ({}, {"verbose": False})
+    assert variant_options("default", "es-hpc-mpc") == ({}, {"verbose": False, "cfg": MpcConfig()})
     fly_kw, opts = variant_options("horizon-N40", "baseline")
     assert opts["cfg"].N == 40 and fly_kw == {}
-    assert variant_options("payload-loop-x2", "baseline") == ({}, {"verbose": False})  # a CLF change only touches ES
+    assert variant_options("payload-loop-x2", "baseline") == ({}, {"verbose": False, "cfg": MpcConfig()})  # a CLF change only touches ES
     with pytest.raises(ValueError, match="unknown variant"):
         trials(2, variant="magic")
 

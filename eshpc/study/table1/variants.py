@@ -10,17 +10,15 @@ for a controller and scenario to the default flight, which is then flown once.
 from __future__ import annotations
 
 from dataclasses import replace
-from pathlib import Path
 
 from eshpc.control.lyapunov import LoopBandwidths, clf_gains_for
 from eshpc.control.mpc import MpcConfig
 from eshpc.control.perception import PerceptionBarrier, default_barrier
 from eshpc.params import SystemParams
 from eshpc.study.scenarios import Trial
-from eshpc.study.tuning import WIDE_STUDY_SEEDS, load_tuned_config
+from eshpc.study.tuned import WIDE_STUDY_SEEDS, tuned_config, tuned_config_path, wide_seed_of
 
-__all__ = ["VARIANTS", "TUNED_VARIANTS", "variant_options", "LADDER", "tuned_config", "tuned_config_path",
-           "wide_variant", "DISTURBANCE_VARIANTS",
+__all__ = ["VARIANTS", "TUNED_VARIANTS", "variant_options", "LADDER", "wide_variant", "DISTURBANCE_VARIANTS",
            "flown_trial", "SLACK_PUSH_N", "SLACK_PUSH_S"]
 
 #: the slack variant's push: straight up on the payload, above its weight m_L g = 1.01 N
@@ -51,24 +49,22 @@ VARIANTS = {
     "push-up-slack": "the force scenario's push straight up (world +z) at 1.5 N for 0.2 s: above m_L g, and above the m_L g (1 + m_L/m_Q) that slackens the cable with the thrust held",
 }
 
-_WIDE_SEED = {f"wide-s{k}": k for k in WIDE_STUDY_SEEDS}  # variant name -> sampler seed, the one naming
 
 #: The tuned configurations: Table I's protocol flies ``tuned`` (the record search space); each
 #: ``wide-s<k>`` flies what the wide space's study with sampler seed k chose (``WIDE_STUDY_SEEDS``).
 #: They are not single departures from the record, so the ablation leaves them out.
 TUNED_VARIANTS = {
     "tuned": "each MPC flies the configuration its equal-budget tuning study chose (eshpc/data/tuned-*.json)",
-    **{v: f"each MPC flies the configuration its wide-space tuning study with sampler seed {k} chose "
-          f"(eshpc/data/tuning-wide/tuned-*-s{k}.json)" for v, k in _WIDE_SEED.items()},
+    **{f"wide-s{k}": f"each MPC flies the configuration its wide-space tuning study with sampler seed {k} chose "
+                     f"(eshpc/data/tuning-wide/tuned-*-s{k}.json)" for k in WIDE_STUDY_SEEDS},
 }
 VARIANTS.update(TUNED_VARIANTS)
 
 
 def wide_variant(seed: int) -> str:
     """The Table I variant that flies the wide-space studies of sampler seed ``seed``."""
-    for name, k in _WIDE_SEED.items():
-        if k == seed and not isinstance(seed, bool):
-            return name
+    if seed in WIDE_STUDY_SEEDS and not isinstance(seed, bool):
+        return f"wide-s{seed}"  # the name eshpc.study.tuned.CONFIGS gives it
     raise ValueError(f"no wide-space study seed {seed!r}; the studies' seeds are {list(WIDE_STUDY_SEEDS)}")
 
 
@@ -101,40 +97,20 @@ def variant_options(variant: str, controller: str) -> tuple[dict, dict]:
     elif variant == "cost-only" and controller == "es-hpc-mpc":
         cfg = MpcConfig(clf_slack=(1e-8, 1e-8), cbf_slack=(1e-6, 1e-6))
     elif variant in TUNED_VARIANTS and controller in ("es-hpc-mpc", "baseline"):
-        cfg = tuned_config(controller, _WIDE_SEED.get(variant))  # "tuned": no seed, the record space's
+        cfg = tuned_config(controller, wide_seed_of(variant))  # "tuned": no seed, the record space's
     elif variant == "cbf-alpha-1" and controller == "es-hpc-mpc":
         cfg = MpcConfig(barrier=replace(default_barrier(SystemParams()), alpha=1.0))
     elif variant == "barrier-cylinder" and controller == "es-hpc-mpc":
         cfg = MpcConfig(barrier=default_barrier(SystemParams(), cone=False))
     elif variant == "barrier-dev-code" and controller == "es-hpc-mpc":
         cfg = MpcConfig(barrier=PerceptionBarrier(r_max=0.30, kappa_x=1.0, kappa_y=1.0, alpha=1.0))
-    opts = {"verbose": False}
-    if cfg is not None:
-        opts["cfg"] = cfg
-    return fly_kw, opts
+    # named even when it is the configuration of record: fly() would otherwise fly the tuned one
+    return fly_kw, {"verbose": False, "cfg": MpcConfig() if cfg is None else cfg}
 
 
 #: the ablation ladder of ES-HPC-MPC: each rung adds one ingredient (variant, label)
 LADDER = (("cost-only", "ES-CLF cost only"), ("no-cbf", "+ CLF rows"), ("no-clf-constraint", "cost + CBF rows"),
           ("default", "full (cost + CLF + CBF)"))
-
-
-def tuned_config_path(controller: str, wide_seed: int | None = None) -> Path:
-    """Where the committed tuned configuration of ``controller`` lives (package data): the record
-    space's study, or with ``wide_seed`` the wide space's study of that sampler seed."""
-    data = Path(__file__).resolve().parents[2] / "data"
-    return data / f"tuned-{controller}.json" if wide_seed is None else data / "tuning-wide" / f"tuned-{controller}-s{wide_seed}.json"
-
-
-def tuned_config(controller: str, wide_seed: int | None = None):
-    """The :class:`~eshpc.control.mpc.MpcConfig` the committed tuning study chose for ``controller``
-    (the record space's, or with ``wide_seed`` the wide space's study of that sampler seed)."""
-    path = tuned_config_path(controller, wide_seed)
-    if not path.is_file():
-        space = "" if wide_seed is None else f" --space wide --seed {wide_seed}"
-        raise ValueError(f"no tuned configuration for {controller} at {path}; run "
-                         f"'python -m eshpc tune --controller {controller}{space} --out {path}' (README, Tuning)")
-    return load_tuned_config(path)
 
 
 #: variants that change only the force scenario's push: in the other scenarios they fly the default
@@ -152,7 +128,7 @@ def flown_trial(trial: Trial) -> Trial:
     if trial.variant in DISTURBANCE_VARIANTS:
         return trial if trial.scenario == "force" else replace(trial, variant="default")
     fly_kw, opts = variant_options(trial.variant, trial.controller)
-    if "cfg" in opts:
+    if opts["cfg"] != MpcConfig():  # a configuration of its own
         return trial
     if not fly_kw:
         return replace(trial, variant="default")
