@@ -37,7 +37,7 @@ if TYPE_CHECKING:
 
 __all__ = ["FORMAT", "CONTROLLERS", "WIDE_STUDY_SEEDS", "OBJECTIVES", "SELECTION_RULE", "Param", "Choice",
            "SEARCH_SPACES", "WIDE_SEARCH_SPACES", "SPACES", "tunable_controller", "search_space", "default_params",
-           "wide_gains", "checked_params", "config_from_params", "load_tuning", "load_tuned_config",
+           "wide_gains", "checked_params", "config_from_params", "load_tuning", "load_tuned_config", "selection_summary",
            "CONFIGS", "DEFAULT_CONFIG", "config_name", "wide_seed_of", "tuned_config_path", "tuned_config", "mpc_config"]
 
 #: the format tag of a saved tuning result
@@ -291,6 +291,22 @@ def load_tuning(path: Path | str) -> dict:
     if not isinstance(doc.get("pareto_front"), list):
         raise ValueError(f"{p}: 'pareto_front' must be a list of trials")
     return doc
+
+
+def selection_summary(doc: Mapping) -> dict:
+    """What :data:`SELECTION_RULE` did in a saved result ``doc`` (:func:`load_tuning`): ``fallback``
+    (no trial of the Pareto front is free of violations on the tuning set, so the rule fell back to
+    the least violation), ``front`` (its size), ``rmse_rank`` (the chosen trial's place on the front
+    by payload RMSE, 1 = the lowest) and ``end``: ``"lowest RMSE"``, ``"highest RMSE"`` (the end that
+    violates least) or ``"between"``."""
+    front = sorted(doc["pareto_front"], key=lambda e: (e["values"]["payload_rmse_m"], e["trial"]))
+    chosen = doc["chosen"]["trial"]
+    rank = next((i + 1 for i, e in enumerate(front) if e["trial"] == chosen), None)
+    if rank is None:
+        raise ValueError(f"the chosen trial {chosen} is not on the saved Pareto front of {doc.get('controller')}")
+    fallback = not any(e["values"]["neg_min_h_m2"] <= 0 for e in front)
+    end = "lowest RMSE" if rank == 1 else "highest RMSE" if rank == len(front) else "between"
+    return {"fallback": fallback, "front": len(front), "rmse_rank": rank, "end": end}
 
 
 def load_tuned_config(path: Path | str) -> MpcConfig:

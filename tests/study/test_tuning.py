@@ -352,3 +352,20 @@ def test_a_study_row_reads_the_chosen_configuration_and_the_budget_rule(tmp_path
     row = study_row(doc)
     assert row["V"] == "commanded R_c, block-diagonal W" and row["CLF nodes"] == 1 and row["in view"]
     assert row["payload RMSE [cm]"] == pytest.approx(9.7) and row["budget enough"]
+
+
+def test_selection_summary_says_where_on_the_front_the_rule_chose():
+    from eshpc.study.tuned import selection_summary
+
+    def doc(points, chosen):
+        front = [{"trial": i, "values": {"payload_rmse_m": r, "neg_min_h_m2": h}} for i, (r, h) in enumerate(points)]
+        return {"controller": "baseline", "pareto_front": front, "chosen": {"trial": chosen}}
+
+    violating = [(0.03, 0.05), (0.05, 0.01), (0.08, 0.002)]  # no trial in view: the rule falls back
+    assert selection_summary(doc(violating, 2)) == {"fallback": True, "front": 3, "rmse_rank": 3, "end": "highest RMSE"}
+    assert selection_summary(doc(violating, 1))["end"] == "between"
+    safe = [(0.03, 0.05), (0.05, -0.001)]
+    assert selection_summary(doc(safe, 1))["fallback"] is False
+    assert selection_summary(doc(safe, 0))["end"] == "lowest RMSE"
+    with pytest.raises(ValueError, match="not on the saved Pareto front"):
+        selection_summary(doc(safe, 7))
