@@ -17,7 +17,9 @@ direction) are the documented defaults of each function. With ``store`` (a
 :class:`~eshpc.study.trial_store.TrialStore`) each flight's record is kept under a key of everything
 the flight is given and the package's code hash, and read back instead of flown again.
 
-Every function flies rounding twin ``twin`` of its flights (default ``$ESHPC_TWIN``, 0: the
+Every function flies the MPCs in their configuration ``config`` (:data:`eshpc.study.tuned.CONFIGS`;
+default ``"tuned"``, the committed tuned configurations that Table I flies; ``"default"`` the
+hand-set configuration of record) and rounding twin ``twin`` of its flights (default ``$ESHPC_TWIN``, 0: the
 flights themselves) and, with ``sensitivity`` (the default), the next twin as well: each flight's
 summary then says the largest distance between the two payloads over the flight (``twin_gap_m``) and when they part
 (``twin_parted_s``), and ``chaotic`` marks a flight whose outcome rounding can change

@@ -175,12 +175,14 @@ SPACES = {"record": SEARCH_SPACES, "wide": WIDE_SEARCH_SPACES}
 
 
 def tunable_controller(controller: str) -> str:
+    """``controller`` checked to be one of :data:`CONTROLLERS`; raises ValueError naming the valid ones."""
     if controller not in CONTROLLERS:
         raise ValueError(f"cannot tune controller {controller!r}; valid: {', '.join(CONTROLLERS)}")
     return controller
 
 
 def search_space(controller: str, space: str) -> dict:
+    """The search space ``space`` (:data:`SPACES`) of ``controller``: tuned name -> :class:`Param` or :class:`Choice`."""
     if space not in SPACES:
         raise ValueError(f"unknown search space {space!r}; valid: {', '.join(SPACES)}")
     return SPACES[space][tunable_controller(controller)]
