@@ -54,7 +54,7 @@ def test_the_experiments_fly_the_tuned_configurations_unless_told():
     exp = hover_push(duration=0.2, sensitivity=False)
     es, nocbf, base = (_flown(exp.flights[k].record) for k in ("es-hpc-mpc", "es-no-cbf", "baseline"))
     assert es == _committed("es-hpc-mpc") and base == _committed("baseline")
-    assert nocbf == {**es, "cbf_slack": [1e-6, 1e-6]} or nocbf == {**es, "cbf_slack": (1e-6, 1e-6)}
+    assert nocbf == {**es, "cbf_slack": (1e-6, 1e-6)}  # only the barrier switched off
     rec_default = hover_push(duration=0.2, sensitivity=False, config="default").flights["es-hpc-mpc"].record
     assert _flown(rec_default) == MpcConfig().to_dict()
     step = infeasible_step(state="ideal", include_baseline=False, sensitivity=False)
