@@ -39,7 +39,11 @@ def test_a_kernel_listens_on_private_unix_sockets_and_removes_them():
             assert len(sockets) == 5, sockets
             assert all(stat.S_ISSOCK((folder / s).stat().st_mode) for s in sockets)
             msg_id = client.execute("x = 6 * 7")
+            # on a loaded machine wait_for_ready may have sent more than one kernel_info request, whose
+            # late replies come first on the shell channel: read on to the reply to this request
             reply = await client.get_shell_msg(timeout=60)
+            while reply["parent_header"].get("msg_id") != msg_id and reply["msg_type"] == "kernel_info_reply":
+                reply = await client.get_shell_msg(timeout=60)
             assert reply["parent_header"]["msg_id"] == msg_id and reply["content"]["status"] == "ok"
             client.stop_channels()
         finally:
