@@ -38,7 +38,7 @@ from eshpc.study.experiments import late_swing_deg, swing_angle_deg
 from eshpc.study.flights import fly
 from eshpc.study.metrics import clf_series, flight_summary
 from eshpc.study.parallel import map_flights
-from eshpc.study.tuned import WIDE_STUDY_SEEDS, mpc_config
+from eshpc.study.tuned import WIDE_STUDY_SEEDS, mpc_config, wide_config
 from eshpc.validate import jobs as check_jobs
 
 if TYPE_CHECKING:
@@ -72,7 +72,7 @@ ABLATIONS = {
     "ES-CLF cost x100": ("es-hpc-mpc", "default", {"clf_cost_scale": 100.0}, {}),
     "CLF row enforced at node 0": ("es-hpc-mpc", "default", {"clf_slack": (1e3, MpcConfig().clf_slack[1]), "clf_nodes": 1}, {}),
     "baseline (HPA-MPC)": ("baseline", "default", {}, {}),
-    **{f"{label}, {config}": (controller, config, {}, {}) for config in ("tuned", *(f"wide-s{k}" for k in WIDE_STUDY_SEEDS))
+    **{f"{label}, {config}": (controller, config, {}, {}) for config in ("tuned", *map(wide_config, WIDE_STUDY_SEEDS))
        for controller, label in (("es-hpc-mpc", "ES-HPC-MPC"), ("baseline", "baseline"))},
 }
 #: the rows of :data:`ABLATIONS` that are a committed tuned configuration, flown as it is

@@ -38,7 +38,7 @@ if TYPE_CHECKING:
 __all__ = ["FORMAT", "CONTROLLERS", "WIDE_STUDY_SEEDS", "OBJECTIVES", "SELECTION_RULE", "Param", "Choice",
            "SEARCH_SPACES", "WIDE_SEARCH_SPACES", "SPACES", "tunable_controller", "search_space", "default_params",
            "wide_gains", "checked_params", "config_from_params", "load_tuning", "load_tuned_config", "selection_summary",
-           "CONFIGS", "DEFAULT_CONFIG", "config_name", "wide_seed_of", "tuned_config_path", "tuned_config", "mpc_config"]
+           "CONFIGS", "DEFAULT_CONFIG", "config_name", "wide_config", "wide_seed_of", "tuned_config_path", "tuned_config", "mpc_config"]
 
 #: the format tag of a saved tuning result
 FORMAT = "eshpc-tuning/1"
@@ -324,13 +324,20 @@ def load_tuned_config(path: Path | str) -> MpcConfig:
 
 # -- which configuration a flight flies ------------------------------------------------------
 
+def wide_config(seed: int) -> str:
+    """The name of the configuration the wide-space studies of sampler seed ``seed`` chose (``wide-s<seed>``)."""
+    if seed in WIDE_STUDY_SEEDS and not isinstance(seed, bool):
+        return f"wide-s{seed}"
+    raise ValueError(f"no wide-space study seed {seed!r}; the studies' seeds are {list(WIDE_STUDY_SEEDS)}")
+
+
 #: the configurations an MPC can fly, by name (``--config`` on the command line, ``config=`` of
 #: :func:`eshpc.study.flights.fly` and of the experiments); Table I's variants of the same names
 #: fly the same configurations
 CONFIGS = {
     "tuned": "the configuration the committed equal-budget tuning chose (eshpc/data/tuned-<controller>.json)",
     "default": "the hand-set configuration of record (MpcConfig())",
-    **{f"wide-s{k}": f"what the wide-space tuning study with sampler seed {k} chose "
+    **{wide_config(k): f"what the wide-space tuning study with sampler seed {k} chose "
                      f"(eshpc/data/tuning-wide/tuned-<controller>-s{k}.json)" for k in WIDE_STUDY_SEEDS},
 }
 #: what every flight flies unless it says otherwise: the same controller everywhere
@@ -347,7 +354,7 @@ def config_name(config: str) -> str:
 def wide_seed_of(config: str) -> int | None:
     """The sampler seed of a ``wide-s<k>`` configuration, None for ``tuned`` and ``default``."""
     config_name(config)
-    return int(config[len("wide-s"):]) if config.startswith("wide-s") else None
+    return next((k for k in WIDE_STUDY_SEEDS if wide_config(k) == config), None)
 
 
 def tuned_config_path(controller: str, wide_seed: int | None = None) -> Path:

@@ -16,7 +16,7 @@ from eshpc.control.mpc import MpcConfig
 from eshpc.control.perception import PerceptionBarrier, default_barrier
 from eshpc.params import SystemParams
 from eshpc.study.scenarios import Trial
-from eshpc.study.tuned import WIDE_STUDY_SEEDS, tuned_config, tuned_config_path, wide_seed_of
+from eshpc.study.tuned import WIDE_STUDY_SEEDS, tuned_config, tuned_config_path, wide_config, wide_seed_of
 
 __all__ = ["VARIANTS", "TUNED_VARIANTS", "variant_options", "LADDER", "wide_variant", "DISTURBANCE_VARIANTS",
            "flown_trial", "SLACK_PUSH_N", "SLACK_PUSH_S"]
@@ -55,7 +55,7 @@ VARIANTS = {
 #: They are not single departures from the record, so the ablation leaves them out.
 TUNED_VARIANTS = {
     "tuned": "each MPC flies the configuration its equal-budget tuning study chose (eshpc/data/tuned-*.json)",
-    **{f"wide-s{k}": f"each MPC flies the configuration its wide-space tuning study with sampler seed {k} chose "
+    **{wide_config(k): f"each MPC flies the configuration its wide-space tuning study with sampler seed {k} chose "
                      f"(eshpc/data/tuning-wide/tuned-*-s{k}.json)" for k in WIDE_STUDY_SEEDS},
 }
 VARIANTS.update(TUNED_VARIANTS)
@@ -63,9 +63,7 @@ VARIANTS.update(TUNED_VARIANTS)
 
 def wide_variant(seed: int) -> str:
     """The Table I variant that flies the wide-space studies of sampler seed ``seed``."""
-    if seed in WIDE_STUDY_SEEDS and not isinstance(seed, bool):
-        return f"wide-s{seed}"  # the name eshpc.study.tuned.CONFIGS gives it
-    raise ValueError(f"no wide-space study seed {seed!r}; the studies' seeds are {list(WIDE_STUDY_SEEDS)}")
+    return wide_config(seed)  # the name eshpc.study.tuned.CONFIGS gives it
 
 
 def variant_options(variant: str, controller: str) -> tuple[dict, dict]:
