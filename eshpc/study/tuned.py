@@ -33,9 +33,10 @@ from eshpc.params import SystemParams
 from eshpc.validate import finite_number
 
 if TYPE_CHECKING:
-    from collections.abc import Mapping
+    from collections.abc import Mapping, Sequence
 
-__all__ = ["FORMAT", "CONTROLLERS", "WIDE_STUDY_SEEDS", "OBJECTIVES", "SELECTION_RULE", "Param", "Choice",
+__all__ = ["FORMAT", "CONTROLLERS", "WIDE_STUDY_SEEDS", "OBJECTIVES", "SELECTION_RULE", "PREVIOUS_SELECTION_RULE",
+           "attainable_scenarios", "select", "select_previous", "reselected", "Param", "Choice",
            "SEARCH_SPACES", "WIDE_SEARCH_SPACES", "SPACES", "tunable_controller", "search_space", "default_params",
            "wide_gains", "checked_params", "config_from_params", "load_tuning", "load_tuned_config", "selection_summary",
            "CONFIGS", "DEFAULT_CONFIG", "config_name", "wide_config", "wide_seed_of", "tuned_config_path", "tuned_config", "mpc_config"]
@@ -54,10 +55,19 @@ OBJECTIVES = (("payload_rmse_m", "m", "payload RMSE, mean over the tuning set's 
               ("neg_min_h_m2", "m^2", "-min h(x): the least barrier value over all the tuning set's flights, "
                                       "negated (> 0: some flight left the camera's safe set)"))
 
-#: how the configuration of record is chosen from the Pareto front
-SELECTION_RULE = ("among the Pareto-optimal trials (of the first `budget` finished trials) with no violation on "
-                  "the tuning set (neg_min_h_m2 <= 0, which also excludes any failed flight), the lowest "
-                  "payload RMSE; if there is none, the lowest neg_min_h_m2; ties go to the earlier trial")
+#: how the configuration of record is chosen (issue #32, item 6). In view is required where some
+#: configuration can keep it, and only there: a scenario that no trial keeps in view (the 0.6 N
+#: force of every committed study) would otherwise turn the choice into "least excursion", a knife
+#: edge that picks the worst-tracking end of a front by differences of 1e-4 m^2 in -min h
+SELECTION_RULE = ("a scenario of the tuning set counts as attainable when at least one trial (of the first `budget` "
+                  "finished trials) keeps the payload in view in every one of its flights (neg_min_h_m2 <= 0 on that "
+                  "scenario); the chosen trial is the one that leaves the view in the fewest attainable scenarios and, "
+                  "among those, has the lowest payload RMSE on the whole tuning set; ties go to the earlier trial; a "
+                  "failed flight counts as leaving the view")
+#: the rule the committed studies were first chosen by (kept to show what it did, :func:`selection_summary`)
+PREVIOUS_SELECTION_RULE = ("among the Pareto-optimal trials (of the first `budget` finished trials) with no violation on "
+                           "the tuning set (neg_min_h_m2 <= 0, which also excludes any failed flight), the lowest "
+                           "payload RMSE; if there is none, the lowest neg_min_h_m2; ties go to the earlier trial")
 
 
 @dataclass(frozen=True)
@@ -295,20 +305,95 @@ def load_tuning(path: Path | str) -> dict:
     return doc
 
 
-def selection_summary(doc: Mapping) -> dict:
-    """What :data:`SELECTION_RULE` did in a saved result ``doc`` (:func:`load_tuning`): ``fallback``
-    (no trial of the Pareto front is free of violations on the tuning set, so the rule fell back to
-    the least violation), ``front`` (its size), ``rmse_rank`` (the chosen trial's place on the front
-    by payload RMSE, 1 = the lowest) and ``end``: ``"lowest RMSE"``, ``"highest RMSE"`` (the end that
-    violates least) or ``"between"``."""
-    front = sorted(doc["pareto_front"], key=lambda e: (e["values"]["payload_rmse_m"], e["trial"]))
-    chosen = doc["chosen"]["trial"]
-    rank = next((i + 1 for i, e in enumerate(front) if e["trial"] == chosen), None)
+def _entries(doc: Mapping) -> list[dict]:
+    rows = sorted(doc.get("trials") or (), key=lambda r: r["trial"])
+    if not rows or any("per_scenario" not in r for r in rows):
+        raise ValueError("the tuning result has no per-scenario values of its trials; rerun its 'python -m eshpc tune' "
+                         "command to write them")
+    return rows
+
+
+def attainable_scenarios(entries: Sequence[Mapping]) -> tuple[str, ...]:
+    """The scenarios in which at least one of ``entries`` (a saved result's ``trials``: ``trial``,
+    ``values``, ``per_scenario``) keeps the payload in view in every flight (:data:`SELECTION_RULE`),
+    in the order of the first entry's scenarios."""
+    if not entries:
+        return ()
+    scen = list(entries[0]["per_scenario"])
+    return tuple(sc for sc in scen if any(e["per_scenario"][sc]["neg_min_h_m2"] <= 0 for e in entries))
+
+
+def select(entries: Sequence[Mapping]) -> Mapping:
+    """The trial :data:`SELECTION_RULE` chooses out of ``entries`` (a saved result's ``trials``, or
+    the same fields built from optuna's trials by :func:`eshpc.study.tuning.tuning_document`)."""
+    if not entries:
+        raise ValueError("no finished trial to choose from")
+    att = attainable_scenarios(entries)
+
+    def key(e):
+        left = sum(1 for sc in att if not e["per_scenario"][sc]["neg_min_h_m2"] <= 0)  # NaN leaves the view too
+        rmse = float(e["values"]["payload_rmse_m"])
+        return (left, rmse if math.isfinite(rmse) else math.inf, e["trial"])
+    return min(entries, key=key)
+
+
+def select_previous(front: Sequence[Mapping]) -> Mapping:
+    """The trial :data:`PREVIOUS_SELECTION_RULE` chose out of a saved Pareto front."""
+    if not front:
+        raise ValueError("no finished trial to choose from")
+    v = lambda e: (e["values"]["payload_rmse_m"], e["values"]["neg_min_h_m2"])  # noqa: E731
+    safe = [e for e in front if v(e)[1] <= 0]
+    if safe:
+        return min(safe, key=lambda e: (v(e)[0], e["trial"]))
+    return min(front, key=lambda e: (v(e)[1], v(e)[0], e["trial"]))
+
+
+def _front_place(front: Sequence[Mapping], trial: int) -> tuple[int | None, str | None]:
+    order = sorted(front, key=lambda e: (e["values"]["payload_rmse_m"], e["trial"]))
+    rank = next((i + 1 for i, e in enumerate(order) if e["trial"] == trial), None)
     if rank is None:
-        raise ValueError(f"the chosen trial {chosen} is not on the saved Pareto front of {doc.get('controller')}")
-    fallback = not any(e["values"]["neg_min_h_m2"] <= 0 for e in front)
-    end = "lowest RMSE" if rank == 1 else "highest RMSE" if rank == len(front) else "between"
-    return {"fallback": fallback, "front": len(front), "rmse_rank": rank, "end": end}
+        return None, None
+    return rank, "lowest RMSE" if rank == 1 else "highest RMSE" if rank == len(order) else "between"
+
+
+def selection_summary(doc: Mapping) -> dict:
+    """What :data:`SELECTION_RULE` did in a saved result ``doc`` (:func:`load_tuning`), beside what
+    :data:`PREVIOUS_SELECTION_RULE` did: ``attainable`` and ``unattainable`` (the scenarios where some
+    trial keeps the payload in view, and where none does), ``front`` (the Pareto front's size),
+    ``trial``, ``rmse_rank`` and ``end`` (the chosen trial, its place on the front by payload RMSE,
+    1 = the lowest, and ``"lowest RMSE"``, ``"highest RMSE"`` or ``"between"``; None off the front),
+    and ``previous_trial``, ``previous_rank``, ``previous_end`` for the previous rule."""
+    rows = _entries(doc)
+    front = doc["pareto_front"]
+    att = attainable_scenarios(rows)
+    chosen = select(rows)["trial"]
+    prev = select_previous(front)["trial"]
+    rank, end = _front_place(front, chosen)
+    prank, pend = _front_place(front, prev)
+    return {"attainable": list(att), "unattainable": [sc for sc in rows[0]["per_scenario"] if sc not in att],
+            "front": len(front), "trial": chosen, "rmse_rank": rank, "end": end,
+            "previous_trial": prev, "previous_rank": prank, "previous_end": pend}
+
+
+def reselected(doc: Mapping) -> dict:
+    """``doc`` (a saved result, :func:`load_tuning`) with its configuration chosen again by
+    :data:`SELECTION_RULE` from its own saved trials, without flying anything. The chosen trial's
+    parameters must be saved, i.e. it must lie on the saved Pareto front (otherwise: ValueError,
+    rerun the study's ``tune`` command, which saves them). The earlier choice is kept under
+    ``reselection`` (``previous_rule``, ``previous_trial``)."""
+    rows = _entries(doc)
+    trial = select(rows)["trial"]
+    entry = next((e for e in doc["pareto_front"] if e["trial"] == trial), None)
+    if entry is None:
+        raise ValueError(f"trial {trial}, chosen by the selection rule, is not on the saved Pareto front, so its "
+                         "parameters are not saved; rerun the study's 'python -m eshpc tune' command")
+    out = dict(doc)
+    space = doc.get("space", "record")
+    out["chosen"] = {**entry, "mpc_config": config_from_params(doc["controller"], entry["params"], space).to_dict()}
+    if doc.get("selection_rule") != SELECTION_RULE:
+        out["reselection"] = {"previous_rule": doc.get("selection_rule"), "previous_trial": doc["chosen"]["trial"]}
+    out["selection_rule"] = SELECTION_RULE
+    return out
 
 
 def load_tuned_config(path: Path | str) -> MpcConfig:

@@ -27,10 +27,11 @@ baseline measures the hands as much as the methods. Here both controllers get th
      nothing about how close a flight came, or how deep it went), its sign is exactly Table
      I's test (> 0 iff some flight had h(x) < 0, i.e. counts as a violation) and, being a
      worst case, it matches Table I's per-trial rule (one excursion makes a violation). The
-     chosen configuration depends on its sign only (:data:`SELECTION_RULE`); below zero it
-     measures the margin kept, the trade-off the Pareto front shows.
+     chosen configuration depends on its sign in each scenario only (:data:`SELECTION_RULE`);
+     otherwise it measures the margin kept, the trade-off the Pareto front shows.
 
-* the same **selection rule** (:data:`SELECTION_RULE`) on the Pareto front.
+* the same **selection rule** (:data:`SELECTION_RULE`): in view wherever some trial keeps it,
+  then the lowest payload RMSE.
 
 Two search spaces (:data:`SPACES`). ``"record"`` (:data:`SEARCH_SPACES`) is the one the committed
 configurations were tuned in. ``"wide"`` (:data:`WIDE_SEARCH_SPACES`, issue #32 item 4) reaches ES-HPC-MPC's
@@ -91,8 +92,8 @@ from eshpc.study.sweep import FlightPlan, Sweep, run_sweep
 # this module's use and for callers that import them from the tuning
 from eshpc.study.tuned import (CONTROLLERS, FORMAT, OBJECTIVES, SEARCH_SPACES, SELECTION_RULE, SPACES,
                                WIDE_SEARCH_SPACES, WIDE_STUDY_SEEDS, Choice, Param, config_from_params,
-                               default_params, load_tuned_config, load_tuning, search_space, tunable_controller,
-                               wide_gains)
+                               attainable_scenarios, default_params, load_tuned_config, load_tuning, search_space, select,
+                               select_previous, tunable_controller, wide_gains)
 from eshpc.study.scenarios import BRANCHING_SCENARIOS, SCENARIOS, TABLE1_PUSH_START_S, Trial, scenario_fly_kwargs
 from eshpc.validate import finite_number, state_kind
 from eshpc.validate import jobs as check_jobs
@@ -106,8 +107,8 @@ if TYPE_CHECKING:
 
 __all__ = ["TUNING_SPEEDS", "TUNING_SEEDS", "RMSE_PENALTY_M", "H_PENALTY_M2", "best_so_far", "flattened",
            "FLATTENING_RULE", "study_row", "TuningSet", "TuningFlight", "TuningSweep", "TUNING", "tune",
-           "finished_trials", "pareto_front", "choose", "tuning_document", "pareto_points", "scenario_pareto_points",
-           "front_relation", "same_conditions"]
+           "finished_trials", "pareto_front", "trial_rows", "choose", "tuning_document", "pareto_points",
+           "scenario_pareto_points", "front_relation", "same_conditions", "reduction_band"]
 
 # Table I flies np.linspace(1.5, 3.5, n) m/s. The tuning speeds are midpoints between Table I's
 # 20 speeds (spacing 2/19 m/s), the first, the last and two evenly between: 1.553, 2.184,
@@ -443,14 +444,19 @@ def pareto_front(trials: Iterable) -> list:
     return sorted(front, key=lambda t: (t.values[0], t.values[1], t.number))
 
 
-def choose(front: Sequence):
-    """The configuration of record out of a Pareto front (:data:`SELECTION_RULE`)."""
-    if not front:
-        raise ValueError("no finished trial to choose from")
-    safe = [t for t in front if t.values[1] <= 0]
-    if safe:
-        return min(safe, key=lambda t: (t.values[0], t.number))
-    return min(front, key=lambda t: (t.values[1], t.values[0], t.number))
+def trial_rows(trials: Iterable) -> list[dict]:
+    """Optuna's finished trials as a saved result's ``trials`` rows: ``trial``, ``values`` (the two
+    objectives) and ``per_scenario`` (the same two over each scenario's flights)."""
+    return [{"trial": t.number, "values": {name: float(v) for (name, _, _), v in zip(OBJECTIVES, t.values)},
+             "per_scenario": _scenario_values(t)} for t in trials]
+
+
+def choose(trials: Sequence):
+    """The configuration of record out of optuna's finished trials (:data:`SELECTION_RULE`,
+    :func:`eshpc.study.tuned.select`)."""
+    trials = list(trials)
+    number = select(trial_rows(trials))["trial"]
+    return next(t for t in trials if t.number == number)
 
 
 def _trial_entry(t) -> dict:
@@ -484,7 +490,8 @@ def tuning_document(study, controller: str, budget: int, seed: int, tuning_set: 
     result of a budget does not depend on trials run later for a larger one."""
     trials = _complete(study)[:budget]
     front = pareto_front(trials)
-    best = choose(front)
+    rows = trial_rows(trials)
+    best = next(t for t in trials if t.number == select(rows)["trial"])
     defaults = default_params(controller, space)
     default_trial = next((t for t in trials if t.params == defaults), None)
     env = environment_info()
@@ -501,8 +508,7 @@ def tuning_document(study, controller: str, budget: int, seed: int, tuning_set: 
         "chosen": {**_trial_entry(best), "mpc_config": config_from_params(controller, best.params, space).to_dict()},
         "default": _trial_entry(default_trial) if default_trial is not None else None,
         "pareto_front": [_trial_entry(t) for t in front],
-        "trials": [{"trial": t.number, "values": {name: float(v) for (name, _, _), v in zip(OBJECTIVES, t.values)},
-                    "per_scenario": _scenario_values(t)} for t in trials],
+        "trials": rows,
         "failed_flights": sum(t.user_attrs.get("failed_flights", 0) for t in trials),
         "trials_with_failed_flights": sum(1 for t in trials if t.user_attrs.get("failed_flights")),
         "wall_s": float(sum(t.user_attrs.get("wall_s", 0.0) for t in trials)),
@@ -549,6 +555,47 @@ def front_relation(a: Sequence[tuple[float, float]], b: Sequence[tuple[float, fl
     return "equal" if ab and ba else "dominates" if ab else "dominated" if ba else "neither"
 
 
+def reduction_band(es_doc: Mapping, baseline_doc: Mapping) -> dict[str, dict]:
+    """How much the choice of configuration can decide a tracking verdict, read from two saved
+    results (ES-HPC-MPC's and the baseline's, tuned on the same set) without flying anything.
+
+    Per scenario of the tuning set: ES-HPC-MPC's error reduction against the baseline,
+    ``100 (b - e) / b`` [%] of the two scenario RMSEs, for every pair of a trial of ES-HPC-MPC's
+    Pareto front and one of the baseline's: ``low`` and ``high`` (its range over all pairs),
+    ``chosen`` (the pair :data:`SELECTION_RULE` chose), ``previous`` (the pair
+    :data:`eshpc.study.tuned.PREVIOUS_SELECTION_RULE` chose), ``pairs``, and ``sign``: ``"+"``
+    when ES-HPC-MPC tracks better in every pair, ``"-"`` when worse in every pair, ``"open"`` when
+    the fronts allow both, so that the chosen pair, not the method, decides the sign. Also
+    ``in_view``: per controller, whether any trial of its front keeps the payload in view in every
+    flight of the scenario."""
+    same_conditions(es_doc, baseline_doc)
+    if es_doc["controller"] != "es-hpc-mpc" or baseline_doc["controller"] != "baseline":
+        raise ValueError("reduction_band takes ES-HPC-MPC's saved result, then the baseline's")
+    per = {}
+    for doc in (es_doc, baseline_doc):
+        rows = {r["trial"]: r for r in doc.get("trials") or ()}
+        missing = [e["trial"] for e in doc["pareto_front"] if "per_scenario" not in rows.get(e["trial"], {})]
+        if missing:
+            raise ValueError(f"the {doc['controller']} result has no per-scenario values for its front's trials "
+                             f"{missing[:5]}; rerun its 'python -m eshpc tune' command")
+        per[doc["controller"]] = ({e["trial"]: rows[e["trial"]]["per_scenario"] for e in doc["pareto_front"]},
+                                  rows[select(list(rows.values()))["trial"]]["per_scenario"],
+                                  rows[select_previous(doc["pareto_front"])["trial"]]["per_scenario"])
+
+    def red(e, b):
+        return 100.0 * (b["payload_rmse_m"] - e["payload_rmse_m"]) / b["payload_rmse_m"]
+    (es_front, es_ch, es_prev), (bl_front, bl_ch, bl_prev) = per["es-hpc-mpc"], per["baseline"]
+    out = {}
+    for sc in es_doc["tuning_set"]["scenarios"]:
+        vals = [red(e[sc], b[sc]) for e in es_front.values() for b in bl_front.values()]
+        lo, hi = float(min(vals)), float(max(vals))
+        out[sc] = {"low": lo, "high": hi, "pairs": len(vals), "chosen": red(es_ch[sc], bl_ch[sc]),
+                   "previous": red(es_prev[sc], bl_prev[sc]), "sign": "+" if lo > 0 else "-" if hi < 0 else "open",
+                   "in_view": {c: any(v[sc]["neg_min_h_m2"] <= 0 for v in f.values())
+                               for c, f in (("es-hpc-mpc", es_front), ("baseline", bl_front))}}
+    return out
+
+
 def same_conditions(*docs: Mapping) -> None:
     """Check that saved results were tuned under equal conditions (budget, seed, tuning set);
     raises ValueError saying which differs."""
@@ -564,25 +611,25 @@ def same_conditions(*docs: Mapping) -> None:
 #: when a study's budget counts as enough (:func:`flattened`)
 FLATTENING_RULE = ("the configuration chosen from the first k trials (SELECTION_RULE) is followed as k grows; the budget "
                    "n counts as enough when, over the last quarter of it (k from 3n/4 to n), the chosen configuration "
-                   "keeps the same violation status on the tuning set and its payload RMSE falls by less than 2 %")
+                   "leaves the view in the same number of attainable scenarios (SELECTION_RULE) and its payload RMSE falls by "
+                   "less than 2 %")
 
 
 def best_so_far(doc: Mapping) -> list[dict]:
     """The chosen configuration (:data:`SELECTION_RULE`) of the first k trials of a saved result, for
-    k = 1 .. trials used: ``{"k", "trial", "payload_rmse_m", "neg_min_h_m2"}`` each. The Pareto front
-    is kept incrementally (a trial once dominated never returns to it)."""
-    from types import SimpleNamespace  # local: only this reader needs a stand-in for optuna's trials
-
+    k = 1 .. trials used: ``{"k", "trial", "payload_rmse_m", "neg_min_h_m2", "left_view"}`` each
+    (``left_view``: the attainable scenarios of those k trials that the chosen one leaves the view in)."""
     rows = sorted(doc.get("trials") or (), key=lambda r: r["trial"])
-    if not rows:
-        raise ValueError("the tuning result has no per-trial values; rerun its 'python -m eshpc tune' command")
-    front, out = [], []
-    for k, r in enumerate(rows, start=1):
-        t = SimpleNamespace(number=r["trial"], values=(float(r["values"]["payload_rmse_m"]),
-                                                       float(r["values"]["neg_min_h_m2"])))
-        front = pareto_front(front + [t])
-        best = choose(front)
-        out.append({"k": k, "trial": best.number, "payload_rmse_m": best.values[0], "neg_min_h_m2": best.values[1]})
+    if not rows or any("per_scenario" not in r for r in rows):
+        raise ValueError("the tuning result has no per-scenario values of its trials; rerun its "
+                         "'python -m eshpc tune' command")
+    out = []
+    for k in range(1, len(rows) + 1):
+        best = select(rows[:k])
+        att = attainable_scenarios(rows[:k])
+        out.append({"k": k, "trial": best["trial"], "payload_rmse_m": float(best["values"]["payload_rmse_m"]),
+                    "neg_min_h_m2": float(best["values"]["neg_min_h_m2"]),
+                    "left_view": sum(1 for sc in att if not best["per_scenario"][sc]["neg_min_h_m2"] <= 0)})
     return out
 
 
@@ -594,7 +641,7 @@ def flattened(curve: Sequence[Mapping], tail: float = 0.25, rel_tol: float = 0.0
     if n < 8:
         return False
     a, b = curve[int(math.ceil((1 - tail) * n)) - 1], curve[-1]
-    same_status = (a["neg_min_h_m2"] <= 0) == (b["neg_min_h_m2"] <= 0)
+    same_status = a["left_view"] == b["left_view"]
     return bool(same_status and b["payload_rmse_m"] >= (1 - rel_tol) * a["payload_rmse_m"])
 
 

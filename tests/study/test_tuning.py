@@ -67,13 +67,49 @@ def test_tuning_set_validation():
     assert TuningSet.from_dict(SHORT.to_dict()) == SHORT
 
 
-def test_pareto_front_and_selection_rule():
+def _row(n, rmse, **h):
+    """A saved trial row: overall RMSE, and -min h per scenario (the overall -min h is their worst)."""
+    return {"trial": n, "values": {"payload_rmse_m": rmse, "neg_min_h_m2": max(h.values())},
+            "per_scenario": {sc: {"payload_rmse_m": rmse, "neg_min_h_m2": v} for sc, v in h.items()}}
+
+
+def test_pareto_front():
     T = lambda n, r, h: SimpleNamespace(number=n, values=(r, h))  # noqa: E731
     trials = [T(0, 0.05, 0.01), T(1, 0.06, -0.01), T(2, 0.07, -0.02), T(3, 0.08, -0.01), T(4, 0.04, 0.03)]
-    front = pareto_front(trials)
-    assert [t.number for t in front] == [4, 0, 1, 2]  # trial 3 is dominated by trial 1
-    assert choose(front).number == 1  # lowest RMSE among the ones without a violation
-    assert choose(pareto_front([T(0, 0.05, 0.01), T(1, 0.04, 0.02)])).number == 0  # none safe: least violation
+    assert [t.number for t in pareto_front(trials)] == [4, 0, 1, 2]  # trial 3 is dominated by trial 1
+
+
+def test_selection_rule_requires_the_view_only_where_some_trial_keeps_it():
+    from eshpc.study.tuned import attainable_scenarios, select, select_previous
+
+    # "force" is left by every trial: it does not decide; "ideal" is kept by trials 1 and 2
+    rows = [_row(0, 0.03, ideal=0.01, force=0.20), _row(1, 0.05, ideal=-0.01, force=0.10),
+            _row(2, 0.04, ideal=-0.02, force=0.15), _row(3, 0.02, ideal=0.05, force=0.30)]
+    assert attainable_scenarios(rows) == ("ideal",)
+    assert select(rows)["trial"] == 2  # in view where attainable, then the lowest RMSE (not trial 1's smaller excursion)
+    # the previous rule: nobody in view overall, so the least excursion, the worst-tracking end
+    front = [{"trial": r["trial"], "values": r["values"]} for r in rows]
+    assert select_previous(front)["trial"] == 1
+    # nothing attainable at all: the lowest RMSE; a tie in RMSE goes to the earlier trial
+    none = [_row(0, 0.03, force=0.2), _row(1, 0.02, force=0.3), _row(2, 0.02, force=0.1)]
+    assert attainable_scenarios(none) == () and select(none)["trial"] == 1
+    # fewest attainable scenarios left first: trial 1 keeps both, trial 0 tracks better but leaves one
+    two = [_row(0, 0.01, ideal=-0.1, mass=0.1), _row(1, 0.09, ideal=-0.1, mass=-0.1)]
+    assert select(two)["trial"] == 1
+    # a failed flight (NaN RMSE, a penalty -min h) never wins on RMSE
+    bad = [_row(0, float("nan"), ideal=-1.0), _row(1, 0.5, ideal=-0.1)]
+    assert select(bad)["trial"] == 1
+    with pytest.raises(ValueError, match="no finished trial"):
+        select([])
+
+
+def test_choose_reads_optuna_trials_through_the_same_rule(monkeypatch):
+    def trial(n, rmse, h_ideal, h_force):
+        flights = [{"scenario": "ideal", "payload_rmse_m": rmse, "min_h": -h_ideal, "error": None},
+                   {"scenario": "force", "payload_rmse_m": rmse, "min_h": -h_force, "error": None}]
+        return SimpleNamespace(number=n, values=(rmse, max(h_ideal, h_force)), user_attrs={"flights": flights})
+    ts = [trial(0, 0.02, 0.01, 0.3), trial(1, 0.05, -0.01, 0.1), trial(2, 0.04, -0.02, 0.2)]
+    assert choose(ts).number == 2
 
 
 def _no_compile(monkeypatch):
@@ -194,11 +230,13 @@ def test_the_committed_configurations_were_tuned_equally_and_load():
         assert doc["budget"] >= 10 and len(doc["pareto_front"]) >= 1
         cfg = tuned_config(doc["controller"])
         assert cfg != type(cfg)()  # the tuning moved the configuration of record
-        front = doc["pareto_front"]
-        ok = [e for e in front if e["values"]["neg_min_h_m2"] <= 0]
-        pick = (min(ok, key=lambda e: e["values"]["payload_rmse_m"]) if ok
-                else min(front, key=lambda e: e["values"]["neg_min_h_m2"]))
-        assert pick["params"] == doc["chosen"]["params"]
+        # the rule written out again: in view wherever some trial keeps it, then the lowest RMSE
+        scen = doc["tuning_set"]["scenarios"]
+        kept = [sc for sc in scen if any(t["per_scenario"][sc]["neg_min_h_m2"] <= 0 for t in doc["trials"])]
+        pick = sorted(doc["trials"], key=lambda t: (sum(t["per_scenario"][sc]["neg_min_h_m2"] > 0 for sc in kept),
+                                                    t["values"]["payload_rmse_m"], t["trial"]))[0]
+        assert pick["trial"] == doc["chosen"]["trial"]
+        assert next(e for e in doc["pareto_front"] if e["trial"] == pick["trial"])["params"] == doc["chosen"]["params"]
         # every trial's per-scenario objectives are kept (the book's per-scenario fronts), and they
         # add up to the trial's objectives (four scenarios of four flights each)
         assert len(doc["trials"]) == doc["trials_used"] == doc["budget"]
@@ -331,22 +369,24 @@ def test_best_so_far_follows_the_selection_rule_and_flattening_is_a_stated_rule(
 
     vals = [(0.30, 0.01), (0.20, -0.01), (0.25, -0.02), (0.10, 0.05), (0.15, -0.03), (0.149, -0.01),
             (0.16, -0.05), (0.149, -0.01), (0.148, -0.02), (0.1475, -0.02), (0.2, 0.0), (0.3, -0.1)]
-    doc = {"trials": [{"trial": i, "values": {"payload_rmse_m": a, "neg_min_h_m2": b}} for i, (a, b) in enumerate(vals)]}
+    doc = {"trials": [_row(i, a, ideal=b, force=0.2) for i, (a, b) in enumerate(vals)]}
     curve = best_so_far(doc)
-    # by hand: trial 0 alone (a violation: the least -min h), then the safe ones by RMSE
+    # by hand: trial 0 alone (nothing attainable yet: the lowest RMSE), then the ones in view by RMSE
     assert [c["trial"] for c in curve] == [0, 1, 1, 1, 4, 5, 5, 5, 8, 9, 9, 9]
+    assert [c["left_view"] for c in curve[:2]] == [0, 0]
     assert flattened(curve)  # 0.148 -> 0.1475 over the last quarter: under 2 %
     assert not flattened(curve[:6])  # too short to say
     steep = [{**c, "payload_rmse_m": 1.0 / c["k"]} for c in curve]
     assert not flattened(steep)
+    with pytest.raises(ValueError, match="per-scenario"):
+        best_so_far({"trials": [{"trial": 0, "values": {"payload_rmse_m": 0.1, "neg_min_h_m2": 0.0}}]})
 
 
 def test_a_study_row_reads_the_chosen_configuration_and_the_budget_rule(tmp_path):
     from eshpc.study.tuning import study_row
 
     params = {**default_params("es-hpc-mpc", "wide"), "clf_variant": "commanded", "clf_nodes": 1}
-    trials = [{"trial": i, "values": {"payload_rmse_m": 0.1 - 0.001 * min(i, 3), "neg_min_h_m2": -0.01}}
-              for i in range(12)]
+    trials = [_row(i, 0.1 - 0.001 * min(i, 3), ideal=-0.01) for i in range(12)]
     doc = {"controller": "es-hpc-mpc", "space": "wide", "seed": 2, "trials_used": 12, "trials": trials,
            "chosen": {"trial": 3, "params": params, "values": trials[3]["values"]}}
     row = study_row(doc)
@@ -354,18 +394,103 @@ def test_a_study_row_reads_the_chosen_configuration_and_the_budget_rule(tmp_path
     assert row["payload RMSE [cm]"] == pytest.approx(9.7) and row["budget enough"]
 
 
-def test_selection_summary_says_where_on_the_front_the_rule_chose():
+def test_selection_summary_says_where_on_the_front_each_rule_chose():
     from eshpc.study.tuned import selection_summary
 
-    def doc(points, chosen):
-        front = [{"trial": i, "values": {"payload_rmse_m": r, "neg_min_h_m2": h}} for i, (r, h) in enumerate(points)]
-        return {"controller": "baseline", "pareto_front": front, "chosen": {"trial": chosen}}
+    def doc(rows):
+        front = [{"trial": r["trial"], "values": r["values"]} for r in rows]
+        return {"controller": "baseline", "pareto_front": front, "trials": rows, "chosen": {"trial": 0}}
 
-    violating = [(0.03, 0.05), (0.05, 0.01), (0.08, 0.002)]  # no trial in view: the rule falls back
-    assert selection_summary(doc(violating, 2)) == {"fallback": True, "front": 3, "rmse_rank": 3, "end": "highest RMSE"}
-    assert selection_summary(doc(violating, 1))["end"] == "between"
-    safe = [(0.03, 0.05), (0.05, -0.001)]
-    assert selection_summary(doc(safe, 1))["fallback"] is False
-    assert selection_summary(doc(safe, 0))["end"] == "lowest RMSE"
+    # a front where nobody stays in view under the force: the previous rule took its far end
+    rows = [_row(0, 0.03, ideal=-0.01, force=0.05), _row(1, 0.05, ideal=-0.01, force=0.01),
+            _row(2, 0.08, ideal=-0.01, force=0.002)]
+    sm = selection_summary(doc(rows))
+    assert sm == {"attainable": ["ideal"], "unattainable": ["force"], "front": 3, "trial": 0, "rmse_rank": 1,
+                  "end": "lowest RMSE", "previous_trial": 2, "previous_rank": 3, "previous_end": "highest RMSE"}
+    # the rule's choice off the saved front has no place on it
+    off = doc(rows)
+    off["pareto_front"] = off["pareto_front"][1:]
+    assert selection_summary(off)["rmse_rank"] is None
+
+
+def test_reselection_chooses_from_the_saved_trials_and_keeps_the_earlier_choice():
+    from eshpc.study.tuned import SELECTION_RULE, reselected
+
+    params = [{**default_params("baseline"), "omega": w} for w in (0.5, 1.0, 2.0)]
+    rows = [_row(0, 0.03, ideal=-0.01, force=0.05), _row(1, 0.05, ideal=-0.01, force=0.01),
+            _row(2, 0.08, ideal=-0.01, force=0.002)]
+    front = [{"trial": r["trial"], "params": p, "values": r["values"]} for r, p in zip(rows, params)]
+    doc = {"controller": "baseline", "selection_rule": "old", "pareto_front": front, "trials": rows,
+           "chosen": {**front[2]}}
+    new = reselected(doc)
+    assert new["chosen"]["trial"] == 0 and new["chosen"]["params"]["omega"] == 0.5
+    assert new["chosen"]["mpc_config"] == config_from_params("baseline", params[0]).to_dict()
+    assert new["reselection"] == {"previous_rule": "old", "previous_trial": 2} and new["selection_rule"] == SELECTION_RULE
+    assert reselected(new)["reselection"] == new["reselection"]  # choosing again changes nothing
+    doc["pareto_front"] = front[1:]  # the rule's trial has no saved parameters
     with pytest.raises(ValueError, match="not on the saved Pareto front"):
-        selection_summary(doc(safe, 7))
+        reselected(doc)
+
+
+def test_committed_studies_are_chosen_by_the_current_rule():
+    """Every committed result says the current rule chose it, and choosing again from its own saved
+    trials (an independent path: the rule on the saved rows, not tune's optuna objects) agrees."""
+    from eshpc.study.tuned import SELECTION_RULE, WIDE_STUDY_SEEDS, reselected, tuned_config_path
+
+    for c in ("es-hpc-mpc", "baseline"):
+        for k in (None, *WIDE_STUDY_SEEDS):
+            doc = load_tuning(tuned_config_path(c, k))
+            assert doc["selection_rule"] == SELECTION_RULE, (c, k)
+            assert reselected(doc)["chosen"]["trial"] == doc["chosen"]["trial"], (c, k)
+
+
+def test_reduction_band_spans_every_pair_of_front_configurations():
+    from eshpc.study.tuning import reduction_band
+
+    ts = {"budget": 3, "seed": 0, "tuning_set": {"scenarios": ["ideal", "force"]}}
+
+    def doc(c, pts):  # pts: (trial, ideal rmse, force rmse, ideal -min h)
+        rows = [{"trial": n, "values": {"payload_rmse_m": (a + b) / 2, "neg_min_h_m2": 0.1},
+                 "per_scenario": {"ideal": {"payload_rmse_m": a, "neg_min_h_m2": h},
+                                  "force": {"payload_rmse_m": b, "neg_min_h_m2": 0.1}}} for n, a, b, h in pts]
+        return {**ts, "controller": c, "trials": rows,
+                "pareto_front": [{"trial": r["trial"], "values": r["values"]} for r in rows]}
+    es = doc("es-hpc-mpc", [(0, 0.01, 0.10, -0.01), (1, 0.02, 0.08, -0.01)])
+    bl = doc("baseline", [(0, 0.015, 0.05, -0.01), (1, 0.03, 0.04, 0.02)])
+    band = reduction_band(es, bl)
+    # ideal: pairs give 100(b - e)/b for e in {1, 2}, b in {1.5, 3} cm: -33, +33, +67, +33
+    assert band["ideal"]["low"] == pytest.approx(-100 / 3) and band["ideal"]["high"] == pytest.approx(200 / 3)
+    assert band["ideal"]["sign"] == "open" and band["ideal"]["pairs"] == 4
+    assert band["force"]["sign"] == "-" and band["force"]["high"] == pytest.approx(-60)
+    assert band["force"]["in_view"] == {"es-hpc-mpc": False, "baseline": False}
+    # the chosen pair: ES trial 1 (both in view; the lower RMSE over both scenarios, 5 cm against 5.5),
+    # baseline trial 0 (trial 1 leaves the view in the ideal flights, where trial 0 keeps it)
+    assert band["ideal"]["chosen"] == pytest.approx(100 * (0.015 - 0.02) / 0.015)
+    with pytest.raises(ValueError, match="differ in budget"):
+        reduction_band(es, {**bl, "budget": 4})
+
+
+def test_the_reselection_tool_checks_and_rewrites_atomically(tmp_path, capsys):
+    import json
+    import shutil
+
+    from tools.reselect_tuning import main
+
+    from eshpc.study.tuned import tuned_config_path
+
+    committed = tuned_config_path("baseline")
+    assert main(["--check", str(committed)]) == 0  # the committed file is what the rule chooses
+    old = json.loads(committed.read_text(encoding="utf-8"))
+    old["selection_rule"], old["chosen"] = "old", next(e for e in old["pareto_front"] if e["trial"] != old["chosen"]["trial"])
+    path = tmp_path / "t.json"
+    path.write_text(json.dumps(old), encoding="utf-8")
+    assert main(["--check", str(path)]) == 1 and json.loads(path.read_text())["selection_rule"] == "old"
+    assert main([str(path)]) == 0
+    new = json.loads(path.read_text())
+    assert new["chosen"]["trial"] == json.loads(committed.read_text())["chosen"]["trial"]
+    assert new["reselection"]["previous_rule"] == "old"
+    shutil.copy(path, tmp_path / "again.json")
+    assert main(["--check", str(tmp_path / "again.json")]) == 0
+    (tmp_path / "bad.json").write_text("{}", encoding="utf-8")
+    assert main([str(tmp_path / "bad.json")]) == 2
+    assert "not an eshpc tuning result" in capsys.readouterr().err
