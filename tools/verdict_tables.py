@@ -13,6 +13,7 @@ their prose, each number in it replaced by ``#``: the words a page chose from it
 
 from __future__ import annotations
 
+import argparse
 import json
 import re
 import sys
@@ -66,13 +67,17 @@ def glued_words(build: Path) -> dict[str, str]:
 
 
 def main(argv: list[str]) -> int:
-    if len(argv) == 2 and argv[0] == "--words":
-        print(json.dumps(glued_words(Path(argv[1])), indent=1, ensure_ascii=False))
-        return 0
-    if len(argv) != 1:
-        print(__doc__, file=sys.stderr)
+    ap = argparse.ArgumentParser(prog="python -m tools.verdict_tables", description=__doc__.split("\n\n")[0],
+                                 epilog="Two builds reach the same conclusions when the two outputs are equal.")
+    ap.add_argument("path", type=Path, help="the built HTML (_build/html), or with --words the build (_build)")
+    ap.add_argument("--words", action="store_true", help="list the words every page glues into its prose instead")
+    args = ap.parse_args(argv)
+    try:
+        out = glued_words(args.path) if args.words else verdict_rows(args.path)
+    except FileNotFoundError as exc:
+        print(f"error: {exc}", file=sys.stderr)
         return 2
-    print(json.dumps(verdict_rows(Path(argv[0])), indent=1, ensure_ascii=False))
+    print(json.dumps(out, indent=1, ensure_ascii=False))
     return 0
 
 
