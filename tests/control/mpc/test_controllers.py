@@ -14,8 +14,10 @@ from eshpc.control.perception import default_barrier
 
 @pytest.mark.slow
 def test_es_hpc_mpc_tracks_and_its_barrier_holds_h_under_a_push(params, ref):
+    # the mechanism of the configuration of record, against the same configuration with the barrier's
+    # slack made free: the tuned configurations trade this margin for tracking (Simulation study)
     r2 = default_barrier(params).r_max ** 2
-    rec, r = fly("es-hpc-mpc", "lissajous", disturbance="force", duration=6.0)
+    rec, r = fly("es-hpc-mpc", "lissajous", disturbance="force", duration=6.0, config="default")
     s = flight_summary(rec, r)
     assert s["fallbacks"] == 0 and not s["diverged"]
     assert s["min_h"] > -0.1 * r2  # the slack-relaxed CBF keeps h within a tenth of r_max^2 of the boundary
@@ -23,9 +25,9 @@ def test_es_hpc_mpc_tracks_and_its_barrier_holds_h_under_a_push(params, ref):
     rec_off, _ = fly("es-hpc-mpc", "lissajous", disturbance="force", duration=6.0,
                      controller_options={"cfg": off, "verbose": False})
     assert flight_summary(rec_off, r)["min_h"] < -r2  # the same controller without it: far outside
-    rec_b, _ = fly("baseline", "lissajous", disturbance="force", duration=6.0)
+    rec_b, _ = fly("baseline", "lissajous", disturbance="force", duration=6.0, config="default")
     assert flight_summary(rec_b, r)["violation"]  # a soft perception cost: the push takes the payload out
-    rec0, _ = fly("es-hpc-mpc", "lissajous", duration=6.0)
+    rec0, _ = fly("es-hpc-mpc", "lissajous", duration=6.0, config="default")
     s0 = flight_summary(rec0, r)
     assert s0["payload_rmse_m"] < 0.01 and not s0["violation"]
 
