@@ -19,9 +19,11 @@
  * whose row nx is e_0, P (n1, n, n) and Qbuf (N, nu, C); work holds 3 n^2 + nu n doubles. Entries of Z and Qbuf above the
  * block triangle are never written: the caller allocates them zero once.
  *
- * Portable C99. It is compiled for the machine it runs on (-march=native: the 4 x 8 register
- * blocks below then become AVX2/FMA code where the CPU has it); the cached library's name
- * carries a hash of the CPU's identity, so another machine sharing the cache builds its own.
+ * Portable C99, compiled with the flags of eshpc.numerics: by default for plain x86-64 with
+ * -ffp-contract=off (and -mavx2 where the CPU has it, which rounds the same), so it gives the same
+ * bits on any CPU. Only ESHPC_NUMERICS=native builds it with -march=native (the 4 x 8 register
+ * blocks below then become AVX2/FMA code); that library's name carries a hash of the CPU's
+ * identity, so another machine sharing the cache builds its own.
  */
 #include <math.h>
 #include <string.h>
