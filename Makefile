@@ -9,7 +9,7 @@ STAMP  := $(VENV)/.installed
 # The lock file: every package version of the book's and the tests' environment (pyproject.toml keeps ranges)
 LOCK   := constraints.txt
 
-.PHONY: book test fast-book pdf clean help lock tuning-wide
+.PHONY: book test fast-book pdf clean help lock tuning-wide tuning-horizon
 
 # The PDF needs XeLaTeX, latexmk, xindy and the FreeFont family (Debian/Ubuntu package names):
 TEX_PACKAGES := latexmk texlive-xetex texlive-latex-recommended texlive-latex-extra texlive-fonts-recommended tex-gyre fonts-freefont-otf xindy
@@ -18,7 +18,8 @@ help:
 	@echo "make book   build and execute the whole book into _build/html (ESHPC_FAST=1 for a quick build)"
 	@echo "make test   run the whole test suite (builds the FAST book once, in _build/test-book)"
 	@echo "make pdf    optional: the book as one PDF, _build/latex/eshpc.pdf (needs XeLaTeX; ESHPC_FAST=1 for a quick one)"
-	@echo "make tuning-wide  rerun the wide-space tuning studies, both MPCs, every sampler seed (hours; BUDGET=100, resumes)"
+	@echo "make tuning-wide  rerun the wide-space tuning studies, both MPCs, every sampler seed (hours; BUDGET=150, resumes)"
+	@echo "make tuning-horizon  the same for the horizon space (N and dt tuned too)"
 	@echo "make clean  remove builds (keeps .venv)"
 	@echo "make lock   re-resolve pyproject.toml's ranges and rewrite the lock file, constraints.txt"
 
@@ -69,18 +70,19 @@ test: $(STAMP)
 	$(PY) -m pytest -n auto --dist loadgroup --durations=25
 	ESHPC_NUMERICS=native $(PY) -m pytest -n auto -m claim -p no:cacheprovider -q
 
-# The wide-space tuning studies of the chapter *Simulation study*: both MPCs, every sampler seed of
-# eshpc.study.tuning.WIDE_STUDY_SEEDS, BUDGET finished trials each. Hours on 2 cores; each study
-# resumes from its file in results/tuning-wide/, and a larger BUDGET continues it. The chosen
-# configurations replace the committed ones in eshpc/data/tuning-wide/ (atomically).
-BUDGET ?= 100
-tuning-wide: $(STAMP)
+# The seeded tuning studies of the chapter *Simulation study* (the wide space, and the horizon space,
+# which also tunes N and dt): both MPCs, every sampler seed of eshpc.study.tuned.STUDY_SEEDS, BUDGET
+# finished trials each (the committed ones: 150). Hours on 2 cores; each study resumes from its file
+# in results/tuning-SPACE/, and a larger BUDGET continues it. The chosen configurations replace the
+# committed ones in eshpc/data/tuning-SPACE/ (atomically).
+BUDGET ?= 150
+tuning-wide tuning-horizon: tuning-%: $(STAMP)
 	@$(BYTECODE)
-	@mkdir -p results/tuning-wide
-	@for seed in $$($(PY) -c 'from eshpc.study.tuning import WIDE_STUDY_SEEDS; print(*WIDE_STUDY_SEEDS)'); do \
+	@mkdir -p results/tuning-$* eshpc/data/tuning-$*
+	@for seed in $$($(PY) -c 'from eshpc.study.tuned import STUDY_SEEDS; print(*STUDY_SEEDS["$*"])'); do \
 	  for c in es-hpc-mpc baseline; do \
-	    $(PY) -m eshpc tune --controller $$c --space wide --budget $(BUDGET) --seed $$seed \
-	      --study results/tuning-wide/$$c-s$$seed.db --out eshpc/data/tuning-wide/tuned-$$c-s$$seed.json || exit 1; \
+	    $(PY) -m eshpc tune --controller $$c --space $* --budget $(BUDGET) --seed $$seed \
+	      --study results/tuning-$*/$$c-s$$seed.db --out eshpc/data/tuning-$*/tuned-$$c-s$$seed.json || exit 1; \
 	  done; \
 	done
 

@@ -27,7 +27,7 @@ from eshpc.study.table1 import (PROTOCOL_CONTROLLERS, PROTOCOL_SEEDS, PROTOCOL_V
                                 TUNED_VARIANTS, VARIANTS, aggregate, load_rows, protocol_trials, run_table1, table1_markdown,
                                 trials, write_results)
 from eshpc.study.trial_store import TrialStore
-from eshpc.study.tuned import CONFIGS, DEFAULT_CONFIG
+from eshpc.study.tuned import CONFIGS, DEFAULT_CONFIG, SPACES
 from eshpc.study.tuning import TuningSet, finished_trials, tune
 from eshpc.study.twins import twin_gap
 
@@ -512,11 +512,12 @@ def _add_tune(sub) -> None:
                    help="the SQLite file of the optuna study (default results/tuning/tuning.db; one study per "
                         "controller inside); an interrupted study resumes from it")
     s.add_argument("--seed", type=_seed, default=0, help="seeds the sampler (default 0); the flights' seeds are fixed")
-    s.add_argument("--space", choices=("record", "wide"), default="record",
+    s.add_argument("--space", choices=tuple(SPACES), default="record",
                    help="the search space (eshpc.study.tuning.SPACES): 'record', the one the committed configurations "
-                        "were tuned in (default), or 'wide', which also tunes ES-HPC-MPC's CLF slack from cheap to "
-                        "hard, the nodes of its CLF row, its structure of V and its ES-CLF gains; give each study "
-                        "its own --study file")
+                        "were tuned in (default); 'wide', which also tunes ES-HPC-MPC's CLF slack from cheap to "
+                        "hard, the nodes of its CLF row, its structure of V and its ES-CLF gains; or 'horizon', the "
+                        "wide space with both controllers also tuning the horizon N and the node step dt; give each "
+                        "study its own --study file")
     s.add_argument("--scenario", nargs="+", choices=SCENARIOS, default=list(SCENARIOS),
                    help="Table I scenarios of the tuning set (default: all four)")
     s.add_argument("--duration", type=_positive, default=12.0, help="seconds per flight (default 12, as Table I)")

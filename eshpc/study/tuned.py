@@ -28,6 +28,7 @@ from typing import TYPE_CHECKING, Any
 from eshpc.control.clf_variants import CLF_VARIANTS, W_ATT_GRID, coupled_gains
 from eshpc.control.lyapunov import LoopBandwidths, clf_gains_for
 from eshpc.control.mpc import BaselineWeights, MpcConfig
+from eshpc.control.mpc.controllers import CONTROL_RATE_HZ
 from eshpc.control.perception import default_barrier
 from eshpc.params import SystemParams
 from eshpc.validate import finite_number
@@ -35,9 +36,9 @@ from eshpc.validate import finite_number
 if TYPE_CHECKING:
     from collections.abc import Mapping, Sequence
 
-__all__ = ["FORMAT", "CONTROLLERS", "WIDE_STUDY_SEEDS", "OBJECTIVES", "SELECTION_RULE", "PREVIOUS_SELECTION_RULE",
+__all__ = ["FORMAT", "CONTROLLERS", "STUDY_SEEDS", "WIDE_STUDY_SEEDS", "OBJECTIVES", "SELECTION_RULE", "PREVIOUS_SELECTION_RULE",
            "attainable_scenarios", "select", "select_previous", "reselected", "Param", "Choice",
-           "SEARCH_SPACES", "WIDE_SEARCH_SPACES", "SPACES", "tunable_controller", "search_space", "default_params",
+           "SEARCH_SPACES", "WIDE_SEARCH_SPACES", "HORIZON_NODES", "NODE_PERIODS", "HORIZON_SEARCH_SPACES", "SPACES", "tunable_controller", "search_space", "default_params",
            "wide_gains", "checked_params", "config_from_params", "load_tuning", "load_tuned_config", "selection_summary",
            "CONFIGS", "DEFAULT_CONFIG", "config_name", "wide_config", "wide_seed_of", "tuned_config_path", "tuned_config", "mpc_config"]
 
@@ -46,9 +47,12 @@ FORMAT = "eshpc-tuning/1"
 #: the controllers that can be tuned (the geometric controller has no weights to tune)
 CONTROLLERS = ("es-hpc-mpc", "baseline")
 
-#: the sampler seeds of the wide-space studies (``--space wide``), the same for both controllers:
-#: whether the chosen configuration and Table I's verdict depend on the seed is read across them
-WIDE_STUDY_SEEDS = (0, 1, 2)
+#: the sampler seeds of the seeded studies of each space beyond the record's (``--space wide``,
+#: ``--space horizon``), the same for both controllers: whether the chosen configuration and Table
+#: I's verdict depend on the seed is read across them
+STUDY_SEEDS = {"wide": (0, 1, 2), "horizon": (0, 1, 2)}
+#: the sampler seeds of the wide-space studies
+WIDE_STUDY_SEEDS = STUDY_SEEDS["wide"]
 
 #: the two objectives, both minimised: (name, unit, meaning)
 OBJECTIVES = (("payload_rmse_m", "m", "payload RMSE, mean over the tuning set's flights"),
@@ -180,8 +184,28 @@ WIDE_SEARCH_SPACES: dict[str, dict[str, Param | Choice]] = {
     },
     "baseline": SEARCH_SPACES["baseline"],
 }
-#: the search spaces by name: "record" (the committed tunings') and "wide"
-SPACES = {"record": SEARCH_SPACES, "wide": WIDE_SEARCH_SPACES}
+#: the horizons N [nodes] a horizon-space point chooses from (issue #32, item 6)
+HORIZON_NODES = (10, 20, 30, 40)
+#: the node steps a horizon-space point chooses from, in control periods of the MPC's control rate per
+#: node (whole periods: the MPC refuses any other step): 2, 3, 4, 6 periods are 0.013 to 0.04 s
+NODE_PERIODS = (2, 3, 4, 6)
+_HORIZON = {
+    "horizon_nodes": Choice(HORIZON_NODES, _CFG.N, "nodes N of the prediction horizon [-]"),
+    "node_periods": Choice(NODE_PERIODS, round(_CFG.dt * CONTROL_RATE_HZ),
+                           f"control periods per node: the node step dt = node_periods / {CONTROL_RATE_HZ} Hz "
+                           f"({', '.join(f'{k / CONTROL_RATE_HZ:.4g}' for k in NODE_PERIODS)} s)"),
+}
+#: the horizon space: the wide space with the horizon N and the node step dt tuned too, for both
+#: controllers (the same two knobs each); ``clf_nodes`` here says "all" for every node, whatever N is
+HORIZON_SEARCH_SPACES: dict[str, dict[str, Param | Choice]] = {
+    "es-hpc-mpc": {**{k: p for k, p in WIDE_SEARCH_SPACES["es-hpc-mpc"].items() if k != "clf_nodes"},
+                   "clf_nodes": Choice((1, 5, "all"), "all", "nodes 0..n-1 that carry the CLF row ('all': every node "
+                                                            "of the horizon)"),
+                   **_HORIZON},
+    "baseline": {**SEARCH_SPACES["baseline"], **_HORIZON},
+}
+#: the search spaces by name: "record" (the committed tunings'), "wide" and "horizon"
+SPACES = {"record": SEARCH_SPACES, "wide": WIDE_SEARCH_SPACES, "horizon": HORIZON_SEARCH_SPACES}
 
 
 def tunable_controller(controller: str) -> str:
@@ -244,23 +268,26 @@ def checked_params(controller: str, params: Mapping[str, Any], space: str) -> di
 def config_from_params(controller: str, params: Mapping[str, Any], space: str = "record") -> MpcConfig:
     """The :class:`~eshpc.control.mpc.MpcConfig` of a point of ``controller``'s search space ``space``
     (:data:`SPACES`; every other field at its default). ``default_params(c)`` gives ``MpcConfig()``'s
-    weights; in the wide space also its CLF nodes, structure of V and gains."""
+    weights; in the wide space also its CLF nodes, structure of V and gains; in the horizon space also
+    its horizon N and node step dt (``node_periods`` control periods of :data:`CONTROL_RATE_HZ`)."""
     p = checked_params(controller, params, space)
     inputs = (p["input_thrust"], p["input_torque"], p["input_torque"], p["input_torque"])
+    horizon = ({"N": int(p["horizon_nodes"]), "dt": p["node_periods"] / CONTROL_RATE_HZ} if space == "horizon" else {})
     if controller == "es-hpc-mpc":
         cfg = MpcConfig(clf_cost_scale=p["clf_cost_scale"], decay_gamma=p["decay_gamma"],
                         clf_slack=(p["clf_slack_lin"], p["clf_slack_quad"]),
                         cbf_slack=(p["cbf_slack_lin"], p["cbf_slack_quad"]), input_weight=inputs,
-                        barrier=replace(default_barrier(SystemParams()), alpha=p["cbf_alpha"]))
-        if space == "wide":
-            cfg = replace(cfg, clf_nodes=None if p["clf_nodes"] >= cfg.N else int(p["clf_nodes"]),
+                        barrier=replace(default_barrier(SystemParams()), alpha=p["cbf_alpha"]), **horizon)
+        if space in ("wide", "horizon"):
+            nodes = p["clf_nodes"]
+            cfg = replace(cfg, clf_nodes=None if nodes == "all" or nodes >= cfg.N else int(nodes),
                           clf_variant=CLF_VARIANTS[p["clf_variant"]], gains=wide_gains(p))
         return cfg
     w = BaselineWeights(payload_position=p["payload_position"], payload_velocity=p["payload_velocity"],
                         quad_position=p["quad_position"], quad_velocity=p["quad_velocity"],
                         attitude=(p["attitude_roll_pitch"], p["attitude_roll_pitch"], p["attitude_yaw"]),
                         omega=p["omega"], perception=p["perception"])
-    return MpcConfig(baseline=w, input_weight=inputs)
+    return MpcConfig(baseline=w, input_weight=inputs, **horizon)
 
 
 def load_tuning(path: Path | str) -> dict:

@@ -90,7 +90,7 @@ from eshpc.study.metrics import flight_summary
 from eshpc.study.sweep import FlightPlan, Sweep, run_sweep
 # the search spaces and saved results live in eshpc.study.tuned (they fly nothing); imported here for
 # this module's use and for callers that import them from the tuning
-from eshpc.study.tuned import (CONTROLLERS, FORMAT, OBJECTIVES, SEARCH_SPACES, SELECTION_RULE, SPACES,
+from eshpc.study.tuned import (CONTROLLERS, FORMAT, HORIZON_SEARCH_SPACES, OBJECTIVES, SEARCH_SPACES, SELECTION_RULE, SPACES,
                                WIDE_SEARCH_SPACES, WIDE_STUDY_SEEDS, Choice, Param, config_from_params,
                                attainable_scenarios, default_params, load_tuned_config, load_tuning, search_space, select,
                                select_previous, tunable_controller, wide_gains)

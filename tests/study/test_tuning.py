@@ -349,6 +349,43 @@ def test_every_point_of_the_wide_space_has_positive_definite_bounds_and_decay():
         assert cfg.clf_nodes == (None if p["clf_nodes"] == cfg.N else p["clf_nodes"])
 
 
+def test_the_horizon_space_gives_both_controllers_the_same_horizon_knobs_and_starts_from_record():
+    """Issue #32 item 6: N and dt are tuned by both controllers, from the same choices; every node step
+    is a whole number of control periods (the MPC refuses any other), and the first trial is the
+    configuration of record, so a horizon study starts where the wide one did."""
+    from eshpc.control.mpc import EsHpcMpc
+    from eshpc.params import SystemParams
+    from eshpc import Hover, flat_reference
+    from eshpc.study.tuning import HORIZON_SEARCH_SPACES, SPACES, WIDE_SEARCH_SPACES
+
+    es, bl = HORIZON_SEARCH_SPACES["es-hpc-mpc"], HORIZON_SEARCH_SPACES["baseline"]
+    for k in ("horizon_nodes", "node_periods"):
+        assert es[k] == bl[k]
+    assert set(es) - set(WIDE_SEARCH_SPACES["es-hpc-mpc"]) == {"horizon_nodes", "node_periods"}
+    assert set(bl) - set(SEARCH_SPACES["baseline"]) == {"horizon_nodes", "node_periods"}
+    assert SPACES["horizon"] is HORIZON_SEARCH_SPACES
+    assert config_from_params("es-hpc-mpc", default_params("es-hpc-mpc", "horizon"), "horizon") == \
+        config_from_params("es-hpc-mpc", default_params("es-hpc-mpc", "wide"), "wide")
+    assert config_from_params("baseline", default_params("baseline", "horizon"), "horizon") == MpcConfig(
+        baseline=config_from_params("baseline", default_params("baseline")).baseline)
+    params = SystemParams()
+    ref = flat_reference(params, Hover(duration=1.0))
+    for n in es["horizon_nodes"].choices:
+        for k in es["node_periods"].choices:
+            p = {**default_params("es-hpc-mpc", "horizon"), "horizon_nodes": n, "node_periods": k, "clf_nodes": 5}
+            cfg = config_from_params("es-hpc-mpc", p, "horizon")
+            assert cfg.N == n and cfg.dt == pytest.approx(k / 150, abs=1e-15)
+            assert cfg.clf_nodes == (None if n <= 5 else 5)
+            EsHpcMpc(params, ref, cfg, verbose=False)  # a step of whole control periods: accepted
+            bcfg = config_from_params("baseline", {**default_params("baseline", "horizon"), "horizon_nodes": n,
+                                                   "node_periods": k}, "horizon")
+            assert (bcfg.N, bcfg.dt) == (cfg.N, cfg.dt)
+    p = {**default_params("es-hpc-mpc", "horizon"), "horizon_nodes": 40}
+    assert config_from_params("es-hpc-mpc", p, "horizon").clf_nodes is None  # 'all' is every node of any N
+    with pytest.raises(ValueError, match="horizon_nodes must be one of"):
+        config_from_params("baseline", {**default_params("baseline", "horizon"), "horizon_nodes": 25}, "horizon")
+
+
 def test_a_choice_outside_its_choices_says_what_is_valid():
     bad = {**default_params("es-hpc-mpc", "wide"), "clf_variant": "sideways"}
     with pytest.raises(ValueError, match="clf_variant must be one of"):

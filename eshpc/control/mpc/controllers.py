@@ -27,7 +27,10 @@ if TYPE_CHECKING:
     from collections.abc import Iterable
     from typing import Any
 
-__all__ = ["MpcController", "EsHpcMpc", "BaselineMpc"]
+__all__ = ["CONTROL_RATE_HZ", "MpcController", "EsHpcMpc", "BaselineMpc"]
+
+#: the rate [Hz] an MPC is called at unless told otherwise (the paper's Table II: 150 Hz)
+CONTROL_RATE_HZ = 150
 
 
 class MpcController:
@@ -40,7 +43,7 @@ class MpcController:
     name = "mpc"
 
     def __init__(self, params: SystemParams, reference: FlatReference, cfg: MpcConfig = MpcConfig(), *,
-                 control_rate_hz: int = 150, max_fallbacks: int = 5, verbose: bool = True,
+                 control_rate_hz: int = CONTROL_RATE_HZ, max_fallbacks: int = 5, verbose: bool = True,
                  solver: str = "rti", **solver_options: Any):
         if not isinstance(reference, FlatReference):
             raise ValueError(f"reference must be a FlatReference, got {type(reference).__name__}")
