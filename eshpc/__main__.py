@@ -378,8 +378,12 @@ def _config_option(s) -> None:
     s.add_argument("--config", choices=list(CONFIGS), default=DEFAULT_CONFIG, metavar="CONFIG",
                    help=f"the MPCs' configuration (default {DEFAULT_CONFIG!r}: what their committed equal-budget "
                         "tuning chose, as in Table I; 'default': the hand-set configuration of record; "
-                        f"{', '.join(c for c in CONFIGS if c.startswith('wide-'))}: what the wide-space study of that "
-                        "sampler seed chose)")
+                        + "; ".join(f"{', '.join(names)}: {what}" for names, what in (
+                            ([c for c in CONFIGS if c.startswith("wide-")], "what the wide-space study of that sampler "
+                                                                             "seed chose"),
+                            ([c for c in CONFIGS if c.startswith("horizon-")], "the same for the horizon space, where "
+                                                                                "both MPCs also tune N and dt"))
+                            if names) + ")")
 
 
 def _add_flights(sub) -> None:
@@ -430,7 +434,7 @@ def _add_table1(sub) -> None:
     s.add_argument("--variant", choices=list(VARIANTS), default=PROTOCOL_VARIANT, metavar="VARIANT",
                    help=f"the controllers' settings (default {PROTOCOL_VARIANT!r}: each MPC flies the configuration "
                         "its committed equal-budget tuning chose; 'wide-s0', 'wide-s1', ...: what the wide-space study "
-                        "of that sampler seed chose; 'default': the hand-set configuration of record; "
+                        "of that sampler seed chose; 'horizon-s0', ...: the same for the horizon space; 'default': the hand-set configuration of record; "
                         "the others, eshpc.study.table1.VARIANTS: " + ", ".join(v for v in VARIANTS
                                                                               if v not in TUNED_VARIANTS and v != "default") + ")")
     s.add_argument("--controllers", nargs="+", choices=("es-hpc-mpc", "baseline", "geometric"),

@@ -18,7 +18,7 @@ def test_the_readme_layout_names_every_module_and_tool():
     block = _layout()
     named = set(re.findall(r"[\w.-]+\.(?:py|c|json)\b", block))
     have = {p.name for p in (ROOT / "eshpc").rglob("*") if p.suffix in (".py", ".c", ".json")
-            and "__pycache__" not in p.parts and "tuning-wide" not in p.parts  # results, one per study: a folder
+            and "__pycache__" not in p.parts and not {"tuning-wide", "tuning-horizon"} & set(p.parts)  # one per study
             and p.name not in ("__init__.py", "__main__.py")}
     have |= {p.name for p in (ROOT / "tools").glob("*.py") if p.name != "__init__.py"}
     assert not have - named, f"in the tree but not in the README's layout: {sorted(have - named)}"

@@ -38,7 +38,7 @@ from eshpc.study.experiments import late_swing_deg, swing_angle_deg
 from eshpc.study.flights import fly
 from eshpc.study.metrics import clf_series, flight_summary
 from eshpc.study.parallel import map_flights
-from eshpc.study.tuned import WIDE_STUDY_SEEDS, mpc_config, wide_config
+from eshpc.study.tuned import STUDY_SEEDS, committed_seeds, mpc_config, study_config
 from eshpc.validate import jobs as check_jobs
 
 if TYPE_CHECKING:
@@ -55,7 +55,7 @@ PUSH = (1.0, 1.5)
 #: name -> (controller, the configuration it starts from (:data:`eshpc.study.tuned.CONFIGS`), MpcConfig
 #: overrides, solver options): ES-HPC-MPC of record with one of its ingredients removed or rescaled,
 #: the baseline of record, and every tuned configuration the book flies (the record space's and the
-#: wide space's of each sampler seed, both controllers), so that the hover push's swing of each is
+#: committed studies of the wide and the horizon space, each sampler seed, both controllers), so that the hover push's swing of each is
 #: measured the same way. "ES-CLF cost xK" multiplies the running and terminal V
 #: (``clf_cost_scale``) and so divides the relative weight of the inputs and of both slack
 #: penalties by K; "input weight /10" divides only the inputs'
@@ -72,7 +72,8 @@ ABLATIONS = {
     "ES-CLF cost x100": ("es-hpc-mpc", "default", {"clf_cost_scale": 100.0}, {}),
     "CLF row enforced at node 0": ("es-hpc-mpc", "default", {"clf_slack": (1e3, MpcConfig().clf_slack[1]), "clf_nodes": 1}, {}),
     "baseline (HPA-MPC)": ("baseline", "default", {}, {}),
-    **{f"{label}, {config}": (controller, config, {}, {}) for config in ("tuned", *map(wide_config, WIDE_STUDY_SEEDS))
+    **{f"{label}, {config}": (controller, config, {}, {})
+       for config in ("tuned", *(study_config(sp, k) for sp in STUDY_SEEDS for k in committed_seeds(sp)))
        for controller, label in (("es-hpc-mpc", "ES-HPC-MPC"), ("baseline", "baseline"))},
 }
 #: the rows of :data:`ABLATIONS` that are a committed tuned configuration, flown as it is

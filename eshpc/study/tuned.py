@@ -10,8 +10,9 @@
 * **The same controller everywhere** (:data:`CONFIGS`, :func:`mpc_config`): every flight of the
   package, the command line and the book flies the committed tuned configuration of its MPC
   (``"tuned"``, ``eshpc/data/tuned-<controller>.json``) unless it names another: ``"default"``
-  is the hand-set configuration of record (``MpcConfig()``), ``"wide-s<k>"`` what the wide space's
-  study with sampler seed k chose. Table I's protocol flies the same ``"tuned"``.
+  is the hand-set configuration of record (``MpcConfig()``), ``"wide-s<k>"`` and ``"horizon-s<k>"``
+  what the wide or the horizon space's study with sampler seed k chose. Table I's protocol flies the
+  same ``"tuned"``.
 
 This module flies nothing, so :mod:`eshpc.study.flights` can read the tuned configurations
 without importing the tuning machinery (which flies through it).
@@ -40,7 +41,8 @@ __all__ = ["FORMAT", "CONTROLLERS", "STUDY_SEEDS", "WIDE_STUDY_SEEDS", "OBJECTIV
            "attainable_scenarios", "select", "select_previous", "reselected", "Param", "Choice",
            "SEARCH_SPACES", "WIDE_SEARCH_SPACES", "HORIZON_NODES", "NODE_PERIODS", "HORIZON_SEARCH_SPACES", "SPACES", "tunable_controller", "search_space", "default_params",
            "wide_gains", "checked_params", "config_from_params", "load_tuning", "load_tuned_config", "selection_summary",
-           "CONFIGS", "DEFAULT_CONFIG", "config_name", "wide_config", "wide_seed_of", "tuned_config_path", "tuned_config", "mpc_config"]
+           "CONFIGS", "DEFAULT_CONFIG", "config_name", "study_config", "wide_config", "study_of", "wide_seed_of",
+           "tuned_config_path", "committed_seeds", "tuned_config", "mpc_config"]
 
 #: the format tag of a saved tuning result
 FORMAT = "eshpc-tuning/1"
@@ -436,24 +438,19 @@ def load_tuned_config(path: Path | str) -> MpcConfig:
 
 # -- which configuration a flight flies ------------------------------------------------------
 
+def study_config(space: str, seed: int) -> str:
+    """The name of the configuration the ``space`` studies (:data:`STUDY_SEEDS`) of sampler seed ``seed``
+    chose: ``<space>-s<seed>``."""
+    if space not in STUDY_SEEDS:
+        raise ValueError(f"no seeded tuning studies in space {space!r}; the seeded spaces are {', '.join(STUDY_SEEDS)}")
+    if seed in STUDY_SEEDS[space] and not isinstance(seed, bool):
+        return f"{space}-s{seed}"
+    raise ValueError(f"no {space}-space study seed {seed!r}; the studies' seeds are {list(STUDY_SEEDS[space])}")
+
+
 def wide_config(seed: int) -> str:
     """The name of the configuration the wide-space studies of sampler seed ``seed`` chose (``wide-s<seed>``)."""
-    if seed in WIDE_STUDY_SEEDS and not isinstance(seed, bool):
-        return f"wide-s{seed}"
-    raise ValueError(f"no wide-space study seed {seed!r}; the studies' seeds are {list(WIDE_STUDY_SEEDS)}")
-
-
-#: the configurations an MPC can fly, by name (``--config`` on the command line, ``config=`` of
-#: :func:`eshpc.study.flights.fly` and of the experiments); Table I's variants of the same names
-#: fly the same configurations
-CONFIGS = {
-    "tuned": "the configuration the committed equal-budget tuning chose (eshpc/data/tuned-<controller>.json)",
-    "default": "the hand-set configuration of record (MpcConfig())",
-    **{wide_config(k): f"what the wide-space tuning study with sampler seed {k} chose "
-                     f"(eshpc/data/tuning-wide/tuned-<controller>-s{k}.json)" for k in WIDE_STUDY_SEEDS},
-}
-#: what every flight flies unless it says otherwise: the same controller everywhere
-DEFAULT_CONFIG = "tuned"
+    return study_config("wide", seed)
 
 
 def config_name(config: str) -> str:
@@ -463,27 +460,61 @@ def config_name(config: str) -> str:
     return config
 
 
-def wide_seed_of(config: str) -> int | None:
-    """The sampler seed of a ``wide-s<k>`` configuration, None for ``tuned`` and ``default``."""
+def study_of(config: str) -> tuple[str, int] | None:
+    """(space, sampler seed) of a ``<space>-s<k>`` configuration, None for ``tuned`` and ``default``."""
     config_name(config)
-    return next((k for k in WIDE_STUDY_SEEDS if wide_config(k) == config), None)
+    return next(((sp, k) for sp, seeds in STUDY_SEEDS.items() for k in seeds if study_config(sp, k) == config), None)
 
 
-def tuned_config_path(controller: str, wide_seed: int | None = None) -> Path:
+def wide_seed_of(config: str) -> int | None:
+    """The sampler seed of a ``wide-s<k>`` configuration, None for any other."""
+    study = study_of(config)
+    return study[1] if study is not None and study[0] == "wide" else None
+
+
+def tuned_config_path(controller: str, seed: int | None = None, space: str = "wide") -> Path:
     """Where the committed tuned configuration of ``controller`` lives (package data): the record
-    space's study, or with ``wide_seed`` the wide space's study of that sampler seed."""
+    space's study, or with ``seed`` the ``space`` study (:data:`STUDY_SEEDS`) of that sampler seed."""
     data = Path(__file__).resolve().parents[1] / "data"
-    return data / f"tuned-{controller}.json" if wide_seed is None else data / "tuning-wide" / f"tuned-{controller}-s{wide_seed}.json"
+    if seed is None:
+        return data / f"tuned-{controller}.json"
+    study_config(space, seed)
+    return data / f"tuning-{space}" / f"tuned-{controller}-s{seed}.json"
 
 
-def tuned_config(controller: str, wide_seed: int | None = None) -> MpcConfig:
+def committed_seeds(space: str) -> tuple[int, ...]:
+    """The sampler seeds of ``space`` (:data:`STUDY_SEEDS`) whose studies are committed for both
+    controllers (a study not yet run has no file)."""
+    if space not in STUDY_SEEDS:
+        raise ValueError(f"no seeded tuning studies in space {space!r}; the seeded spaces are {', '.join(STUDY_SEEDS)}")
+    return tuple(k for k in STUDY_SEEDS[space] if all(tuned_config_path(c, k, space).is_file() for c in CONTROLLERS))
+
+
+_SPACE_WORDS = {"wide": "wide-space", "horizon": "horizon-space (N and dt tuned too)"}
+
+#: the configurations an MPC can fly, by name (``--config`` on the command line, ``config=`` of
+#: :func:`eshpc.study.flights.fly` and of the experiments); Table I's variants of the same names
+#: fly the same configurations. A seeded study's name is here once it is committed for both
+#: controllers (:func:`committed_seeds`): a name always flies something
+CONFIGS = {
+    "tuned": "the configuration the committed equal-budget tuning chose (eshpc/data/tuned-<controller>.json)",
+    "default": "the hand-set configuration of record (MpcConfig())",
+    **{study_config(sp, k): f"what the {_SPACE_WORDS[sp]} tuning study with sampler seed {k} chose "
+                            f"(eshpc/data/tuning-{sp}/tuned-<controller>-s{k}.json)"
+       for sp in STUDY_SEEDS for k in committed_seeds(sp)},
+}
+#: what every flight flies unless it says otherwise: the same controller everywhere
+DEFAULT_CONFIG = "tuned"
+
+
+def tuned_config(controller: str, seed: int | None = None, space: str = "wide") -> MpcConfig:
     """The :class:`~eshpc.control.mpc.MpcConfig` the committed tuning study chose for ``controller``
-    (the record space's, or with ``wide_seed`` the wide space's study of that sampler seed)."""
-    path = tuned_config_path(controller, wide_seed)
+    (the record space's, or with ``seed`` the ``space`` study of that sampler seed)."""
+    path = tuned_config_path(controller, seed, space)
     if not path.is_file():
-        space = "" if wide_seed is None else f" --space wide --seed {wide_seed}"
+        how = "" if seed is None else f" --space {space} --seed {seed}"
         raise ValueError(f"no tuned configuration for {controller} at {path}; run "
-                         f"'python -m eshpc tune --controller {controller}{space} --out {path}' (README, Tuning)")
+                         f"'python -m eshpc tune --controller {controller}{how} --out {path}' (README, Tuning)")
     return load_tuned_config(path)
 
 
@@ -495,4 +526,5 @@ def mpc_config(controller: str, config: str = DEFAULT_CONFIG) -> MpcConfig | Non
         return None
     if config == "default":
         return MpcConfig()
-    return tuned_config(controller, wide_seed_of(config))
+    study = study_of(config)
+    return tuned_config(controller) if study is None else tuned_config(controller, study[1], study[0])

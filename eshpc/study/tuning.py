@@ -648,8 +648,9 @@ def flattened(curve: Sequence[Mapping], tail: float = 0.25, rel_tol: float = 0.0
 def study_row(doc: Mapping) -> dict:
     """One saved result as a row for a reader: controller, search space, sampler seed, trials used,
     the chosen trial, its payload RMSE [cm] and -min h [m^2] on the tuning set, whether it kept the
-    payload in view, whether the budget counts as enough (:func:`flattened`) and, for a wide
-    ES-HPC-MPC study, the chosen structure of V, CLF nodes and CLF slack penalty."""
+    payload in view, whether the budget counts as enough (:func:`flattened`), for a wide or horizon
+    ES-HPC-MPC study the chosen structure of V, CLF nodes and CLF slack penalty and, for a horizon
+    study of either controller, the chosen horizon N and node step dt [s]."""
     ch = doc["chosen"]
     row = {"controller": doc["controller"], "space": doc.get("space", "record"), "seed": doc["seed"],
            "trials": doc["trials_used"], "chosen trial": ch["trial"],
@@ -657,8 +658,11 @@ def study_row(doc: Mapping) -> dict:
            "-min h [m²]": float(ch["values"]["neg_min_h_m2"]),
            "in view": bool(ch["values"]["neg_min_h_m2"] <= 0),
            "budget enough": flattened(best_so_far(doc))}
-    if doc["controller"] == "es-hpc-mpc" and doc.get("space") == "wide":
-        p = ch["params"]
+    p = ch["params"]
+    if doc["controller"] == "es-hpc-mpc" and doc.get("space") in ("wide", "horizon"):
         row.update({"V": CLF_VARIANTS[p["clf_variant"]].label, "CLF nodes": p["clf_nodes"],
                     "CLF slack penalty": float(p["clf_slack_lin"])})
+    if doc.get("space") == "horizon":
+        cfg = config_from_params(doc["controller"], p, "horizon")
+        row.update({"N": cfg.N, "dt [s]": cfg.dt})
     return row

@@ -77,3 +77,26 @@ def test_the_command_line_fly_takes_config():
     assert "payload_rmse_m" in json.loads(out.stdout)
     bad = subprocess.run([sys.executable, "-m", "eshpc", "fly", "--config", "record"], capture_output=True, text=True)
     assert bad.returncode == 2 and "invalid choice: 'record'" in bad.stderr
+
+
+def test_every_committed_seeded_study_is_a_configuration_and_nothing_else_is():
+    """CONFIGS names a seeded study's choice exactly when both controllers' files of it are committed,
+    read from the data folders independently; every such name flies its own file's choice."""
+    from pathlib import Path
+
+    import eshpc
+    from eshpc.study.table1 import TUNED_VARIANTS
+    from eshpc.study.tuned import STUDY_SEEDS
+
+    data = Path(eshpc.__file__).parent / "data"
+    have = {f"{sp}-s{k}" for sp, seeds in STUDY_SEEDS.items() for k in seeds
+            if all((data / f"tuning-{sp}" / f"tuned-{c}-s{k}.json").is_file() for c in ("es-hpc-mpc", "baseline"))}
+    assert {c for c in CONFIGS if c not in ("tuned", "default")} == have
+    assert set(TUNED_VARIANTS) == have | {"tuned"}
+    assert "wide-s0" in have  # the wide studies are committed
+    for name in have:
+        space, seed = name.rsplit("-s", 1)
+        for c in ("es-hpc-mpc", "baseline"):
+            doc = json.loads((data / f"tuning-{space}" / f"tuned-{c}-s{seed}.json").read_text(encoding="utf-8"))
+            assert doc["space"] == space and doc["seed"] == int(seed) and doc["controller"] == c
+            assert mpc_config(c, name).to_dict() == config_from_params(c, doc["chosen"]["params"], space).to_dict()

@@ -429,6 +429,11 @@ def test_a_study_row_reads_the_chosen_configuration_and_the_budget_rule(tmp_path
     row = study_row(doc)
     assert row["V"] == "commanded R_c, block-diagonal W" and row["CLF nodes"] == 1 and row["in view"]
     assert row["payload RMSE [cm]"] == pytest.approx(9.7) and row["budget enough"]
+    assert "N" not in row  # the wide space does not tune the horizon
+    hp = {**default_params("baseline", "horizon"), "horizon_nodes": 40, "node_periods": 6}
+    hrow = study_row({**doc, "controller": "baseline", "space": "horizon",
+                      "chosen": {"trial": 3, "params": hp, "values": trials[3]["values"]}})
+    assert (hrow["N"], hrow["dt [s]"]) == (40, pytest.approx(0.04)) and "V" not in hrow
 
 
 def test_selection_summary_says_where_on_the_front_each_rule_chose():

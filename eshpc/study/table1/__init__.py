@@ -18,10 +18,11 @@ from eshpc.study.table1.protocol import (PROTOCOL_CONTROLLERS, PROTOCOL_SEEDS, P
                                          compile_trial_controllers, protocol_trials, run_table1, run_trial, run_variants,
                                          trials)
 from eshpc.study.table1.variants import (DISTURBANCE_VARIANTS, LADDER, SLACK_PUSH_N, SLACK_PUSH_S, TUNED_VARIANTS, VARIANTS,
-                                         flown_trial, tuned_config, tuned_config_path, variant_options, wide_variant)
+                                         flown_trial, study_variant, tuned_config, tuned_config_path, variant_options,
+                                         wide_variant)
 
 __all__ = ["PAPER_TABLE1", "PROTOCOL_SEEDS", "PROTOCOL_CONTROLLERS", "PROTOCOL_VARIANT", "protocol_trials",
-           "LADDER", "VARIANTS", "TUNED_VARIANTS", "wide_variant", "variant_options", "DISTURBANCE_VARIANTS", "tuned_config", "tuned_config_path",
+           "LADDER", "VARIANTS", "TUNED_VARIANTS", "study_variant", "wide_variant", "variant_options", "DISTURBANCE_VARIANTS", "tuned_config", "tuned_config_path",
            "trials", "flown_trial", "Table1Sweep", "TABLE1", "run_trial", "compile_trial_controllers", "run_table1",
            "run_variants", "TRACKING_TOLERANCE_PTS", "aggregate", "table1_markdown", "write_results", "load_results", "load_rows", "verdicts",
            "verdicts_across"]

@@ -16,9 +16,10 @@ from eshpc.control.mpc import MpcConfig
 from eshpc.control.perception import PerceptionBarrier, default_barrier
 from eshpc.params import SystemParams
 from eshpc.study.scenarios import Trial
-from eshpc.study.tuned import WIDE_STUDY_SEEDS, tuned_config, tuned_config_path, wide_config, wide_seed_of
+from eshpc.study.tuned import STUDY_SEEDS, committed_seeds, study_config, study_of, tuned_config, tuned_config_path, wide_config
 
-__all__ = ["VARIANTS", "TUNED_VARIANTS", "variant_options", "LADDER", "wide_variant", "DISTURBANCE_VARIANTS",
+__all__ = ["VARIANTS", "TUNED_VARIANTS", "variant_options", "LADDER", "study_variant", "wide_variant",
+           "DISTURBANCE_VARIANTS",
            "flown_trial", "SLACK_PUSH_N", "SLACK_PUSH_S"]
 
 #: the slack variant's push: straight up on the payload, above its weight m_L g = 1.01 N
@@ -51,19 +52,25 @@ VARIANTS = {
 
 
 #: The tuned configurations: Table I's protocol flies ``tuned`` (the record search space); each
-#: ``wide-s<k>`` flies what the wide space's study with sampler seed k chose (``WIDE_STUDY_SEEDS``).
+#: ``<space>-s<k>`` flies what that space's study with sampler seed k chose (``STUDY_SEEDS``: the wide
+#: space, and the horizon space, which tunes N and dt too), once it is committed for both MPCs.
 #: They are not single departures from the record, so the ablation leaves them out.
 TUNED_VARIANTS = {
     "tuned": "each MPC flies the configuration its equal-budget tuning study chose (eshpc/data/tuned-*.json)",
-    **{wide_config(k): f"each MPC flies the configuration its wide-space tuning study with sampler seed {k} chose "
-                     f"(eshpc/data/tuning-wide/tuned-*-s{k}.json)" for k in WIDE_STUDY_SEEDS},
+    **{study_config(sp, k): f"each MPC flies the configuration its {sp}-space tuning study with sampler seed {k} chose "
+                            f"(eshpc/data/tuning-{sp}/tuned-*-s{k}.json)" for sp in STUDY_SEEDS for k in committed_seeds(sp)},
 }
 VARIANTS.update(TUNED_VARIANTS)
 
 
+def study_variant(space: str, seed: int) -> str:
+    """The Table I variant that flies the ``space`` studies of sampler seed ``seed``."""
+    return study_config(space, seed)  # the name eshpc.study.tuned.CONFIGS gives it
+
+
 def wide_variant(seed: int) -> str:
     """The Table I variant that flies the wide-space studies of sampler seed ``seed``."""
-    return wide_config(seed)  # the name eshpc.study.tuned.CONFIGS gives it
+    return wide_config(seed)
 
 
 def variant_options(variant: str, controller: str) -> tuple[dict, dict]:
@@ -95,7 +102,8 @@ def variant_options(variant: str, controller: str) -> tuple[dict, dict]:
     elif variant == "cost-only" and controller == "es-hpc-mpc":
         cfg = MpcConfig(clf_slack=(1e-8, 1e-8), cbf_slack=(1e-6, 1e-6))
     elif variant in TUNED_VARIANTS and controller in ("es-hpc-mpc", "baseline"):
-        cfg = tuned_config(controller, wide_seed_of(variant))  # "tuned": no seed, the record space's
+        study = study_of(variant)  # None for "tuned": the record space's
+        cfg = tuned_config(controller) if study is None else tuned_config(controller, study[1], study[0])
     elif variant == "cbf-alpha-1" and controller == "es-hpc-mpc":
         cfg = MpcConfig(barrier=replace(default_barrier(SystemParams()), alpha=1.0))
     elif variant == "barrier-cylinder" and controller == "es-hpc-mpc":
