@@ -38,7 +38,7 @@ if TYPE_CHECKING:
     from collections.abc import Mapping, Sequence
 
 __all__ = ["FORMAT", "CONTROLLERS", "STUDY_SEEDS", "WIDE_STUDY_SEEDS", "OBJECTIVES", "SELECTION_RULE", "PREVIOUS_SELECTION_RULE",
-           "attainable_scenarios", "select", "select_previous", "reselected", "Param", "Choice",
+           "trial_entries", "attainable_scenarios", "left_view", "select", "select_previous", "reselected", "Param", "Choice",
            "SEARCH_SPACES", "WIDE_SEARCH_SPACES", "HORIZON_NODES", "NODE_PERIODS", "HORIZON_SEARCH_SPACES", "SPACES", "tunable_controller", "search_space", "default_params",
            "wide_gains", "checked_params", "config_from_params", "load_tuning", "load_tuned_config", "selection_summary",
            "CONFIGS", "DEFAULT_CONFIG", "config_name", "study_config", "wide_config", "study_of", "wide_seed_of",
@@ -334,7 +334,9 @@ def load_tuning(path: Path | str) -> dict:
     return doc
 
 
-def _entries(doc: Mapping) -> list[dict]:
+def trial_entries(doc: Mapping) -> list[dict]:
+    """A saved result's ``trials`` rows in trial order, checked to carry the per-scenario values the
+    selection rule reads; raises ValueError saying how to write them."""
     rows = sorted(doc.get("trials") or (), key=lambda r: r["trial"])
     if not rows or any("per_scenario" not in r for r in rows):
         raise ValueError("the tuning result has no per-scenario values of its trials; rerun its 'python -m eshpc tune' "
@@ -352,17 +354,23 @@ def attainable_scenarios(entries: Sequence[Mapping]) -> tuple[str, ...]:
     return tuple(sc for sc in scen if any(e["per_scenario"][sc]["neg_min_h_m2"] <= 0 for e in entries))
 
 
-def select(entries: Sequence[Mapping]) -> Mapping:
+def left_view(entry: Mapping, scenarios: Sequence[str]) -> int:
+    """In how many of ``scenarios`` the trial ``entry`` leaves the view in some flight (a NaN counts
+    as leaving it, as a failed flight does)."""
+    return sum(1 for sc in scenarios if not entry["per_scenario"][sc]["neg_min_h_m2"] <= 0)
+
+
+def select(entries: Sequence[Mapping], attainable: Sequence[str] | None = None) -> Mapping:
     """The trial :data:`SELECTION_RULE` chooses out of ``entries`` (a saved result's ``trials``, or
-    the same fields built from optuna's trials by :func:`eshpc.study.tuning.tuning_document`)."""
+    the same fields built from optuna's trials by :func:`eshpc.study.tuning.tuning_document`);
+    ``attainable``: their :func:`attainable_scenarios`, when the caller has them already."""
     if not entries:
         raise ValueError("no finished trial to choose from")
-    att = attainable_scenarios(entries)
+    att = attainable_scenarios(entries) if attainable is None else attainable
 
     def key(e):
-        left = sum(1 for sc in att if not e["per_scenario"][sc]["neg_min_h_m2"] <= 0)  # NaN leaves the view too
         rmse = float(e["values"]["payload_rmse_m"])
-        return (left, rmse if math.isfinite(rmse) else math.inf, e["trial"])
+        return (left_view(e, att), rmse if math.isfinite(rmse) else math.inf, e["trial"])
     return min(entries, key=key)
 
 
@@ -392,7 +400,7 @@ def selection_summary(doc: Mapping) -> dict:
     ``trial``, ``rmse_rank`` and ``end`` (the chosen trial, its place on the front by payload RMSE,
     1 = the lowest, and ``"lowest RMSE"``, ``"highest RMSE"`` or ``"between"``; None off the front),
     and ``previous_trial``, ``previous_rank``, ``previous_end`` for the previous rule."""
-    rows = _entries(doc)
+    rows = trial_entries(doc)
     front = doc["pareto_front"]
     att = attainable_scenarios(rows)
     chosen = select(rows)["trial"]
@@ -410,7 +418,7 @@ def reselected(doc: Mapping) -> dict:
     parameters must be saved, i.e. it must lie on the saved Pareto front (otherwise: ValueError,
     rerun the study's ``tune`` command, which saves them). The earlier choice is kept under
     ``reselection`` (``previous_rule``, ``previous_trial``)."""
-    rows = _entries(doc)
+    rows = trial_entries(doc)
     trial = select(rows)["trial"]
     entry = next((e for e in doc["pareto_front"] if e["trial"] == trial), None)
     if entry is None:

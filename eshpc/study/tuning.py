@@ -92,8 +92,8 @@ from eshpc.study.sweep import FlightPlan, Sweep, run_sweep
 # this module's use and for callers that import them from the tuning
 from eshpc.study.tuned import (CONTROLLERS, FORMAT, HORIZON_SEARCH_SPACES, OBJECTIVES, SEARCH_SPACES, SELECTION_RULE, SPACES,
                                WIDE_SEARCH_SPACES, WIDE_STUDY_SEEDS, Choice, Param, config_from_params,
-                               attainable_scenarios, default_params, load_tuned_config, load_tuning, search_space, select,
-                               select_previous, tunable_controller, wide_gains)
+                               attainable_scenarios, default_params, left_view, load_tuned_config, load_tuning,
+                               search_space, select, select_previous, trial_entries, tunable_controller, wide_gains)
 from eshpc.study.scenarios import BRANCHING_SCENARIOS, SCENARIOS, TABLE1_PUSH_START_S, Trial, scenario_fly_kwargs
 from eshpc.validate import finite_number, state_kind
 from eshpc.validate import jobs as check_jobs
@@ -491,7 +491,7 @@ def tuning_document(study, controller: str, budget: int, seed: int, tuning_set: 
     trials = _complete(study)[:budget]
     front = pareto_front(trials)
     rows = trial_rows(trials)
-    best = next(t for t in trials if t.number == select(rows)["trial"])
+    best = choose(trials)
     defaults = default_params(controller, space)
     default_trial = next((t for t in trials if t.params == defaults), None)
     env = environment_info()
@@ -573,11 +573,11 @@ def reduction_band(es_doc: Mapping, baseline_doc: Mapping) -> dict[str, dict]:
         raise ValueError("reduction_band takes ES-HPC-MPC's saved result, then the baseline's")
     per = {}
     for doc in (es_doc, baseline_doc):
-        rows = {r["trial"]: r for r in doc.get("trials") or ()}
-        missing = [e["trial"] for e in doc["pareto_front"] if "per_scenario" not in rows.get(e["trial"], {})]
+        rows = {r["trial"]: r for r in trial_entries(doc)}
+        missing = [e["trial"] for e in doc["pareto_front"] if e["trial"] not in rows]
         if missing:
-            raise ValueError(f"the {doc['controller']} result has no per-scenario values for its front's trials "
-                             f"{missing[:5]}; rerun its 'python -m eshpc tune' command")
+            raise ValueError(f"the {doc['controller']} result's front has trials {missing[:5]} that are not among its "
+                             "trials; rerun its 'python -m eshpc tune' command")
         per[doc["controller"]] = ({e["trial"]: rows[e["trial"]]["per_scenario"] for e in doc["pareto_front"]},
                                   rows[select(list(rows.values()))["trial"]]["per_scenario"],
                                   rows[select_previous(doc["pareto_front"])["trial"]]["per_scenario"])
@@ -619,17 +619,13 @@ def best_so_far(doc: Mapping) -> list[dict]:
     """The chosen configuration (:data:`SELECTION_RULE`) of the first k trials of a saved result, for
     k = 1 .. trials used: ``{"k", "trial", "payload_rmse_m", "neg_min_h_m2", "left_view"}`` each
     (``left_view``: the attainable scenarios of those k trials that the chosen one leaves the view in)."""
-    rows = sorted(doc.get("trials") or (), key=lambda r: r["trial"])
-    if not rows or any("per_scenario" not in r for r in rows):
-        raise ValueError("the tuning result has no per-scenario values of its trials; rerun its "
-                         "'python -m eshpc tune' command")
+    rows = trial_entries(doc)
     out = []
     for k in range(1, len(rows) + 1):
-        best = select(rows[:k])
         att = attainable_scenarios(rows[:k])
+        best = select(rows[:k], att)
         out.append({"k": k, "trial": best["trial"], "payload_rmse_m": float(best["values"]["payload_rmse_m"]),
-                    "neg_min_h_m2": float(best["values"]["neg_min_h_m2"]),
-                    "left_view": sum(1 for sc in att if not best["per_scenario"][sc]["neg_min_h_m2"] <= 0)})
+                    "neg_min_h_m2": float(best["values"]["neg_min_h_m2"]), "left_view": left_view(best, att)})
     return out
 
 
