@@ -33,7 +33,7 @@ baseline measures the hands as much as the methods. Here both controllers get th
 * the same **selection rule** (:data:`SELECTION_RULE`): in view wherever some trial keeps it,
   then the lowest payload RMSE.
 
-Two search spaces (:data:`SPACES`). ``"record"`` (:data:`SEARCH_SPACES`) is the one the committed
+Three search spaces (:data:`SPACES`). ``"record"`` (:data:`SEARCH_SPACES`) is the one the committed
 configurations were tuned in. ``"wide"`` (:data:`WIDE_SEARCH_SPACES`, issue #32 item 4) reaches ES-HPC-MPC's
 own ingredients, which ``"record"`` holds fixed: the CLF slack from cheap to effectively hard
 (its linear penalty 1e-3 to 1e4, past :data:`eshpc.study.enforced_clf.ENFORCED_CLF_PENALTY`),
@@ -43,6 +43,10 @@ inside their positive-definite region: three loop bandwidths, one damping ratio 
 fraction of :func:`eshpc.control.lyapunov.clf_gains_for`, which places every cross gain at that
 fraction of the largest value keeping the V bounds and W positive definite (:func:`wide_gains`
 states the rule for a coupled decay). The baseline's space is the same in both (its own knobs).
+``"horizon"`` (:data:`HORIZON_SEARCH_SPACES`, issue #32 item 6) is the wide space with the horizon N
+and the node step dt tuned too, by both controllers from the same choices
+(:data:`~eshpc.study.tuned.HORIZON_NODES`, :data:`~eshpc.study.tuned.NODE_PERIODS`: whole control
+periods per node); for the baseline, its own space plus the same two.
 :func:`best_so_far` gives the chosen configuration as a function of the budget, and
 :func:`flattened` the stated rule for "the budget was enough".
 
