@@ -28,6 +28,7 @@ from eshpc.sim.disturbances import DEFAULT_PUSH_START_S, StepForce
 from eshpc.sim.plant import Plant
 from eshpc.sim.runner import simulate
 from eshpc.study.flights import fly
+from eshpc.study.tuned import CONFIGS, mpc_config
 
 if TYPE_CHECKING:
     from typing import Any
@@ -44,9 +45,11 @@ def _stats(ms) -> dict:
             "p99_ms": float(np.percentile(a, 99)), "max_ms": float(a.max()), "steps": int(a.size)}
 
 
-def _flight_timing(controller: str, N: int, duration: float, condensing: str = "auto") -> dict:
+def _flight_timing(controller: str, N: int, duration: float, condensing: str = "auto",
+                   cfg: MpcConfig | None = None) -> dict:
+    cfg = MpcConfig(N=N) if cfg is None else cfg
     rec, _ = fly(controller, "lissajous", disturbance="force", duration=duration,
-                 controller_options={"cfg": MpcConfig(N=N), "verbose": False, "condensing": condensing})
+                 controller_options={"cfg": cfg, "verbose": False, "condensing": condensing})
     c = rec.controller
     out = _stats(np.asarray(c["solve_ms"])[1:])
     for part in ("t_linearize_ms", "t_condense_ms", "t_qp_ms"):
@@ -194,6 +197,17 @@ def run_bench(quick: bool = False, progress: bool = True) -> dict:
     for N in (10, 20, 40):
         log(f"bench: es-hpc-mpc at N = {N} ...")
         result["horizon_sweep"][str(N)] = _flight_timing("es-hpc-mpc", N, min(duration, 4.0))
+    # the committed tuned configurations, horizons included: whether each fits the control period
+    result["tuned_configs"] = {}
+    for config in CONFIGS:
+        if config == "default":
+            continue
+        for name in ("es-hpc-mpc", "baseline"):
+            cfg = mpc_config(name, config)
+            log(f"bench: {name}, configuration {config} (N = {cfg.N}, dt = {cfg.dt:.4g} s) ...")
+            result["tuned_configs"][f"{config}/{name}"] = {"config": config, "controller": name, "N": cfg.N,
+                                                          "dt_s": cfg.dt,
+                                                          **_flight_timing(name, cfg.N, min(duration, 4.0), cfg=cfg)}
     if result["condensing"] == "c":
         # the C kernels against the numpy + LAPACK path on the same flight, interleaved (c, numpy, c,
         # numpy): this machine's speed drifts within minutes, so back-to-back blocks would not compare
@@ -236,6 +250,12 @@ def format_bench(r: dict) -> str:
     for N, s in r["horizon_sweep"].items():
         lines.append(f"  N = {N:>3s}: median {s['median_ms']:.2f} ms, p99 {s['p99_ms']:.2f} ms, max {s['max_ms']:.2f} ms"
                      f" (condensing {s['condense_median_ms']:.2f} ms)")
+    tc = r.get("tuned_configs") or {}
+    if tc:
+        lines += ["", "The committed tuned configurations (step median / p95 / p99, ms):"]
+    for s in tc.values():
+        lines.append(f"  {s['config']:12s} {s['controller']:11s} N = {s['N']:>3d}, dt = {s['dt_s']:.4f} s: "
+                     f"{s['median_ms']:.2f} / {s['p95_ms']:.2f} / {s['p99_ms']:.2f}")
     ab = r.get("condensing_ab") or {}
     if ab:
         lines += ["", "QP assembly (condensing, rows, factorisation), C kernels against numpy + LAPACK, interleaved runs (step median / assembly median, ms):"]

@@ -22,6 +22,15 @@ def test_quick_bench_reports_every_measurement():
         assert s["median_ms"] <= s["p95_ms"] <= s["p99_ms"] <= s["max_ms"]
         assert s["failures"] == 0
     assert set(r["horizon_sweep"]) == {"10", "20", "40"}
+    # every committed tuned configuration, both MPCs, flown with its own horizon
+    from eshpc.study.tuned import CONFIGS, mpc_config
+
+    tc = r["tuned_configs"]
+    assert {(s["config"], s["controller"]) for s in tc.values()} == {
+        (c, m) for c in CONFIGS if c != "default" for m in ("es-hpc-mpc", "baseline")}
+    for s in tc.values():
+        cfg = mpc_config(s["controller"], s["config"])
+        assert (s["N"], s["dt_s"]) == (cfg.N, cfg.dt) and s["median_ms"] <= s["p95_ms"] <= s["p99_ms"]
     if r["condensing"] == "c":
         ab = r["condensing_ab"]
         assert set(ab) == {"20", "40"} and all(len(ab[n][p]["step_median_ms"]) == 2 for n in ab for p in ("c", "numpy"))
@@ -29,4 +38,5 @@ def test_quick_bench_reports_every_measurement():
     parts = sum(ef[f"{p}_s"] for p in ("controller", "plant", "sensors", "estimator", "runner"))
     assert 0 < parts <= ef["loop_s"] * 1.001 and ef["wall_s"] >= ef["loop_s"]
     text = format_bench(r)
+    assert "The committed tuned configurations" in text
     assert "horizon sweep" in text and ("C kernels against numpy + LAPACK" in text or r["condensing"] == "numpy")
