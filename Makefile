@@ -18,7 +18,7 @@ help:
 	@echo "make book   build and execute the whole book into _build/html (ESHPC_FAST=1 for a quick build)"
 	@echo "make test   run the whole test suite (builds the FAST book once, in _build/test-book)"
 	@echo "make pdf    optional: the book as one PDF, _build/latex/eshpc.pdf (needs XeLaTeX; ESHPC_FAST=1 for a quick one)"
-	@echo "make tuning-wide  rerun the wide-space tuning studies, both MPCs, every sampler seed (hours; BUDGET=150, resumes)"
+	@echo "make tuning-wide  rerun the wide-space tuning studies, both MPCs, every sampler seed (hours; resumes; BUDGET=N continues)"
 	@echo "make tuning-horizon  the same for the horizon space (N and dt tuned too)"
 	@echo "make clean  remove builds (keeps .venv)"
 	@echo "make lock   re-resolve pyproject.toml's ranges and rewrite the lock file, constraints.txt"
@@ -71,17 +71,18 @@ test: $(STAMP)
 	ESHPC_NUMERICS=native $(PY) -m pytest -n auto -m claim -p no:cacheprovider -q
 
 # The seeded tuning studies of the chapter *Simulation study* (the wide space, and the horizon space,
-# which also tunes N and dt): both MPCs, every sampler seed of eshpc.study.tuned.STUDY_SEEDS, BUDGET
-# finished trials each (the committed ones: 150). Hours on 2 cores; each study resumes from its file
-# in results/tuning-SPACE/, and a larger BUDGET continues it. The chosen configurations replace the
-# committed ones in eshpc/data/tuning-SPACE/ (atomically).
-BUDGET ?= 150
+# which also tunes N and dt): both MPCs, every sampler seed of eshpc.study.tuned.STUDY_SEEDS, to the
+# budget of the committed ones (STUDY_BUDGETS) unless BUDGET=... says otherwise. Hours on 2 cores;
+# each study resumes from its file in results/tuning-SPACE/, and a larger BUDGET continues it. The
+# chosen configurations replace the committed ones in eshpc/data/tuning-SPACE/ (atomically).
+BUDGET ?=
 tuning-wide tuning-horizon: tuning-%: $(STAMP)
 	@$(BYTECODE)
 	@mkdir -p results/tuning-$* eshpc/data/tuning-$*
-	@for seed in $$($(PY) -c 'from eshpc.study.tuned import STUDY_SEEDS; print(*STUDY_SEEDS["$*"])'); do \
+	@budget=$${BUDGET:-$$($(PY) -c 'from eshpc.study.tuned import STUDY_BUDGETS; print(STUDY_BUDGETS["$*"])')}; \
+	for seed in $$($(PY) -c 'from eshpc.study.tuned import STUDY_SEEDS; print(*STUDY_SEEDS["$*"])'); do \
 	  for c in es-hpc-mpc baseline; do \
-	    $(PY) -m eshpc tune --controller $$c --space $* --budget $(BUDGET) --seed $$seed \
+	    $(PY) -m eshpc tune --controller $$c --space $* --budget $$budget --seed $$seed \
 	      --study results/tuning-$*/$$c-s$$seed.db --out eshpc/data/tuning-$*/tuned-$$c-s$$seed.json || exit 1; \
 	  done; \
 	done

@@ -37,7 +37,7 @@ from eshpc.validate import finite_number
 if TYPE_CHECKING:
     from collections.abc import Mapping, Sequence
 
-__all__ = ["FORMAT", "CONTROLLERS", "STUDY_SEEDS", "WIDE_STUDY_SEEDS", "OBJECTIVES", "SELECTION_RULE", "PREVIOUS_SELECTION_RULE",
+__all__ = ["FORMAT", "CONTROLLERS", "STUDY_SEEDS", "WIDE_STUDY_SEEDS", "STUDY_BUDGETS", "OBJECTIVES", "SELECTION_RULE", "PREVIOUS_SELECTION_RULE",
            "trial_entries", "attainable_scenarios", "left_view", "select", "select_previous", "reselected", "Param", "Choice",
            "SEARCH_SPACES", "WIDE_SEARCH_SPACES", "HORIZON_NODES", "NODE_PERIODS", "HORIZON_SEARCH_SPACES", "SPACES", "tunable_controller", "search_space", "default_params",
            "wide_gains", "checked_params", "config_from_params", "load_tuning", "load_tuned_config", "selection_summary",
@@ -55,6 +55,9 @@ CONTROLLERS = ("es-hpc-mpc", "baseline")
 STUDY_SEEDS = {"wide": (0, 1, 2), "horizon": (0, 1, 2)}
 #: the sampler seeds of the wide-space studies
 WIDE_STUDY_SEEDS = STUDY_SEEDS["wide"]
+#: the budget (finished trials) the committed studies of each seeded space were run to, the same for
+#: both controllers (``make tuning-SPACE`` reruns them to it)
+STUDY_BUDGETS = {"wide": 150, "horizon": 100}
 
 #: the two objectives, both minimised: (name, unit, meaning)
 OBJECTIVES = (("payload_rmse_m", "m", "payload RMSE, mean over the tuning set's flights"),

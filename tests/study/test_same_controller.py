@@ -86,7 +86,7 @@ def test_every_committed_seeded_study_is_a_configuration_and_nothing_else_is():
 
     import eshpc
     from eshpc.study.table1 import TUNED_VARIANTS
-    from eshpc.study.tuned import STUDY_SEEDS
+    from eshpc.study.tuned import STUDY_BUDGETS, STUDY_SEEDS
 
     data = Path(eshpc.__file__).parent / "data"
     have = {f"{sp}-s{k}" for sp, seeds in STUDY_SEEDS.items() for k in seeds
@@ -99,4 +99,5 @@ def test_every_committed_seeded_study_is_a_configuration_and_nothing_else_is():
         for c in ("es-hpc-mpc", "baseline"):
             doc = json.loads((data / f"tuning-{space}" / f"tuned-{c}-s{seed}.json").read_text(encoding="utf-8"))
             assert doc["space"] == space and doc["seed"] == int(seed) and doc["controller"] == c
+            assert doc["trials_used"] == STUDY_BUDGETS[space]  # what make tuning-SPACE reruns them to
             assert mpc_config(c, name).to_dict() == config_from_params(c, doc["chosen"]["params"], space).to_dict()
