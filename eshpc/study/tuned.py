@@ -57,7 +57,7 @@ STUDY_SEEDS = {"wide": (0, 1, 2), "horizon": (0, 1, 2)}
 WIDE_STUDY_SEEDS = STUDY_SEEDS["wide"]
 #: the budget (finished trials) the committed studies of each seeded space were run to, the same for
 #: both controllers (``make tuning-SPACE`` reruns them to it)
-STUDY_BUDGETS = {"wide": 150, "horizon": 100}
+STUDY_BUDGETS = {"wide": 150, "horizon": 150}
 
 #: the two objectives, both minimised: (name, unit, meaning)
 OBJECTIVES = (("payload_rmse_m", "m", "payload RMSE, mean over the tuning set's flights"),
