@@ -246,3 +246,38 @@ def test_tune_usage_errors_and_a_tuning_run(tmp_path, monkeypatch, capsys):
     assert first["new_trials"] == 2 and first["saved"] == str(tmp_path / "tuned-es-hpc-mpc.json")
     assert main(args) == 0
     assert json.loads(capsys.readouterr().out)["new_trials"] == 0
+
+
+def test_tune_stopped_by_sigterm_marks_its_running_trial_failed(tmp_path):
+    """A study stopped by SIGTERM (kill, a scheduler; a background job ignores Ctrl-C) leaves no
+    trial RUNNING in its file: the interrupted one is FAIL, the finished ones COMPLETE, and the
+    same command resumes from them."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    import optuna
+
+    db = tmp_path / "s.db"
+    cmd = [sys.executable, "-m", "eshpc", "tune", "--controller", "baseline", "--budget", "50", "--jobs", "1",
+           "--scenario", "ideal", "--duration", "7", "--study", str(db), "--json"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+    def states():
+        st = optuna.load_study(study_name="eshpc-tune-baseline", storage=f"sqlite:///{db}")
+        return [t.state.name for t in st.trials]
+    deadline = time.monotonic() + 600
+    while time.monotonic() < deadline:
+        time.sleep(1.0)
+        try:
+            s = states()
+        except Exception:  # noqa: BLE001 - the study is not created yet
+            continue
+        if s.count("COMPLETE") >= 1 and s[-1] == "RUNNING":
+            break
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode != 0 and "Traceback" not in err, err
+    s = states()
+    assert "RUNNING" not in s and s.count("FAIL") == 1 and s.count("COMPLETE") >= 1, s

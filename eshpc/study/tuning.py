@@ -357,6 +357,29 @@ def finished_trials(path: Path | str, controller: str) -> int:
     return len(_complete(study))
 
 
+def _stop_on_sigterm():
+    """Make SIGTERM (``kill``, a batch scheduler's stop) stop a study as Ctrl-C does: the running
+    trial is marked failed instead of being left RUNNING in the study file. A study run in the
+    background needs it: its shell ignores SIGINT there. Forked flight workers keep the default
+    (die), which the pool's own shutdown relies on. Returns the function that restores the handler."""
+    import os
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+    main_pid = os.getpid()
+
+    def stop(signum, frame):
+        if os.getpid() != main_pid:  # a forked worker: die as it would have
+            signal.signal(signum, signal.SIG_DFL)
+            os.kill(os.getpid(), signum)
+            return
+        raise KeyboardInterrupt("stopped by SIGTERM")
+    previous = signal.signal(signal.SIGTERM, stop)
+    return lambda: signal.signal(signal.SIGTERM, previous)
+
+
 def tune(controller: str, budget: int, *, study: Path | str, seed: int = 0, jobs: int = 1,
          tuning_set: TuningSet = TuningSet(), out: Path | str | None = None, progress: bool = True,
          space: str = "record") -> dict:
@@ -367,7 +390,7 @@ def tune(controller: str, budget: int, *, study: Path | str, seed: int = 0, jobs
     with ``new_trials`` (trials run by this call) and ``saved`` (the path).
 
     ``jobs`` flies each trial's tuning flights in parallel; trials run one after another (see
-    the module doc: this keeps a seeded study reproducible). Ctrl-C marks the running trial
+    the module doc: this keeps a seeded study reproducible). Ctrl-C or SIGTERM marks the running trial
     failed (it does not count) and raises ``KeyboardInterrupt``; the same call continues. ``space``: the search space (:data:`SPACES`)."""
     import optuna
     from optuna.trial import TrialState
@@ -386,6 +409,7 @@ def tune(controller: str, budget: int, *, study: Path | str, seed: int = 0, jobs
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     start = time.perf_counter()
     new = 0
+    restore = _stop_on_sigterm()
     try:
         st = _open_study(study_path, controller, seed, tuning_set, space=space)
         done = len(_complete(st))
@@ -426,6 +450,7 @@ def tune(controller: str, budget: int, *, study: Path | str, seed: int = 0, jobs
                 bar.close()
         doc = tuning_document(st, controller, budget, seed, tuning_set, study_path, space)
     finally:
+        restore()
         optuna.logging.set_verbosity(verbosity)
     doc["new_trials"] = new
     doc["run_wall_s"] = time.perf_counter() - start
