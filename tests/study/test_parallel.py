@@ -183,7 +183,9 @@ def test_ctrl_c_cancels_the_pending_futures_and_keeps_the_finished(tmp_path):
     assert len(_slow_calls) < 20  # the pending ones were cancelled, not run
     assert store.saved == 4 and len(list(tmp_path.glob("*.json"))) == 4
     rerun = TrialStore(tmp_path, "parallel-test")
-    assert map_flights(square, range(6), store=rerun) == [square(i) for i in range(6)] and rerun.reused == 4
+    # which 4 were saved depends on the order the finished futures were collected in (a set, under
+    # load): rerun every item, so that all 4 are found whichever they are
+    assert map_flights(square, range(100), store=rerun) == [square(i) for i in range(100)] and rerun.reused == 4
 
 
 def test_an_executor_that_is_not_one_is_refused():
